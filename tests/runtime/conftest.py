@@ -15,7 +15,7 @@ from tests.runtime.helpers import random_stream
 from tipcast.training.checkpoint import save_checkpoint
 from tipcast.training.config import TrainConfig
 from tipcast.training.features import DampedPrior, FeatureConfig, compute_stats
-from tipcast.training.models import build_model
+from tipcast.training.models import build_model, model_params
 
 TINY = {"d_model": 16, "n_heads": 2, "e_layers": 2, "d_layers": 1, "d_ff": 32, "dropout": 0.0}
 
@@ -29,10 +29,14 @@ def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with torch.no_grad():
         for p in model.parameters():
             p.add_(0.2 * torch.randn_like(p))
+        # the fitted linear stage (buffers) too, so exports are checked with it
+        model.stage.weight.normal_(0.0, 0.05)
+        model.stage.bias.normal_(0.0, 0.05)
     streams = [random_stream(seed=s) for s in (1, 2)]
     prior = DampedPrior(gain=1.0, tau=8.0)
     stats = compute_stats(streams, prior, fcfg, streams)
     path = tmp_path_factory.mktemp("ckpt") / "best.pt"
-    save_checkpoint(path, {"model_name": "informer", "model_params": TINY, "model_state": model.state_dict(),
+    save_checkpoint(path, {"model_name": "informer", "model_params": model_params("informer", TINY),
+                           "model_state": model.state_dict(),
                            "config": cfg.to_dict(), "stats": stats.to_dict(), "prior": prior.to_dict()})
     return path.parent

@@ -36,7 +36,7 @@ class Ablation:
 
 
 #: every ablation of the Informer issue, each one switch away from the base Informer (trainer defaults:
-#: λ1 = 0, network features on, position MSE only, no projection). Objective terms are
+#: λ1 = 0, network features on, position MSE only, no projection, the linear stage on). Objective terms are
 #: ``tipcast.objectives.ObjectiveConfig`` weights, set by order of magnitude so that each term is a visible
 #: fraction of the O(1) normalised position loss (not tuned: tuning would need validation-only sweeps).
 #: "prior alone" needs no training (``grid.PRIOR``). The encoder loss L_enc (split mode) is not ablated: the
@@ -51,6 +51,11 @@ ALL_ABLATIONS: tuple[Ablation, ...] = (
     Ablation("obj-constraints", "+ constraint penalties (sync step, v_max, a_max; w = 1)",
              {"objective": {"w_sync": 1.0, "w_vmax": 1.0, "w_amax": 1.0}}),
     Ablation("projection", "+ projection layer (box + step)", {"projection": True}),
+    Ablation("no-linear-stage", "linear stage off (network on the bare prior)",
+             {"model_params": {"linear_ticks": 0}}),
+    # lr 0: the network's zero-initialised output layer stays zero, so the estimator is prior + stage
+    Ablation("stage-alone", "linear stage alone (network untrained)",
+             {"lr": 0.0, "max_steps": 1, "warmup_steps": 1}),
 )
 
 

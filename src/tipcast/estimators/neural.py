@@ -89,7 +89,8 @@ class NeuralEstimator(Estimator):
 
         ck = load_checkpoint(path)
         cfg = TrainConfig.from_checkpoint_dict(ck["config"], source=str(path))
-        model = build_model(ck["model_name"], cfg.features, ck["model_params"])
+        # checkpoints from before the linear stage existed have no such key: they were trained without one
+        model = build_model(ck["model_name"], cfg.features, {"linear_ticks": 0, **ck["model_params"]})
         model.load_state_dict(ck["model_state"])
         stats, prior = FeatureStats.from_dict(ck["stats"]), DampedPrior.from_dict(ck["prior"])
         return cls(model, cfg.features, stats, prior, name=kw.pop("name", ck["model_name"]),

@@ -45,6 +45,8 @@ class TrainConfig:
     # objective terms for tipcast.objectives (empty: position MSE on lost horizon steps only)
     objective: dict[str, Any] = field(default_factory=dict)
     projection: bool = False
+    #: sets of training traces (all training conditions each) the closed-form linear stage is fitted on
+    linear_traces: int = 3
     num_threads: int = 2
 
     def __post_init__(self) -> None:

@@ -2,6 +2,8 @@
 
 The parameters are stored in the checkpoint so the same call rebuilds the model for loading.
 Default sizes give every model a similar parameter count (see ``tipcast train --help`` / BENCHMARKS.md).
+Every model also gets the same closed-form linear stage under it (``linear_ticks``, see
+``tipcast.training.linear_stage``; 0 = none): same inputs, same budget, same starting point.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from torch import nn
 
 from tipcast.models.baselines import RecurrentBaseline, TCNBaseline, TransformerBaseline
 from tipcast.training.features import N_OUT, FeatureConfig
+from tipcast.training.linear_stage import LinearStage, WithLinearStage
 
 MODEL_NAMES = ("informer", "lstm", "gru", "rnn", "tcn", "transformer")
 
@@ -25,17 +28,27 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "tcn": {"d_model": 56},
     "transformer": {"d_model": 56, "n_heads": 4, "n_layers": 3, "d_ff": 112},
 }
+#: defaults every model shares: ticks the linear stage sees (checkpoints without the key: 0, no stage)
+SHARED_DEFAULTS: dict[str, Any] = {"linear_ticks": 16}
 
 
 def model_params(name: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     if name not in MODEL_NAMES:
         raise ValueError(f"unknown model {name!r}; expected one of {MODEL_NAMES}")
-    return {**DEFAULTS[name], **(overrides or {})}
+    return {**SHARED_DEFAULTS, **DEFAULTS[name], **(overrides or {})}
 
 
 def build_model(name: str, fcfg: FeatureConfig, params: dict[str, Any] | None = None) -> nn.Module:
     """The model ``name`` with ``params`` (defaults filled in) for inputs shaped by ``fcfg``."""
     p = model_params(name, params)
+    linear_ticks = int(p.pop("linear_ticks"))
+    net = _build_net(name, fcfg, p)
+    if linear_ticks <= 0:
+        return net
+    return WithLinearStage(net, LinearStage(min(linear_ticks, fcfg.seq_len), fcfg.c_in, fcfg.horizon))
+
+
+def _build_net(name: str, fcfg: FeatureConfig, p: dict[str, Any]) -> nn.Module:
     c_in, H, L = fcfg.c_in, fcfg.horizon, fcfg.seq_len
     if name == "informer":
         from tipcast.models.informer import Informer, InformerConfig

@@ -44,6 +44,7 @@ from tipcast.training.constraints import (
 )
 from tipcast.training.data import epoch_seed, prepare, send
 from tipcast.training.features import DampedPrior, FeatureStats, WindowSource, build_source
+from tipcast.training.linear_stage import LinearStage, WithLinearStage, fit_linear_stage
 from tipcast.training.models import build_model, model_params
 
 
@@ -140,6 +141,25 @@ def make_objective(cfg: TrainConfig, stats: FeatureStats, proj=None):
     return loss
 
 
+def _fit_stage(stage: LinearStage, cfg: TrainConfig, train_trials: Sequence[Trial], val_src: WindowSource,
+               prior: DampedPrior, stats: FeatureStats, progress: bool) -> dict[str, Any]:
+    """Closed-form fit of the linear stage on ``cfg.linear_traces`` sets of training traces (seeds apart
+    from the epochs' and the evaluation's), λ per horizon step chosen on the validation windows."""
+    t0 = time.perf_counter()
+    conds = cfg.train_conditions
+    sources = [build_source(send(train_trials, conds, [epoch_seed(cfg.seed, -2 - i)]), prior, stats,
+                            cfg.features, groups=conds) for i in range(cfg.linear_traces)]
+    weight, bias, report = fit_linear_stage(sources, val_src, prior, stats, stage.n_ticks)
+    stage.load_solution(weight, bias)
+    report["fit_s"] = time.perf_counter() - t0
+    if progress:
+        used = sum(lam is not None for lam in report["lambda"])
+        tqdm.write(f"linear stage: {stage.n_ticks} ticks, corrects {used}/{len(report['lambda'])} horizon "
+                   f"steps, validation MSE ratio at k=1: {report['val_mse_ratio'][0]:.3f} "
+                   f"({report['fit_s']:.0f} s)")
+    return report
+
+
 @dataclass
 class TrainResult:
     out_dir: Path
@@ -174,28 +194,37 @@ def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[
     proj = make_projection(proj_params)
 
     model = build_model(cfg.model, fcfg, params)
+    val_streams = send(val_trials, cfg.val_conditions, range(cfg.val_traces))
+    val_src = build_source(val_streams, prior, stats, fcfg, groups=cfg.val_conditions)
+    objective = make_objective(cfg, stats, proj)
+    linear_report = state.get("linear_stage") if state is not None else None
+    if state is None and isinstance(model, WithLinearStage):
+        linear_report = _fit_stage(model.stage, cfg, train_trials, val_src, prior, stats, progress)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
     step, epoch, elapsed, best, best_step, bad = 0, 0, 0.0, float("inf"), 0, 0
     history: list[dict[str, Any]] = []
     if state is not None:
-        model.load_state_dict(state["model_state"])
+        try:
+            model.load_state_dict(state["model_state"])
+        except RuntimeError as e:
+            first = str(e).splitlines()[1:2]
+            raise ValueError(f"{out_dir / LAST} holds a {state.get('model_name')} trained with another model "
+                             f"or feature setting than this config (first mismatch: {first}); "
+                             f"train into a fresh --out directory or delete {LAST} to start over") from e
         opt.load_state_dict(state["optim_state"])
         sched.load_state_dict(state["sched_state"])
         step, epoch, elapsed = state["step"], state["epoch"], state["elapsed_s"]
         best, best_step, bad, history = state["best_score"], state["best_step"], state["bad_evals"], \
             list(state["history"])
 
-    val_streams = send(val_trials, cfg.val_conditions, range(cfg.val_traces))
-    val_src = build_source(val_streams, prior, stats, fcfg, groups=cfg.val_conditions)
-    objective = make_objective(cfg, stats, proj)
 
     def payload() -> dict[str, Any]:
         return {"model_name": cfg.model, "model_params": params, "model_state": model.state_dict(),
                 "optim_state": opt.state_dict(), "sched_state": sched.state_dict(), "step": step,
                 "epoch": epoch, "elapsed_s": elapsed, "best_score": best, "best_step": best_step,
                 "bad_evals": bad, "history": history, "config": cfg.to_dict(), "stats": stats.to_dict(),
-                "prior": prior.to_dict(), "projection": proj_params}
+                "prior": prior.to_dict(), "projection": proj_params, "linear_stage": linear_report}
 
     budget_s = cfg.max_minutes * 60.0
     t0, start_step, session_t0 = time.perf_counter() - elapsed, step, time.perf_counter()

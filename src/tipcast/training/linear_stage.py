@@ -1,0 +1,124 @@
+"""A closed-form linear stage under every neural model: ridge regression on the last few ticks' inputs.
+
+Why: a least-squares map from the last N ticks' channels (positions relative to the anchor, velocities,
+master arms, mask, ...) to the prior's residual at each horizon step k beats the damped-velocity prior by
+~15 % on the short outages of c1..c4 (validation user C), while the networks trained by SGD on the same
+inputs plateau at ~9 % (BENCHMARKS.md, "linear stage"): the few-frame motion that predicts the next ticks
+is small next to the window's spread, and gradient descent does not find it in the training budget.
+Solving it in closed form first and training the network on what is left gives the network the easy part
+for free; the network's output layer is zero-initialised, so an untrained model equals this stage.
+
+Fit (``fit_linear_stage``): one normal-equation system per horizon step k over the training windows whose
+step k is lost (the steps the forecast serves); the ridge strength λ_k is chosen per step from a grid on
+the validation windows (user C), and a step where no λ beats "no correction" on validation gets none —
+at long horizons the history says little and an overfitted map would hurt (b1..b3).
+
+The stage's weights are buffers, not parameters: the optimiser does not move them, they are saved in the
+model's state dict and exported with it (ONNX/TorchScript see one matrix product).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from tipcast.training.features import N_OUT, DampedPrior, FeatureStats, WindowSource
+
+#: ridge strengths tried per horizon step, relative to the mean diagonal of XᵀX (scale-free)
+RIDGE_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
+
+
+class LinearStage(nn.Module):
+    """δ_lin = flatten(x_enc[:, -n_ticks:]) · W + b, reshaped to (B, H, 6); W, b are fitted buffers."""
+
+    def __init__(self, n_ticks: int, c_in: int, horizon: int) -> None:
+        super().__init__()
+        if n_ticks < 1:
+            raise ValueError(f"n_ticks must be >= 1, got {n_ticks}")
+        self.n_ticks, self.horizon = n_ticks, horizon
+        self.register_buffer("weight", torch.zeros(n_ticks * c_in, horizon * N_OUT))
+        self.register_buffer("bias", torch.zeros(horizon * N_OUT))
+
+    def forward(self, x_enc: torch.Tensor) -> torch.Tensor:
+        x = x_enc[:, -self.n_ticks:, :].reshape(x_enc.shape[0], -1)
+        return (x @ self.weight + self.bias).view(-1, self.horizon, N_OUT)
+
+    def load_solution(self, weight: np.ndarray, bias: np.ndarray) -> None:
+        """``weight`` (H, F, 6), ``bias`` (H, 6) as returned by :func:`fit_linear_stage`."""
+        H = self.horizon
+        self.weight.copy_(torch.from_numpy(np.transpose(weight, (1, 0, 2)).reshape(-1, H * N_OUT)))
+        self.bias.copy_(torch.from_numpy(bias.reshape(H * N_OUT)))
+
+
+class WithLinearStage(nn.Module):
+    """``net(x_enc, x_dec, err_enc) + stage(x_enc)``: the network learns what the linear stage leaves."""
+
+    def __init__(self, net: nn.Module, stage: LinearStage) -> None:
+        super().__init__()
+        self.net, self.stage = net, stage
+
+    def forward(self, x_enc: torch.Tensor, x_dec: torch.Tensor, err_enc: torch.Tensor | None = None
+                ) -> torch.Tensor:
+        return self.net(x_enc, x_dec, err_enc) + self.stage(x_enc)
+
+
+def _design(batch: dict[str, np.ndarray], n_ticks: int) -> np.ndarray:
+    x = batch["x_enc"][:, -n_ticks:, :]
+    return np.concatenate([x.reshape(len(x), -1), np.ones((len(x), 1))], 1).astype(np.float64)
+
+
+def fit_linear_stage(train_sources: Sequence[WindowSource], val_source: WindowSource, prior: DampedPrior,
+                     stats: FeatureStats, n_ticks: int, grid: Sequence[float] = RIDGE_GRID,
+                     chunk: int = 4096) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """Ridge fit per horizon step on ``train_sources``, λ per step chosen on ``val_source``.
+
+    Returns ``weight`` (H, F, 6), ``bias`` (H, 6) in the trainer's normalised target units (F = n_ticks ·
+    c_in) and a report: the λ chosen per step (``None`` = no correction) and the validation MSE ratio to
+    no correction per step.
+    """
+    if not train_sources:
+        raise ValueError("fit_linear_stage needs at least one training source")
+    H = train_sources[0].cfg.horizon
+    xtx = xty = None
+    for src in train_sources:
+        for i in range(0, len(src), chunk):
+            b = src.batch(np.arange(i, min(i + chunk, len(src))), prior, stats)
+            X = _design(b, n_ticks)
+            if xtx is None:
+                F1 = X.shape[1]
+                xtx, xty = np.zeros((H, F1, F1)), np.zeros((H, F1, N_OUT))
+            for k in range(H):
+                sel = b["lost"][:, k]
+                if sel.any():
+                    Xs = X[sel]
+                    xtx[k] += Xs.T @ Xs
+                    xty[k] += Xs.T @ b["target"][sel, k]
+    if xtx is None:
+        raise ValueError("fit_linear_stage: the training sources hold no window")
+    F1 = xtx.shape[1]
+    vb = val_source.batch(np.arange(len(val_source)), prior, stats) if len(val_source) else None
+    Xv = _design(vb, n_ticks) if vb is not None else None
+    sol = np.zeros((H, F1, N_OUT))
+    chosen: list[float | None] = []
+    ratio: list[float] = []
+    for k in range(H):
+        diag = max(np.trace(xtx[k]) / F1, 1e-12)
+        sel = vb["lost"][:, k] if vb is not None else np.zeros(0, bool)
+        best, best_lam, base = None, None, None
+        if sel.any() and xtx[k, -1, -1] > 0:  # windows to fit and to choose with
+            Xs, Ys = Xv[sel], vb["target"][sel, k]
+            base = float((Ys**2).mean())
+            for lam in grid:
+                w = np.linalg.solve(xtx[k] + lam * diag * np.eye(F1), xty[k])
+                err = float(((Xs @ w - Ys) ** 2).mean())
+                if err < (base if best is None else best[0]):
+                    best, best_lam = (err, w), lam
+        if best is not None:
+            sol[k] = best[1]
+        chosen.append(best_lam)
+        ratio.append(best[0] / base if best is not None else 1.0)
+    return sol[:, :-1], sol[:, -1], {"n_ticks": n_ticks, "lambda": chosen, "val_mse_ratio": ratio}
