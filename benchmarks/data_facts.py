@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
+from math import comb
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -69,6 +70,14 @@ def facts(trials: list[Trial]) -> None:
               f"{np.round(np.percentile(rate, [50, 95, 99]), 2)}")
         print(f"  frozen stretches (>=30 identical frames): {len(runs)}  frames {sum(runs)} "
               f"({100 * sum(runs) / lengths.sum():.1f} %)  longest {max(runs, default=0)}")
+        # white measurement noise of variance s² gives Var(Δⁿp) = C(2n, n)·s²: an RMS of the n-th
+        # differences that grows with n is its signature, and the implied s is the noise floor
+        pos_t = [t.frames[:, field(arm, "position")] for t in trials]
+        for n in (2, 3, 4):
+            dn = np.concatenate([np.diff(p, n=n, axis=0) for p in pos_t])
+            rms = np.sqrt((dn**2).mean(0))
+            print(f"  order-{n} position differences RMS (mm): {np.round(1e3 * rms, 3)}  implied white-noise "
+                  f"sigma (mm): {np.round(1e3 * rms / np.sqrt(comb(2 * n, n)), 3)}")
     # Motion scale: PSM step size over master step size, per side.
     for side in ("left", "right"):
         dp = np.concatenate([np.diff(t.frames[:, field(f"psm_{side}", "position")], axis=0)

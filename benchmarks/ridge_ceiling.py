@@ -3,9 +3,12 @@
 A least-squares model on the last N ticks' 1-step position differences (PSM; optionally master) and
 velocities predicts p_{s+k} − p_s, fitted on the training users, scored on validation user C and on the
 test users, and printed as the RMSE ratio to velocity extrapolation with a least-squares gain. All ticks
-are anchors (no loss channel): this measures the signal in the data, not an estimator. Usage:
+are anchors (no loss channel): this measures the signal in the data, not an estimator. ``--long`` instead
+asks the same of long horizons (k = 8 … 128): a least-squares model on PSM and master displacements over
+lags 1 … 96 plus both velocities, against damped velocity (τ = 8.76 frames, least-squares gain). Usage:
 
     python benchmarks/ridge_ceiling.py --data ../shared/data/jigsaws
+    python benchmarks/ridge_ceiling.py --data ../shared/data/jigsaws --long
 """
 
 from __future__ import annotations
@@ -34,14 +37,53 @@ def design(trials, n_lags: int, k: int, master: bool) -> tuple[np.ndarray, np.nd
     return np.concatenate(X), np.concatenate(Y), np.concatenate(V)
 
 
+LONG_LAGS = (1, 2, 4, 8, 16, 32, 64, 96)
+TAU = 8.76  # frames: the damped-velocity estimator's fitted τ on the training users
+
+
+def design_long(trials, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Displacements over LONG_LAGS (PSM, master) + velocities; target p_{s+k} - p_s; damped basis."""
+    X, Y, B = [], [], []
+    for t in trials:
+        F = t.frames
+        P, V = F[:, SCHEMA.psm_position], F[:, SCHEMA.psm_velocity] / 30.0
+        M, MV = F[:, SCHEMA.master_position], F[:, SCHEMA.master_velocity] / 30.0
+        s = np.arange(max(LONG_LAGS), len(P) - k)
+        cols = [P[s] - P[s - j] for j in LONG_LAGS] + [M[s] - M[s - j] for j in LONG_LAGS]
+        X.append(np.concatenate(cols + [V[s], MV[s], np.ones((len(s), 1))], 1))
+        Y.append(P[s + k] - P[s])
+        B.append(V[s] * TAU * -np.expm1(-k / TAU))
+    return np.concatenate(X), np.concatenate(Y), np.concatenate(B)
+
+
+def main_long(split, rmse) -> None:
+    print("| k | damped velocity, val C (mm) | ridge, val C (mm) | val ratio | test E,I ratio |")
+    print("|---|---|---|---|---|")
+    for k in (8, 16, 32, 48, 64, 96, 128):
+        X, Y, B = design_long(split.train, k)
+        g = float((B * Y).sum() / (B * B).sum())
+        A = X.T @ X
+        w = np.linalg.solve(A + 1e-6 * np.trace(A) / len(A) * np.eye(len(A)), X.T @ Y)
+        row = []
+        for users in (split.val, split.test):
+            Xe, Ye, Be = design_long(users, k)
+            row.append((rmse(Ye - g * Be), rmse(Ye - Xe @ w)))
+        (dv, rv), (dt, rt) = row
+        print(f"| {k} | {1e3 * dv:.3f} | {1e3 * rv:.3f} | {rv / dv:.3f} | {rt / dt:.3f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
     ap.add_argument("--task", default="Knot_Tying")
     ap.add_argument("--lags", type=int, default=4)
+    ap.add_argument("--long", action="store_true", help="long horizons with long-lag displacements")
     args = ap.parse_args()
     split = split_by_user(load_task(args.data, args.task))
     rmse = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    if args.long:
+        main_long(split, rmse)
+        return
     print("| k | inputs | val C ratio | test E,I ratio |\n|---|---|---|---|")
     for k in (1, 2, 4, 8, 16):
         for master in (False, True):
