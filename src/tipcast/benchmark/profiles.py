@@ -105,7 +105,7 @@ QUICK = Profile(
     traces=1,
     seeds=1,
     train={"max_minutes": 0.4, "max_steps": 400, "eval_every": 50, "warmup_steps": 20, "patience": 4,
-           "val_traces": 1, "val_conditions": ["c1", "c3", "c6", "b2"], "num_threads": 1},
+           "val_traces": 1, "val_conditions": ["c1", "c3", "c6", "b2"], "num_threads": 1, "linear_traces": 1},
     ablations=tuple(a for a in ALL_ABLATIONS if a.name in ("pos-aware", "no-netfeat")),
 )
 
