@@ -327,9 +327,8 @@ def table_ablation(res: Results) -> Table:
     )
     base = res.proposed()
     prior = next((r for r in res.rows if r.estimator == "damped-velocity"), None)  # fitted as a baseline
-    rows = (
-        [(base, "base Informer (λ1 = 0, network features on, position MSE, no projection)")] if base else []
-    )
+    base_label = "base Informer (λ1 = 0, network features on, position MSE, no projection, linear stage on)"
+    rows = [(base, base_label)] if base else []
     rows += [(r, r.label) for r in res.ablation_rows]
     if prior is not None:
         rows.append((prior, "damped-velocity baseline (g, τ fitted on c1–c6 as a classical estimator)"))
