@@ -1,6 +1,6 @@
 """Would a longer horizon and far taps help the linear stage on long bursts? (validation user C only)
 
-A ridge stage like ``tipcast.training.linear_stage`` (one fit per horizon step, λ per step chosen on user C)
+The ridge stage of ``tipcast.training.linear_stage`` (one fit per horizon step, λ per step chosen on user C)
 with horizon H = 128 on windows of L ticks, seeing the last 16 ticks plus ticks at ``--far`` lags. Printed:
 the ratio to the damped-velocity prior per condition on the lost steps within 128 of their anchor, for the
 forecast used as is ("H=128") and cut at step 32 with the step-32 correction held beyond it, as the default
@@ -20,7 +20,7 @@ from tipcast.kinematics import load_task, split_by_user
 from tipcast.training.config import ALL_CONDITIONS
 from tipcast.training.data import epoch_seed, prepare, send
 from tipcast.training.features import FeatureConfig, build_source
-from tipcast.training.linear_stage import RIDGE_GRID
+from tipcast.training.linear_stage import design_matrix, fit_linear_stage
 
 H = 128
 
@@ -38,40 +38,14 @@ def main() -> None:
     prior, stats = prepare(split.train, ALL_CONDITIONS, cfg, 0)
     taps = list(range(L - 16, L)) + [L - 1 - j for j in far]
 
-    def design(b):
-        x = b["x_enc"][:, taps, :]
-        return np.concatenate([x.reshape(len(x), -1), np.ones((len(x), 1))], 1).astype(np.float64)
-
-    xtx = xty = None
-    for i in range(3):
-        src = build_source(send(split.train, ALL_CONDITIONS, [epoch_seed(0, -2 - i)]), prior, stats, cfg,
-                           groups=ALL_CONDITIONS)
-        for j in range(0, len(src), 2048):
-            b = src.batch(np.arange(j, min(j + 2048, len(src))), prior, stats)
-            X = design(b)
-            if xtx is None:
-                xtx, xty = np.zeros((H, X.shape[1], X.shape[1])), np.zeros((H, X.shape[1], 6))
-            for k in range(H):
-                sel = b["lost"][:, k]
-                xtx[k] += X[sel].T @ X[sel]
-                xty[k] += X[sel].T @ b["target"][sel, k]
-    F = xtx.shape[1]
+    sources = [build_source(send(split.train, ALL_CONDITIONS, [epoch_seed(0, -2 - i)]), prior, stats, cfg,
+                            groups=ALL_CONDITIONS) for i in range(3)]
     vs = build_source(send(split.val, ALL_CONDITIONS, range(1)), prior, stats, cfg, groups=ALL_CONDITIONS)
+    W, bias, _ = fit_linear_stage(sources, vs, prior, stats, taps, chunk=2048)
     b = vs.batch(np.arange(len(vs)), prior, stats)
-    X = design(b)
-    W = np.zeros((H, F, 6))
-    for k in range(H):
-        sel = b["lost"][:, k]
-        if not sel.any() or xtx[k, -1, -1] == 0:
-            continue
-        best = float((b["target"][sel, k] ** 2).mean())
-        for lam in RIDGE_GRID:
-            w = np.linalg.solve(xtx[k] + lam * np.trace(xtx[k]) / F * np.eye(F), xty[k])
-            e = float(((X[sel] @ w - b["target"][sel, k]) ** 2).mean())
-            if e < best:
-                best, W[k] = e, w
+    X = design_matrix(b, taps)[:, :-1]
     scale = np.asarray(stats.target_scale)
-    delta = np.einsum("nf,kfo->nko", X, W)
+    delta = np.einsum("nf,kfo->nko", X, W) + bias
     full = b["prior"] + scale * delta
     held = full.copy()
     held[:, 32:] = b["prior"][:, 32:] + scale[31] * delta[:, 31:32]

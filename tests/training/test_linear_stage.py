@@ -11,7 +11,7 @@ from tipcast.estimators.neural import NeuralEstimator
 from tipcast.training.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
 from tipcast.training.config import TrainConfig
 from tipcast.training.features import build_source
-from tipcast.training.linear_stage import LinearStage, WithLinearStage, _design, fit_linear_stage
+from tipcast.training.linear_stage import LinearStage, WithLinearStage, design_matrix, fit_linear_stage
 from tipcast.training.models import build_model
 from tipcast.training.trainer import forward, masked_mse, to_tensors, train
 
@@ -36,7 +36,7 @@ def test_stage_computes_the_fitted_linear_map() -> None:
     stage = LinearStage(4, CFG.c_in, CFG.horizon).double()
     stage.load_solution(w, b)
     batch = val.batch(np.arange(len(val)), PRIOR, stats)
-    X = _design(batch, 4)
+    X = design_matrix(batch, 4)
     want = np.einsum("nf,kfo->nko", X[:, :-1], w) + b
     got = stage(torch.from_numpy(batch["x_enc"]).double()).numpy()
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
@@ -49,7 +49,7 @@ def test_fit_only_corrects_where_validation_improves() -> None:
     train, val, stats = _sources()
     w, b, report = fit_linear_stage(train, val, PRIOR, stats, n_ticks=4)
     batch = val.batch(np.arange(len(val)), PRIOR, stats)
-    pred = np.einsum("nf,kfo->nko", _design(batch, 4)[:, :-1], w) + b
+    pred = np.einsum("nf,kfo->nko", design_matrix(batch, 4)[:, :-1], w) + b
     for k, lam in enumerate(report["lambda"]):
         sel = batch["lost"][:, k]
         err = ((pred[sel, k] - batch["target"][sel, k]) ** 2).mean()

@@ -66,19 +66,21 @@ class WithLinearStage(nn.Module):
         return self.net(x_enc, x_dec, err_enc) + self.stage(x_enc)
 
 
-def _design(batch: dict[str, np.ndarray], n_ticks: int) -> np.ndarray:
-    x = batch["x_enc"][:, -n_ticks:, :]
+def design_matrix(batch: dict[str, np.ndarray], taps: int | Sequence[int]) -> np.ndarray:
+    """Flattened encoder ticks + a constant: the last ``taps`` ticks, or the window positions ``taps``."""
+    x = batch["x_enc"][:, -taps:, :] if isinstance(taps, int) else batch["x_enc"][:, list(taps), :]
     return np.concatenate([x.reshape(len(x), -1), np.ones((len(x), 1))], 1).astype(np.float64)
 
 
 def fit_linear_stage(train_sources: Sequence[WindowSource], val_source: WindowSource, prior: DampedPrior,
-                     stats: FeatureStats, n_ticks: int, grid: Sequence[float] = RIDGE_GRID,
+                     stats: FeatureStats, n_ticks: int | Sequence[int], grid: Sequence[float] = RIDGE_GRID,
                      chunk: int = 4096) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Ridge fit per horizon step on ``train_sources``, λ per step chosen on ``val_source``.
 
-    Returns ``weight`` (H, F, 6), ``bias`` (H, 6) in the trainer's normalised target units (F = n_ticks ·
-    c_in) and a report: the λ chosen per step (``None`` = no correction) and the validation MSE ratio to
-    no correction per step.
+    ``n_ticks``: the last n ticks of the window (what :class:`LinearStage` sees), or explicit window
+    positions (benchmarks/stage_horizon.py tries far taps). Returns ``weight`` (H, F, 6), ``bias`` (H, 6) in
+    the trainer's normalised target units (F = ticks · c_in) and a report: the λ chosen per step (``None`` =
+    no correction) and the validation MSE ratio to no correction per step.
     """
     if not train_sources:
         raise ValueError("fit_linear_stage needs at least one training source")
@@ -87,7 +89,7 @@ def fit_linear_stage(train_sources: Sequence[WindowSource], val_source: WindowSo
     for src in train_sources:
         for i in range(0, len(src), chunk):
             b = src.batch(np.arange(i, min(i + chunk, len(src))), prior, stats)
-            X = _design(b, n_ticks)
+            X = design_matrix(b, n_ticks)
             if xtx is None:
                 F1 = X.shape[1]
                 xtx, xty = np.zeros((H, F1, F1)), np.zeros((H, F1, N_OUT))
@@ -101,7 +103,7 @@ def fit_linear_stage(train_sources: Sequence[WindowSource], val_source: WindowSo
         raise ValueError("fit_linear_stage: the training sources hold no window")
     F1 = xtx.shape[1]
     vb = val_source.batch(np.arange(len(val_source)), prior, stats) if len(val_source) else None
-    Xv = _design(vb, n_ticks) if vb is not None else None
+    Xv = design_matrix(vb, n_ticks) if vb is not None else None
     sol = np.zeros((H, F1, N_OUT))
     chosen: list[float | None] = []
     ratio: list[float] = []
@@ -121,4 +123,5 @@ def fit_linear_stage(train_sources: Sequence[WindowSource], val_source: WindowSo
             sol[k] = best[1]
         chosen.append(best_lam)
         ratio.append(best[0] / base if best is not None else 1.0)
-    return sol[:, :-1], sol[:, -1], {"n_ticks": n_ticks, "lambda": chosen, "val_mse_ratio": ratio}
+    ticks = n_ticks if isinstance(n_ticks, int) else list(n_ticks)
+    return sol[:, :-1], sol[:, -1], {"n_ticks": ticks, "lambda": chosen, "val_mse_ratio": ratio}
