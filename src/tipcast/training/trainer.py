@@ -9,7 +9,9 @@ Loss: the target is the truth minus the damped-velocity prior on horizon step k,
 training RMS (``FeatureStats.target_scale``): a 1-frame and a 30-frame forecast then weigh alike, so
 the short outages of c1 are not drowned by the long bursts of b3. Only horizon steps that are lost in
 the sampled trace (the run of losses right after the anchor — the steps this forecast will serve) count.
-Extra objective terms come from ``tipcast.objectives`` when the config names them.
+Extra objective terms come from ``tipcast.objectives`` when the config names them. A model with a linear
+stage (the default, ``linear_ticks``) gets it fitted in closed form before the first step
+(``tipcast.training.linear_stage``, a few seconds); a resumed run keeps the fitted stage from ``last.pt``.
 
 Validation metric (documented choice): per condition, RMSE in mm over the lost steps within the horizon
 of the validation windows — the same numbers the estimator produces at those ticks, since a lost tick uses
@@ -217,7 +219,6 @@ def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[
         step, epoch, elapsed = state["step"], state["epoch"], state["elapsed_s"]
         best, best_step, bad, history = state["best_score"], state["best_step"], state["bad_evals"], \
             list(state["history"])
-
 
     def payload() -> dict[str, Any]:
         return {"model_name": cfg.model, "model_params": params, "model_state": model.state_dict(),
