@@ -25,6 +25,10 @@ def _estimator(name: str = "gru", cfg: FeatureConfig = CFG, beyond: str = "hold"
     for p in model.parameters():
         if torch.count_nonzero(p) == 0:
             torch.nn.init.normal_(p, std=0.5)
+    # and the linear stage (fitted buffers, zero until fitted), so every test here runs through it too
+    with torch.no_grad():
+        model.stage.weight.normal_(0.0, 0.05)
+        model.stage.bias.normal_(0.0, 0.05)
     est = NeuralEstimator(model, cfg, stats, PRIOR, beyond_horizon=beyond)
     return est, trials
 
