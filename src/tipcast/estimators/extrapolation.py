@@ -227,6 +227,16 @@ class VelocityExtrapolation(_VelocityBase):
         return self
 
 
+def damped_basis(k: np.ndarray | float, tau: np.ndarray | float) -> np.ndarray:
+    """τ · (1 − e^(−k/τ)) frames: how far the damped velocity carries after k lost frames (broadcasts).
+
+    The one place this law lives: the classical estimator below and the neural models' prior
+    (``tipcast.training.features.DampedPrior``) both call it, each with its own fitted g and τ.
+    """
+    tau = np.asarray(tau, dtype=float)
+    return tau * -np.expm1(-np.asarray(k, dtype=float) / tau)
+
+
 class DampedVelocity(_VelocityBase):
     """p + g · v · Δt · τ · (1 − e^(−k/τ)): the velocity's contribution decays with time constant τ (frames).
 
@@ -247,7 +257,7 @@ class DampedVelocity(_VelocityBase):
         self.tau_ = 8.0 if tau is None else float(tau)
 
     def _basis(self, k: np.ndarray) -> np.ndarray:
-        return self.tau_ * -np.expm1(-np.asarray(k, dtype=float) / self.tau_)
+        return damped_basis(k, self.tau_)
 
     def fit(self, streams: Sequence[ReceivedStream]) -> Self:
         Estimator.fit(self, streams)
@@ -255,7 +265,7 @@ class DampedVelocity(_VelocityBase):
             return self
         k, A, B, C = _gap_moments(streams)
         taus = self.TAU_GRID if self.tau is None else np.array([self.tau])
-        b = taus[:, None] * -np.expm1(-k[None, :] / taus[:, None])  # (n_tau, n_k)
+        b = damped_basis(k[None, :], taus[:, None])  # (n_tau, n_k)
         bA, bbB = b @ A, (b * b) @ B
         gains = bA / bbB if self.gain is None else np.full(len(taus), float(self.gain))
         sse = C - 2 * gains * bA + gains**2 * bbB

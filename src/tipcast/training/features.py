@@ -44,6 +44,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from tipcast.estimators.extrapolation import damped_basis
 from tipcast.kinematics.schema import DT, SCHEMA
 from tipcast.network.stream import ReceivedStream
 
@@ -123,8 +124,7 @@ class DampedPrior:
 
     def basis(self, k: np.ndarray) -> np.ndarray:
         """g · Δt · τ(1 − e^(−k/τ)) per k: multiply by v (m/s) to get the offset in metres."""
-        k = np.asarray(k, dtype=float)
-        return self.gain * DT * self.tau * -np.expm1(-k / self.tau)
+        return self.gain * DT * damped_basis(k, self.tau)
 
     def offsets(self, v: np.ndarray, horizon: int) -> np.ndarray:
         """(..., 6) velocities -> (..., horizon, 6) offsets for k = 1..horizon."""
