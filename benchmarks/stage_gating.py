@@ -20,6 +20,7 @@ from tipcast.training.config import ALL_CONDITIONS
 from tipcast.training.data import epoch_seed, prepare, send
 from tipcast.training.features import FeatureConfig, WindowSource, build_source
 from tipcast.training.linear_stage import design_matrix, fit_linear_stage
+from tipcast.training.trainer import forecast_metrics
 
 N = 16
 _MASK_ROW = 12  # column of the received mask in WindowSource.rows (features.stream_rows)
@@ -63,14 +64,9 @@ def main() -> None:
                     ("gated by clean history", np.where(cv[:, None, None], apply(gated[True]),
                                                         apply(gated[False])))):
         fc = b["prior"] + scale * d
-        rs = []
-        for gi in range(len(ALL_CONDITIONS)):
-            sel = b["group"] == gi
-            lost = b["lost"][sel]
-            em = (fc[sel] - b["truth"][sel])[lost]
-            ep = (b["prior"][sel] - b["truth"][sel])[lost]
-            rs.append(float(np.sqrt((em**2).mean() / (ep**2).mean())))
-        print(f"| {name} | {np.mean(rs):.4f} | " + " | ".join(f"{r:.3f}" for r in rs) + " |")
+        m = forecast_metrics(fc, b, ALL_CONDITIONS)
+        print(f"| {name} | {m['score']:.4f} | " + " | ".join(f"{m['ratio'][c]:.3f}" for c in ALL_CONDITIONS)
+              + " |")
 
 
 if __name__ == "__main__":

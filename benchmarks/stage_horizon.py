@@ -21,6 +21,7 @@ from tipcast.training.config import ALL_CONDITIONS
 from tipcast.training.data import epoch_seed, prepare, send
 from tipcast.training.features import FeatureConfig, build_source
 from tipcast.training.linear_stage import design_matrix, fit_linear_stage
+from tipcast.training.trainer import forecast_metrics
 
 H = 128
 
@@ -52,14 +53,9 @@ def main() -> None:
     print(f"| L={L}, far taps {far or 'none'} | mean | " + " | ".join(ALL_CONDITIONS) + " |")
     print("|---|---|" + "---|" * len(ALL_CONDITIONS))
     for name, fc in (("H=128", full), ("H=32+hold", held)):
-        ratios = []
-        for gi in range(len(ALL_CONDITIONS)):
-            sel = b["group"] == gi
-            lost = b["lost"][sel]
-            em = (fc[sel] - b["truth"][sel])[lost]
-            ep = (b["prior"][sel] - b["truth"][sel])[lost]
-            ratios.append(float(np.sqrt((em**2).mean() / (ep**2).mean())))
-        print(f"| {name} | {np.mean(ratios):.4f} | " + " | ".join(f"{r:.3f}" for r in ratios) + " |")
+        m = forecast_metrics(fc, b, ALL_CONDITIONS)
+        print(f"| {name} | {m['score']:.4f} | " + " | ".join(f"{m['ratio'][c]:.3f}" for c in ALL_CONDITIONS)
+              + " |")
 
 
 if __name__ == "__main__":

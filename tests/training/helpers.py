@@ -35,3 +35,19 @@ def random_stream(trial: Trial, rng: np.random.Generator, p_loss: float = 0.4, c
 
 def stats_for(trials, cfg: FeatureConfig = CFG, streams=()):
     return compute_stats(trials, PRIOR, cfg, streams=streams)
+
+
+def overfit(model, t, steps: int, lr: float = 2e-2) -> tuple[float, float]:
+    """Adam on one fixed batch of tensors ``t``; the masked MSE before the first and at the last step."""
+    import torch
+
+    from tipcast.training.trainer import forward, masked_mse
+
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    first = masked_mse(forward(model, t), t["target"], t["lost"]).item()
+    for _ in range(steps):
+        loss = masked_mse(forward(model, t), t["target"], t["lost"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return first, loss.item()

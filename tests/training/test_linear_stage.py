@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stats_for
+from tests.training.helpers import CFG, PRIOR, overfit, random_stream, short_trials, stats_for
 
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.training.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
@@ -13,7 +13,7 @@ from tipcast.training.config import TrainConfig
 from tipcast.training.features import build_source
 from tipcast.training.linear_stage import LinearStage, WithLinearStage, design_matrix, fit_linear_stage
 from tipcast.training.models import build_model
-from tipcast.training.trainer import forward, masked_mse, to_tensors, train
+from tipcast.training.trainer import forward, to_tensors, train
 
 torch.set_num_threads(1)
 
@@ -135,11 +135,5 @@ def test_network_learns_on_top_of_the_stage() -> None:
     w, b, _ = fit_linear_stage(train_src, val, PRIOR, stats, n_ticks=4)
     model.stage.load_solution(w, b)
     t = to_tensors(train_src[0].batch(np.arange(len(train_src[0])), PRIOR, stats))
-    opt = torch.optim.Adam(model.parameters(), lr=2e-2)
-    first = masked_mse(forward(model, t), t["target"], t["lost"]).item()
-    for _ in range(60):
-        loss = masked_mse(forward(model, t), t["target"], t["lost"])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.7 * first, (first, loss.item())
+    first, last = overfit(model, t, steps=60)
+    assert last < 0.7 * first, (first, last)

@@ -7,14 +7,14 @@ import json
 import numpy as np
 import pytest
 import torch
-from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stats_for
+from tests.training.helpers import CFG, PRIOR, overfit, random_stream, short_trials, stats_for
 
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.training.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
 from tipcast.training.config import TrainConfig
 from tipcast.training.features import build_source
 from tipcast.training.models import build_model
-from tipcast.training.trainer import forward, masked_mse, to_tensors, train
+from tipcast.training.trainer import to_tensors, train
 
 torch.set_num_threads(1)
 
@@ -27,15 +27,9 @@ def test_tiny_model_overfits_a_tiny_stream() -> None:
     src = build_source([stream], PRIOR, stats, CFG)
     t = to_tensors(src.batch(np.arange(len(src)), PRIOR, stats))
     model = build_model("gru", CFG, {"d_model": 24, "n_layers": 1})
-    opt = torch.optim.Adam(model.parameters(), lr=2e-2)
-    first = masked_mse(forward(model, t), t["target"], t["lost"]).item()
-    for _ in range(80):
-        loss = masked_mse(forward(model, t), t["target"], t["lost"])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    first, last = overfit(model, t, steps=80)
     assert first > 0.1  # zero output = the prior: there is error to remove
-    assert loss.item() < 0.3 * first, (first, loss.item())
+    assert last < 0.3 * first, (first, last)
 
 
 def _tiny_config(**kw) -> TrainConfig:

@@ -97,8 +97,14 @@ def window_metrics(model: nn.Module, source: WindowSource, prior: DampedPrior, s
                    proj=None) -> dict[str, Any]:
     """Per-condition RMSE (mm) on lost horizon steps for the model and the prior, and the score."""
     fc, b = predict_source(model, source, prior, stats, proj=proj)
+    return forecast_metrics(fc, b, source.groups)
+
+
+def forecast_metrics(fc: np.ndarray, b: dict[str, np.ndarray], groups: Sequence[str]) -> dict[str, Any]:
+    """``window_metrics`` for given forecasts (N, H, 6) in metres and the windows' ``prior``, ``truth``,
+    ``lost``, ``group`` fields (``WindowSource.batch``): per condition model / prior RMSE and their ratio."""
     out: dict[str, Any] = {"model_mm": {}, "prior_mm": {}, "ratio": {}}
-    for gi, name in enumerate(source.groups):
+    for gi, name in enumerate(groups):
         sel = b["group"] == gi
         lost = b["lost"][sel]
         if not lost.any():
