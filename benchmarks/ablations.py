@@ -21,14 +21,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tipcast.benchmark.evaluate import evaluate, write_json
+from tipcast.benchmark.evaluate import evaluate
 from tipcast.benchmark.grid import train_config
 from tipcast.benchmark.profiles import ALL_ABLATIONS, PROPOSED, Ablation, Profile
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.estimators.neural import NeuralEstimator
+from tipcast.io import write_json
 from tipcast.kinematics import load_or_synthesize, split_by_user
+from tipcast.neural.checkpoint import BEST, load_checkpoint
 from tipcast.training import train
-from tipcast.training.checkpoint import BEST, load_checkpoint
 
 CONDS = ("c1", "c2", "c3", "c4", "c5", "c6", "b1", "b2", "b3")
 BASE = Ablation("base", "base Informer (trainer defaults)", {})

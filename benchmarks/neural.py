@@ -22,13 +22,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tipcast.benchmark.evaluate import evaluate, write_json
+from tipcast.benchmark.evaluate import evaluate
 from tipcast.estimators import make_estimator
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.estimators.neural import NeuralEstimator
+from tipcast.io import write_json
 from tipcast.kinematics import load_or_synthesize, split_by_user
+from tipcast.neural.checkpoint import BEST, load_checkpoint
 from tipcast.training import TrainConfig, train
-from tipcast.training.checkpoint import BEST, load_checkpoint
 
 CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
 CONDS = ("c1", "c2", "c3", "c4", "c5", "c6", "b1", "b2", "b3")

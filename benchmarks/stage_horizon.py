@@ -17,9 +17,10 @@ import argparse
 import numpy as np
 
 from tipcast.kinematics import load_task, split_by_user
+from tipcast.neural.features import FeatureConfig
+from tipcast.neural.windows import build_source
 from tipcast.training.config import ALL_CONDITIONS
 from tipcast.training.data import epoch_seed, prepare, send
-from tipcast.training.features import FeatureConfig, build_source
 from tipcast.training.linear_stage import design_matrix, fit_linear_stage
 from tipcast.training.trainer import forecast_metrics
 

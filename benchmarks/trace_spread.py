@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import sys
 
-from tipcast.benchmark.evaluate import FIT_CONDITIONS, FIT_SEED, make_streams, training_stats
-from tipcast.benchmark.metrics import compute_metrics
 from tipcast.estimators import make_estimator
 from tipcast.kinematics import load_task, split_by_user
 from tipcast.network import CONDITIONS
+from tipcast.protocol.metrics import compute_metrics
+from tipcast.protocol.streams import FIT_CONDITIONS, FIT_SEED, make_streams, training_stats
 
 root = sys.argv[1] if len(sys.argv) > 1 else "../shared/data/jigsaws"
 split = split_by_user(load_task(root, "Knot_Tying"))

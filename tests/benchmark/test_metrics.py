@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tipcast.benchmark.metrics import GAP_BINS, compute_metrics
 from tipcast.kinematics.schema import TARGET_NAMES
+from tipcast.protocol.metrics import GAP_BINS, compute_metrics
 
 MEAN, STD = np.zeros(6), np.full(6, 2e-3)
 

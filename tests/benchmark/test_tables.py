@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from tipcast.benchmark.evaluate import make_streams, training_stats
-from tipcast.benchmark.metrics import GAP_BINS, compute_metrics
 from tipcast.benchmark.tables import Table, mean_std, pool
 from tipcast.estimators import make_estimator
+from tipcast.protocol.metrics import GAP_BINS, compute_metrics
+from tipcast.protocol.streams import make_streams, training_stats
 
 from .helpers import micro_folds
 

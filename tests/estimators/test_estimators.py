@@ -14,11 +14,10 @@ from tipcast.estimators import (
     KalmanCV,
     LinearExtrapolation,
     VelocityExtrapolation,
-    frames_since_received,
-    last_received_index,
     make_estimator,
 )
 from tipcast.kinematics.schema import DT
+from tipcast.network.stream import frames_since_received, last_received_index
 
 from .helpers import bursty_received, make_stream, make_trial, random_walk_trial, training_streams
 

@@ -9,8 +9,8 @@ from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stat
 
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.network.stream import ReceivedStream
-from tipcast.training.features import FeatureConfig
-from tipcast.training.models import build_model
+from tipcast.neural.features import FeatureConfig
+from tipcast.neural.models import build_model
 
 torch.set_num_threads(1)
 

@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from tipcast.models.baselines import TCNBaseline, TransformerBaseline, count_parameters
-from tipcast.training.features import FeatureConfig
-from tipcast.training.models import MODEL_NAMES, build_model
+from tipcast.neural.features import FeatureConfig
+from tipcast.neural.models import build_model
+from tipcast.neural.registry import MODEL_NAMES
 
 torch.set_num_threads(1)
 BASELINES = [m for m in MODEL_NAMES if m != "informer"]

@@ -12,10 +12,12 @@ import pytest
 import torch
 from tests.runtime.helpers import random_stream
 
-from tipcast.training.checkpoint import save_checkpoint
+from tipcast.neural.checkpoint import save_checkpoint
+from tipcast.neural.features import FeatureConfig, compute_stats
+from tipcast.neural.models import build_model
+from tipcast.neural.prior import DampedPrior
+from tipcast.neural.registry import model_params
 from tipcast.training.config import TrainConfig
-from tipcast.training.features import DampedPrior, FeatureConfig, compute_stats
-from tipcast.training.models import build_model, model_params
 
 TINY = {"d_model": 16, "n_heads": 2, "e_layers": 2, "d_layers": 1, "d_ff": 32, "dropout": 0.0}
 

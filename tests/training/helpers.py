@@ -6,7 +6,8 @@ import numpy as np
 
 from tipcast.kinematics import Trial, synthetic_task
 from tipcast.network.stream import ReceivedStream
-from tipcast.training.features import DampedPrior, FeatureConfig, compute_stats
+from tipcast.neural.features import FeatureConfig, compute_stats
+from tipcast.neural.prior import DampedPrior
 
 CFG = FeatureConfig(seq_len=12, label_len=4, horizon=6)
 PRIOR = DampedPrior(gain=0.9, tau=5.0)
@@ -41,7 +42,8 @@ def overfit(model, t, steps: int, lr: float = 2e-2) -> tuple[float, float]:
     """Adam on one fixed batch of tensors ``t``; the masked MSE before the first and at the last step."""
     import torch
 
-    from tipcast.training.trainer import forward, masked_mse
+    from tipcast.neural.forecast import forward
+    from tipcast.training.trainer import masked_mse
 
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     first = masked_mse(forward(model, t), t["target"], t["lost"]).item()

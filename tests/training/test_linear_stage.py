@@ -8,12 +8,14 @@ import torch
 from tests.training.helpers import CFG, PRIOR, overfit, random_stream, short_trials, stats_for
 
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.training.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from tipcast.neural.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from tipcast.neural.forecast import forward, to_tensors
+from tipcast.neural.linear_stage import LinearStage, WithLinearStage
+from tipcast.neural.models import build_model
+from tipcast.neural.windows import build_source
 from tipcast.training.config import TrainConfig
-from tipcast.training.features import build_source
-from tipcast.training.linear_stage import LinearStage, WithLinearStage, design_matrix, fit_linear_stage
-from tipcast.training.models import build_model
-from tipcast.training.trainer import forward, to_tensors, train
+from tipcast.training.linear_stage import design_matrix, fit_linear_stage
+from tipcast.training.trainer import train
 
 torch.set_num_threads(1)
 

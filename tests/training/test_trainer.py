@@ -10,11 +10,12 @@ import torch
 from tests.training.helpers import CFG, PRIOR, overfit, random_stream, short_trials, stats_for
 
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.training.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from tipcast.neural.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from tipcast.neural.forecast import to_tensors
+from tipcast.neural.models import build_model
+from tipcast.neural.windows import build_source
 from tipcast.training.config import TrainConfig
-from tipcast.training.features import build_source
-from tipcast.training.models import build_model
-from tipcast.training.trainer import to_tensors, train
+from tipcast.training.trainer import train
 
 torch.set_num_threads(1)
 

@@ -21,73 +21,28 @@ recomputes every cell (tests check it equals the returned results).
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import re
-import tempfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from tipcast.benchmark.metrics import GAP_BINS, compute_metrics
 from tipcast.estimators.base import Estimator
+from tipcast.io import save_npz, write_json
 from tipcast.kinematics.schema import TARGET_NAMES
 from tipcast.kinematics.splits import Split
-from tipcast.kinematics.trial import Trial
-from tipcast.network import CONDITIONS, transmit
+from tipcast.network import CONDITIONS
 from tipcast.network.stream import ReceivedStream
-
-#: trace seed and conditions of the training streams used by ``fit``
-FIT_SEED = 0
-FIT_CONDITIONS = ("c1", "c2", "c3", "c4", "c5", "c6")
+from tipcast.protocol.metrics import GAP_BINS, compute_metrics
+from tipcast.protocol.streams import FIT_CONDITIONS, fit_streams, make_streams, training_stats
 
 EstimatorSpec = Estimator | Callable[[], Estimator]
 
 
-def training_stats(trials: Sequence[Trial]) -> tuple[np.ndarray, np.ndarray]:
-    """Per-target mean and std (metres) of the PSM positions over all frames of the training trials."""
-    pos = np.concatenate([t.psm_position for t in trials])
-    return pos.mean(axis=0), pos.std(axis=0)
-
-
-def make_streams(trials: Sequence[Trial], condition: str, seeds: Iterable[int]) -> list[ReceivedStream]:
-    """Each trial through ``condition`` once per seed, trial-major: [trial0 seed0, trial0 seed1, ...]."""
-    seeds = list(seeds)
-    return [transmit(trial, condition, seed) for trial in trials for seed in seeds]
-
-
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.-]+", "_", text).strip("_") or "_"
-
-
-def _atomic_savez(path: Path, **arrays: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json(obj: object, path: Path | str) -> None:
-    """Write JSON atomically (tmp file in the same folder, then ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, allow_nan=True)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _instantiate(spec: EstimatorSpec) -> Estimator:
@@ -131,7 +86,7 @@ def evaluate(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, 
         if fit:
             if train_streams is None:
                 bar.set_postfix_str("training streams")
-                train_streams = [s for c in fit_conditions for s in make_streams(split.train, c, [FIT_SEED])]
+                train_streams = fit_streams(split.train, fit_conditions)
             bar.set_postfix_str(f"fit {est.name}")
             est.fit(train_streams)
         for condition in conditions:
@@ -156,7 +111,7 @@ def evaluate(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, 
             if out_dir is not None:
                 for s, e in zip(streams, estimates, strict=True):
                     name = f"{_slug(est.name)}__{_slug(condition)}__{_slug(s.trial.name)}__trace{s.seed}.npz"
-                    _atomic_savez(out_dir / name, truth=s.truth, estimate=e, received=s.received,
+                    save_npz(out_dir / name, truth=s.truth, estimate=e, received=s.received,
                                   estimator=np.str_(est.name), condition=np.str_(condition),
                                   trial=np.str_(s.trial.name), trace=np.int64(s.seed),
                                   train_mean=train_mean, train_std=train_std)
@@ -253,7 +208,6 @@ def report_markdown(results: Sequence[dict], gaps: bool = True) -> str:
 
 
 __all__ = [
-    "FIT_CONDITIONS", "FIT_SEED", "TARGET_NAMES", "evaluate", "gap_table", "loss_rate_table", "make_streams",
-    "markdown_table", "metrics_from_predictions", "report_markdown", "summary_table", "training_stats",
-    "write_json",
+    "TARGET_NAMES", "evaluate", "gap_table", "loss_rate_table", "markdown_table", "metrics_from_predictions",
+    "report_markdown", "summary_table", "write_json",
 ]

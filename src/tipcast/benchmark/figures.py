@@ -17,8 +17,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tipcast.benchmark.metrics import GAP_BINS  # noqa: E402
+from tipcast.io import save_figure
 from tipcast.kinematics.splits import Split  # noqa: E402
+from tipcast.protocol.metrics import GAP_BINS  # noqa: E402
 
 if TYPE_CHECKING:
     from tipcast.benchmark.report import Results, Row
@@ -61,12 +62,7 @@ def _shade_lost(ax, received: np.ndarray, t0: int = 0, label: str | None = "lost
 
 
 def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_figure(fig, path, dpi=DPI, bbox_inches="tight")
 
 
 def fig2_loss_channel(split: Split, condition: str, path: Path, steps: int = 1000) -> Path:

@@ -21,7 +21,6 @@ cell equals what ``tipcast evaluate`` prints for the same estimator / checkpoint
 
 from __future__ import annotations
 
-import hashlib
 import json
 import tempfile
 import time
@@ -33,21 +32,17 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from tipcast.benchmark.evaluate import (
-    FIT_CONDITIONS,
-    FIT_SEED,
-    evaluate,
-    make_streams,
-    training_stats,
-    write_json,
-)
-from tipcast.benchmark.metrics import compute_metrics
+from tipcast.benchmark.evaluate import evaluate
 from tipcast.benchmark.playout import fixed_lag
 from tipcast.benchmark.profiles import PROPOSED, Ablation, Profile
 from tipcast.estimators.base import Estimator
-from tipcast.kinematics import load_or_synthesize, load_task, louo_folds, split_by_user
+from tipcast.io import save_npz, write_json
 from tipcast.kinematics.splits import Split
 from tipcast.kinematics.trial import Trial
+from tipcast.protocol.folds import data_fingerprint
+from tipcast.protocol.folds import load_folds as protocol_folds
+from tipcast.protocol.metrics import compute_metrics
+from tipcast.protocol.streams import fit_streams, training_stats
 
 BASE = "base"  # variant name of the un-ablated models
 #: ablation variant: the base Informer's own damped-velocity prior (g, τ from its checkpoint), no network
@@ -113,41 +108,9 @@ class CellKey:
         return self.seed is not None
 
 
-# --- data -------------------------------------------------------------------------------------------------
-
-
 def load_folds(cfg: BenchmarkConfig) -> dict[str, Split]:
-    """fold id -> Split: the protocol split (train B D F G H, val C, test E I) or the LOUO folds."""
-    if cfg.train_task is None:
-        trials = load_or_synthesize(cfg.data, cfg.task)
-        if cfg.louo:
-            return {f"louo-{s.users.test[0]}": s for s in louo_folds(trials)}
-        return {"protocol": split_by_user(trials)}
-    train_trials = load_task(cfg.data, cfg.train_task)
-    test_trials = load_task(cfg.data, cfg.test_task)
-    bases = (
-        {f"louo-{s.users.test[0]}": s for s in louo_folds(train_trials)}
-        if cfg.louo
-        else {"protocol": split_by_user(train_trials)}
-    )
-    folds = {}
-    for fid, s in bases.items():
-        test = [t for t in test_trials if t.user in s.users.test]
-        if not test:
-            raise ValueError(f"{cfg.data}/{cfg.test_task}: no trial of test user(s) {s.users.test}")
-        folds[fid] = Split(train=s.train, val=s.val, test=test, users=s.users)
-    return folds
-
-
-def data_fingerprint(folds: dict[str, Split]) -> str:
-    """Hash of every trial used (name, length, values): a changed dataset cannot reuse old cells."""
-    h = hashlib.sha256()
-    for fid, s in folds.items():
-        for part in ("train", "val", "test"):
-            for t in getattr(s, part):
-                h.update(f"{fid}|{part}|{t.name}|{len(t)}|".encode())
-                h.update(np.ascontiguousarray(t.frames[:: max(1, len(t) // 64)]).tobytes())
-    return h.hexdigest()[:16]
+    """The folds ``cfg`` runs on (``tipcast.protocol.folds.load_folds``)."""
+    return protocol_folds(cfg.data, cfg.task, cfg.louo, cfg.train_task, cfg.test_task)
 
 
 # --- plan --------------------------------------------------------------------------------------------------
@@ -256,11 +219,6 @@ class GridRun:
     elapsed_s: float = 0.0
 
 
-def fit_streams(split: Split):
-    """The training streams ``evaluate`` fits on (same conditions, same trace seed)."""
-    return [s for c in FIT_CONDITIONS for s in make_streams(split.train, c, [FIT_SEED])]
-
-
 def _ablation(profile: Profile, name: str) -> Ablation | None:
     if name in (BASE, PRIOR):
         return None
@@ -305,21 +263,21 @@ def build_estimator(
     if not key.neural:
         from tipcast.estimators import make_estimator
 
-        return make_estimator(key.estimator).fit(fit_streams(split)), False
+        return make_estimator(key.estimator).fit(fit_streams(split.train)), False
     from tipcast.estimators.neural import NeuralEstimator
 
     if key.variant == PRIOR:
         from tipcast.estimators import DampedVelocity
-        from tipcast.training.checkpoint import load_checkpoint
+        from tipcast.neural.checkpoint import load_checkpoint
 
         base_key = CellKey(key.estimator, BASE, key.seed, key.condition, key.fold)
         ck, trained = ensure_trained(out, cfg, base_key, split, progress)
         prior = load_checkpoint(ck)["prior"]
-        return DampedVelocity(gain=prior["gain"], tau=prior["tau"]).fit(fit_streams(split)), trained
+        return DampedVelocity(gain=prior["gain"], tau=prior["tau"]).fit(fit_streams(split.train)), trained
     ck, trained = ensure_trained(out, cfg, key, split, progress)
     est = NeuralEstimator.from_checkpoint(ck)
     # what ``evaluate(fit=True)`` does for a loaded model: only the (unscored) pre-first-packet mean
-    return est.fit(fit_streams(split)), trained
+    return est.fit(fit_streams(split.train)), trained
 
 
 def _with_mean_accuracy(m: dict) -> dict:
@@ -359,7 +317,7 @@ def run_cell(out: Path, cfg: BenchmarkConfig, key: CellKey, est: Estimator, spli
         playout[str(D)] = _with_mean_accuracy(compute_metrics(truths, lagged, received, mean, std))
     if key.condition == cfg.profile.figure_condition:
         first = next(p for p in preds if str(p["trial"]) == split.test[0].name and int(p["trace"]) == 0)
-        _atomic_npz(
+        save_npz(
             CellCache(out / "cells").fig_path(key),
             truth=first["truth"],
             estimate=first["estimate"],
@@ -367,14 +325,6 @@ def run_cell(out: Path, cfg: BenchmarkConfig, key: CellKey, est: Estimator, spli
             trial=first["trial"],
         )
     return {"metrics": metrics, "playout": playout, "elapsed_s": time.perf_counter() - t0}
-
-
-def _atomic_npz(path: Path, **arrays: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    tmp.replace(path)
 
 
 def run_grid(

@@ -24,9 +24,8 @@ from __future__ import annotations
 import numpy as np
 
 from tipcast.estimators.base import Estimator
-from tipcast.estimators.extrapolation import last_received_index
 from tipcast.kinematics.schema import SCHEMA
-from tipcast.network.stream import ReceivedStream
+from tipcast.network.stream import ReceivedStream, last_received_index
 
 
 def next_received_index(received: np.ndarray) -> np.ndarray:

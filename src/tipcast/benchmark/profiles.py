@@ -16,7 +16,7 @@ from typing import Any
 
 from tipcast.estimators.registry import ESTIMATORS
 from tipcast.network import CONDITIONS
-from tipcast.training.models import MODEL_NAMES
+from tipcast.neural.registry import MODEL_NAMES
 
 #: the estimator whose ablations the report tabulates and which Table II / Fig. 4 put beside the best baseline
 PROPOSED = "informer"

@@ -19,11 +19,12 @@ import numpy as np
 
 from tipcast.benchmark import figures
 from tipcast.benchmark.grid import BASE, PRIOR, BenchmarkConfig, CellKey, load_cells, plan
-from tipcast.benchmark.metrics import GAP_BINS
 from tipcast.benchmark.profiles import ALL_ABLATIONS, PROPOSED
 from tipcast.benchmark.tables import Table, fmt, fmt_pm, mean_std, pool
+from tipcast.io import write_text
 from tipcast.kinematics.schema import TARGET_NAMES
 from tipcast.kinematics.splits import Split
+from tipcast.protocol.metrics import GAP_BINS
 
 AXIS_LABELS = ("L x", "L y", "L z", "R x", "R y", "R z")
 
@@ -577,8 +578,4 @@ def write_report(
         if len(res.missing) > 50:
             L.append(f"- … and {len(res.missing) - 50} more")
         L.append("")
-    path = out / "report.md"
-    tmp = out / ".report.md.tmp"
-    tmp.write_text("\n".join(L) + "\n")
-    tmp.replace(path)
-    return path
+    return write_text("\n".join(L) + "\n", out / "report.md")

@@ -7,9 +7,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from tipcast.benchmark.evaluate import write_json
 from tipcast.benchmark.grid import BenchmarkConfig, CellKey, GridRun, load_folds, run_grid
 from tipcast.benchmark.report import write_report
+from tipcast.io import write_json
 from tipcast.kinematics.splits import Split
 
 

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.benchmark.evaluate import write_json
-from tipcast.benchmark.metrics import GAP_BINS
+from tipcast.io import write_json
+from tipcast.protocol.metrics import GAP_BINS
 
 
 def _wsum(pairs: Sequence[tuple[float, int]]) -> tuple[float, int]:

@@ -36,24 +36,25 @@ def bench_latency_command(
     import torch
     from tqdm import tqdm
 
-    from tipcast.benchmark.evaluate import FIT_CONDITIONS, FIT_SEED, make_streams, write_json
     from tipcast.estimators import make_estimator
+    from tipcast.io import write_json
     from tipcast.kinematics import load_or_synthesize, split_by_user
+    from tipcast.protocol.streams import fit_streams
     from tipcast.runtime.export import load_neural_estimator, with_backend
     from tipcast.runtime.latency import bench, default_informer, format_rows
 
     torch.set_num_threads(threads)
     split = split_by_user(load_or_synthesize(data))
-    fit_streams = [s for c in FIT_CONDITIONS for s in make_streams(split.train, c, [FIT_SEED])]
+    train_streams = fit_streams(split.train)
     named = []
     for name in [n.strip() for n in estimators.split(",") if n.strip()]:
-        named.append((name, "numpy", functools.partial(lambda n: make_estimator(n).fit(fit_streams), name)))
+        named.append((name, "numpy", functools.partial(lambda n: make_estimator(n).fit(train_streams), name)))
     wanted = [b.strip() for b in backends.split(",") if b.strip()]
     if wanted:
         if checkpoint is not None:
-            base = load_neural_estimator(checkpoint, threads=threads).fit(fit_streams)
+            base = load_neural_estimator(checkpoint, threads=threads).fit(train_streams)
         else:
-            base = default_informer(split.train, threads).fit(fit_streams)
+            base = default_informer(split.train, threads).fit(train_streams)
         for b in wanted:
             named.append((base.name, b, functools.partial(with_backend, base, b, threads)))
     rows = []

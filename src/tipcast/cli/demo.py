@@ -34,7 +34,7 @@ def demo_command(
     plot: Annotated[Path | None, typer.Option(help="write a truth-vs-estimate PNG here")] = None,
 ) -> None:
     """Stream a trial over UDP through a lossy channel and estimate it live on a 30 Hz clock."""
-    from tipcast.benchmark.evaluate import write_json
+    from tipcast.io import write_json
     from tipcast.runtime.demo import DemoConfig, format_summary, loopback_session, plot_summary
     from tipcast.runtime.packet import load_key
 

@@ -36,9 +36,11 @@ def evaluate_command(
         help="a `tipcast train` run directory (or .pt): also score its neural model (repeatable)")] = None,
 ) -> None:
     """Fit each estimator on the training users, score it on the test users under each condition."""
-    from tipcast.benchmark.evaluate import FIT_CONDITIONS, evaluate, report_markdown, write_json
+    from tipcast.benchmark.evaluate import evaluate, report_markdown
     from tipcast.estimators import make_estimator
+    from tipcast.io import write_json
     from tipcast.kinematics import load_or_synthesize, split_by_user
+    from tipcast.protocol.streams import FIT_CONDITIONS
 
     names = _names(estimators)
     conds = [c.strip() for c in conditions.split(";")] if ";" in conditions else _names(conditions)

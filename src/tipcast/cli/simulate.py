@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from tipcast.cli.main import app
+from tipcast.io import write_text
 
 NETEM_HELP = ("tc-netem string, e.g. 'loss state 5% 30% 10% 20% 1%' (bare numbers are percent, as in tc), "
               "'loss gemodel 5% 30% 80% 1%', 'loss random 10%', optionally 'delay 50ms 10ms [25%] "
@@ -94,10 +94,7 @@ def simulate_command(
     summary = summarize_trace(cfg, trace)
 
     if trace_out is not None:
-        trace_out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = trace_out.with_name(f".{trace_out.name}.tmp")
-        tmp.write_text("".join("1" if r else "0" for r in trace.received.tolist()) + "\n")
-        os.replace(tmp, trace_out)
+        write_text("".join("1" if r else "0" for r in trace.received.tolist()) + "\n", trace_out)
     if plot is not None:
         from tipcast.kinematics import load_or_synthesize
         from tipcast.network.plot import plot_loss_figure

@@ -29,7 +29,8 @@ def train_command(
 ) -> None:
     """Train on users B, D, F, G, H; early stopping and model choice on user C; test users are not touched."""
     from tipcast.kinematics import load_or_synthesize, split_by_user
-    from tipcast.training import MODEL_NAMES, TrainConfig, train
+    from tipcast.neural.registry import MODEL_NAMES
+    from tipcast.training import TrainConfig, train
 
     if model not in MODEL_NAMES:
         raise typer.BadParameter(f"unknown model {model!r}; expected one of {', '.join(MODEL_NAMES)}")

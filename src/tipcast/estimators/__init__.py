@@ -6,8 +6,6 @@ from tipcast.estimators.extrapolation import (
     HoldLast,
     LinearExtrapolation,
     VelocityExtrapolation,
-    frames_since_received,
-    last_received_index,
 )
 from tipcast.estimators.kalman import KalmanBank, KalmanCA, KalmanCV
 from tipcast.estimators.registry import ESTIMATORS, make_estimator
@@ -23,7 +21,5 @@ __all__ = [
     "KalmanCV",
     "LinearExtrapolation",
     "VelocityExtrapolation",
-    "frames_since_received",
-    "last_received_index",
     "make_estimator",
 ]

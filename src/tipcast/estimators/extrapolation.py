@@ -22,19 +22,7 @@ import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.kinematics.schema import DT, SCHEMA
-from tipcast.network.stream import ReceivedStream
-
-
-def last_received_index(received: np.ndarray) -> np.ndarray:
-    """(T,) index of the newest received packet at or before each tick; -1 before the first one."""
-    idx = np.where(received, np.arange(len(received)), -1)
-    return np.maximum.accumulate(idx) if len(idx) else idx
-
-
-def frames_since_received(received: np.ndarray) -> np.ndarray:
-    """(T,) k = ticks since the newest received packet (0 on a received tick); -1 before the first packet."""
-    last = last_received_index(received)
-    return np.where(last >= 0, np.arange(len(received)) - last, -1)
+from tipcast.network.stream import ReceivedStream, damped_basis, last_received_index
 
 
 class HoldLast(Estimator):
@@ -225,16 +213,6 @@ class VelocityExtrapolation(_VelocityBase):
                              "all zero")
         self.gain_ = ru / uu
         return self
-
-
-def damped_basis(k: np.ndarray | float, tau: np.ndarray | float) -> np.ndarray:
-    """τ · (1 − e^(−k/τ)) frames: how far the damped velocity carries after k lost frames (broadcasts).
-
-    The one place this law lives: the classical estimator below and the neural models' prior
-    (``tipcast.training.features.DampedPrior``) both call it, each with its own fitted g and τ.
-    """
-    tau = np.asarray(tau, dtype=float)
-    return tau * -np.expm1(-np.asarray(k, dtype=float) / tau)
 
 
 class DampedVelocity(_VelocityBase):

@@ -1,7 +1,7 @@
 """A neural network behind the causal estimator interface: forecast at every received packet.
 
 At a received tick s the model sees the last L ticks (a preallocated ring buffer of per-tick rows, see
-``tipcast.training.features``) and forecasts ticks s+1..s+H in one forward pass, as a correction on top of
+``tipcast.neural.features``) and forecasts ticks s+1..s+H in one forward pass, as a correction on top of
 the damped-velocity prior. The estimate is:
 
 - received tick: the received position (the packet carries it);
@@ -30,16 +30,14 @@ from torch import nn
 
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.kinematics.schema import SCHEMA
-from tipcast.network.stream import ReceivedStream
-from tipcast.training.features import (
-    ROW,
-    DampedPrior,
-    FeatureConfig,
-    FeatureStats,
-    assemble,
-    build_source,
-    step_row,
-)
+from tipcast.network.stream import ReceivedStream, last_received_index
+from tipcast.neural.checkpoint import load_checkpoint
+from tipcast.neural.features import ROW, FeatureConfig, FeatureStats, assemble, step_row
+from tipcast.neural.forecast import predict_source
+from tipcast.neural.models import build_model
+from tipcast.neural.prior import DampedPrior
+from tipcast.neural.projection import make_projection, project_forecast_np
+from tipcast.neural.windows import build_source
 
 
 class NeuralEstimator(Estimator):
@@ -60,8 +58,6 @@ class NeuralEstimator(Estimator):
         self.prior = prior
         self.beyond_horizon = beyond_horizon
         # optional constraint projection of every forecast (as trained with TrainConfig.projection)
-        from tipcast.training.constraints import make_projection
-
         self.projection = projection
         self._proj = make_projection(projection)
         self.num_threads = num_threads
@@ -83,17 +79,13 @@ class NeuralEstimator(Estimator):
     @classmethod
     def from_checkpoint(cls, path: Path | str, **kw) -> NeuralEstimator:
         """Rebuild from a run directory (its ``best.pt``) or a checkpoint file; weights_only loading."""
-        from tipcast.training.checkpoint import load_checkpoint
-        from tipcast.training.config import TrainConfig
-        from tipcast.training.models import build_model
-
         ck = load_checkpoint(path)
-        cfg = TrainConfig.from_checkpoint_dict(ck["config"], source=str(path))
+        fcfg = FeatureConfig.from_checkpoint_dict(ck["config"].get("features"), source=str(path))
         # checkpoints from before the linear stage existed have no such key: they were trained without one
-        model = build_model(ck["model_name"], cfg.features, {"linear_ticks": 0, **ck["model_params"]})
+        model = build_model(ck["model_name"], fcfg, {"linear_ticks": 0, **ck["model_params"]})
         model.load_state_dict(ck["model_state"])
         stats, prior = FeatureStats.from_dict(ck["stats"]), DampedPrior.from_dict(ck["prior"])
-        return cls(model, cfg.features, stats, prior, name=kw.pop("name", ck["model_name"]),
+        return cls(model, fcfg, stats, prior, name=kw.pop("name", ck["model_name"]),
                    projection=ck.get("projection"), **kw)
 
     def fit(self, streams: Sequence[ReceivedStream]) -> Self:
@@ -152,8 +144,6 @@ class NeuralEstimator(Estimator):
         x_enc, x_dec, err = assemble(self._win, self.feature_config)
         self._fc[:] = p + self._basis_h[:, None] * v + self._forecast(x_enc, x_dec, err)[0]
         if self._proj is not None:
-            from tipcast.training.constraints import project_forecast_np
-
             self._fc[:] = project_forecast_np(self._proj, self._fc[None], p[None])[0]
 
     def _lookup(self, k: int, p: np.ndarray, v: np.ndarray, fc: np.ndarray) -> np.ndarray:
@@ -168,8 +158,6 @@ class NeuralEstimator(Estimator):
     # -- the same numbers for a whole stream, batched ----------------------------------------------------
     def forecasts(self, stream: ReceivedStream) -> tuple[np.ndarray, np.ndarray]:
         """(anchor ticks s, forecasts (n, H, 6) in metres) at every received tick followed by a loss."""
-        from tipcast.training.trainer import predict_source
-
         if torch.get_num_threads() != self.num_threads:
             torch.set_num_threads(self.num_threads)
         src = build_source([stream], self.prior, self.stats, self.feature_config, anchors="loss")
@@ -181,7 +169,7 @@ class NeuralEstimator(Estimator):
         frames = stream.trial.frames
         T = len(received)
         t = np.arange(T)
-        last = np.maximum.accumulate(np.where(received, t, -1)) if T else np.zeros(0, int)
+        last = last_received_index(received)
         out = np.empty((T, N_TARGETS))
         out[:] = self.mean_position_
         out[received] = frames[received][:, SCHEMA.psm_position]

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
+from tipcast.io import save_figure
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream
 
@@ -68,10 +68,4 @@ def plot_loss_figure(stream: ReceivedStream, path: Path | str, steps: int = 1000
     axes[-1].set_xlim(0, max(n - 1, 1))
     fig.tight_layout()
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path, dpi=120)

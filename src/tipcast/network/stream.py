@@ -62,6 +62,29 @@ class ReceivedStream:
         return self.trial.psm_position
 
 
+def last_received_index(received: np.ndarray) -> np.ndarray:
+    """(T,) index of the newest received packet at or before each tick; -1 before the first one."""
+    idx = np.where(received, np.arange(len(received)), -1)
+    return np.maximum.accumulate(idx) if len(idx) else idx
+
+
+def frames_since_received(received: np.ndarray) -> np.ndarray:
+    """(T,) k = ticks since the newest received packet (0 on a received tick); -1 before the first packet."""
+    last = last_received_index(received)
+    return np.where(last >= 0, np.arange(len(received)) - last, -1)
+
+
+def damped_basis(k: np.ndarray | float, tau: np.ndarray | float) -> np.ndarray:
+    """τ · (1 − e^(−k/τ)) frames: how far a damped velocity carries after k lost frames (broadcasts).
+
+    The one place this law lives, beside the stream it extrapolates: the classical ``DampedVelocity``
+    estimator and the neural models' prior (``tipcast.neural.prior.DampedPrior``) both call it, each with
+    its own fitted g and τ.
+    """
+    tau = np.asarray(tau, dtype=float)
+    return tau * -np.expm1(-np.asarray(k, dtype=float) / tau)
+
+
 def trace_seed(condition: str, trial_name: str, seed: int) -> np.random.SeedSequence:
     """A seed sequence determined by (condition, trial name, seed) alone.
 

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from tipcast.estimators.base import Estimator
+from tipcast.io import save_figure
 from tipcast.kinematics.schema import DT
 from tipcast.kinematics.trial import Trial
 from tipcast.runtime.garbage import garbage_kinds, make_garbage
@@ -319,9 +320,9 @@ def check_counters(result: dict) -> dict[str, bool]:
 
 def _fit_estimator(name: str | None, checkpoint: str | None, train: list[Trial],
                    backend: str = "eager") -> Estimator:
-    from tipcast.benchmark.evaluate import FIT_CONDITIONS, FIT_SEED, make_streams
+    from tipcast.protocol.streams import fit_streams
 
-    streams = [s for c in FIT_CONDITIONS for s in make_streams(train, c, [FIT_SEED])]
+    streams = fit_streams(train)
     if checkpoint is not None:
         from tipcast.runtime.export import load_neural_estimator
 
@@ -340,11 +341,11 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
                      estimator: str | None = None, checkpoint: str | None = None,
                      backend: str = "eager", config: DemoConfig | None = None, trace_seed: int = 0) -> dict:
     """Everything ``tipcast demo`` reports, as a JSON-ready dict plus the arrays (keys ``arrays``)."""
-    from tipcast.benchmark.evaluate import training_stats
-    from tipcast.benchmark.metrics import compute_metrics
     from tipcast.kinematics import load_or_synthesize, split_by_user
     from tipcast.network import network_features, resolve_condition, simulate_trace
     from tipcast.network.stream import ReceivedStream
+    from tipcast.protocol.metrics import compute_metrics
+    from tipcast.protocol.streams import training_stats
 
     config = config or DemoConfig()
     trials = load_or_synthesize(data, task)
@@ -436,8 +437,6 @@ def format_summary(s: dict) -> str:
 
 def plot_summary(s: dict, path: str) -> None:
     """Truth vs live estimate per PSM coordinate, lost ticks shaded; written atomically."""
-    import os
-    import tempfile
 
     import matplotlib
 
@@ -460,17 +459,7 @@ def plot_summary(s: dict, path: str) -> None:
                       f"{s['rmse_lost_mm']:.2f} mm (grey: lost ticks)", fontsize=9)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    save_figure(fig, path, dpi=110)
 
 
 __all__ = ["DEFAULT_ESTIMATOR", "LOOPBACK_MARGIN_S", "DemoConfig", "check_counters", "format_summary",

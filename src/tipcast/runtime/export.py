@@ -11,7 +11,6 @@ one forward per received packet) and the batched offline ``estimate``.
 
 from __future__ import annotations
 
-import os
 import tempfile
 import warnings
 from pathlib import Path
@@ -21,7 +20,8 @@ import torch
 from torch import nn
 
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.training.features import FeatureConfig
+from tipcast.io import atomic_path
+from tipcast.neural.features import FeatureConfig
 
 BACKENDS = ("eager", "torchscript", "onnx")
 FORMATS = ("onnx", "torchscript")
@@ -37,13 +37,6 @@ def example_inputs(cfg: FeatureConfig, batch: int = 1, seed: int = 0) -> tuple[t
             torch.randn(batch, L, 6, generator=g))
 
 
-def _atomic_target(out: Path) -> Path:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    return Path(tmp)
-
-
 def export_model(model: nn.Module, cfg: FeatureConfig, fmt: str, out: Path | str) -> Path:
     """Write ``model`` as ``fmt`` ("onnx" or "torchscript") to ``out`` atomically; return the path."""
     if fmt not in FORMATS:
@@ -51,21 +44,16 @@ def export_model(model: nn.Module, cfg: FeatureConfig, fmt: str, out: Path | str
     out = Path(out)
     model = model.eval()
     inputs = example_inputs(cfg, batch=2)
-    tmp = _atomic_target(out)
-    try:
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # tracer warnings about Python ints: shapes are fixed per model
-            if fmt == "torchscript":
-                torch.jit.save(torch.jit.trace(model, inputs), str(tmp))
-            else:
-                # The TorchScript-based exporter (dynamo=False): the dynamo one needs onnxscript, which this
-                # project does not ship, and the model's tests prove this path (tests/models).
-                torch.onnx.export(model, inputs, str(tmp), opset_version=ONNX_OPSET, dynamo=False,
-                                  input_names=list(INPUT_NAMES), output_names=["delta"],
-                                  dynamic_axes={n: {0: "batch"} for n in (*INPUT_NAMES, "delta")})
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(out) as tmp, torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tracer warnings about Python ints: shapes are fixed per model
+        if fmt == "torchscript":
+            torch.jit.save(torch.jit.trace(model, inputs), str(tmp))
+        else:
+            # The TorchScript-based exporter (dynamo=False): the dynamo one needs onnxscript, which this
+            # project does not ship, and the model's tests prove this path (tests/models).
+            torch.onnx.export(model, inputs, str(tmp), opset_version=ONNX_OPSET, dynamo=False,
+                              input_names=list(INPUT_NAMES), output_names=["delta"],
+                              dynamic_axes={n: {0: "batch"} for n in (*INPUT_NAMES, "delta")})
     return out
 
 

@@ -109,8 +109,9 @@ def default_informer(train: Sequence[Trial], threads: int = 1) -> Estimator:
     import torch
 
     from tipcast.estimators.neural import NeuralEstimator
-    from tipcast.training.features import DampedPrior, FeatureConfig, compute_stats
-    from tipcast.training.models import build_model
+    from tipcast.neural.features import FeatureConfig, compute_stats
+    from tipcast.neural.models import build_model
+    from tipcast.neural.prior import DampedPrior
 
     torch.manual_seed(0)
     fcfg = FeatureConfig()

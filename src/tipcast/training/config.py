@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from tipcast.training.features import FeatureConfig
+from tipcast.neural.features import FeatureConfig
 
 ALL_CONDITIONS = ("c1", "c2", "c3", "c4", "c5", "c6", "b1", "b2", "b3")
 
@@ -83,10 +83,7 @@ class TrainConfig:
         """The config stored in a checkpoint. Checkpoints written before a feature switch existed were
         trained without that feature, so a missing switch means off there (not the current default)."""
         d = dict(d)
-        feats = dict(d.get("features") or {})
-        for switch in ("master_features", "diff_features", "anchor_velocity_placeholders"):
-            feats.setdefault(switch, False)
-        d["features"] = feats
+        d["features"] = FeatureConfig.from_checkpoint_dict(d.get("features"), source=source)
         return cls.from_dict(d, source=source)
 
     @classmethod

@@ -13,7 +13,8 @@ from collections.abc import Sequence
 
 from tipcast.kinematics.trial import Trial
 from tipcast.network.stream import ReceivedStream
-from tipcast.training.features import DampedPrior, FeatureConfig, FeatureStats, compute_stats
+from tipcast.neural.features import FeatureConfig, FeatureStats, compute_stats
+from tipcast.neural.prior import DampedPrior
 
 
 def send(trials: Sequence[Trial], conditions: Sequence[str], seeds: Sequence[int]) -> list[ReceivedStream]:

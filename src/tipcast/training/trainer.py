@@ -35,19 +35,19 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from tipcast.kinematics.trial import Trial
-from tipcast.training.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from tipcast.neural.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from tipcast.neural.features import FeatureStats
+from tipcast.neural.forecast import forward, predict_source, to_tensors
+from tipcast.neural.linear_stage import LinearStage, WithLinearStage
+from tipcast.neural.models import build_model
+from tipcast.neural.prior import DampedPrior
+from tipcast.neural.projection import make_projection
+from tipcast.neural.registry import model_params
+from tipcast.neural.windows import WindowSource, build_source
 from tipcast.training.config import TrainConfig
-from tipcast.training.constraints import (
-    ExtraTerms,
-    make_projection,
-    project_delta,
-    project_forecast_np,
-    projection_params,
-)
 from tipcast.training.data import epoch_seed, prepare, send
-from tipcast.training.features import DampedPrior, FeatureStats, WindowSource, build_source
-from tipcast.training.linear_stage import LinearStage, WithLinearStage, fit_linear_stage
-from tipcast.training.models import build_model, model_params
+from tipcast.training.linear_stage import fit_linear_stage
+from tipcast.training.objective_terms import ExtraTerms, project_delta, projection_params
 
 
 def seed_everything(seed: int) -> None:
@@ -55,42 +55,10 @@ def seed_everything(seed: int) -> None:
     np.random.seed(seed)
 
 
-def to_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    keys = ("x_enc", "x_dec", "err_enc", "target", "lost", "prior", "truth", "anchor", "net")
-    return {k: torch.from_numpy(np.ascontiguousarray(batch[k])) for k in keys if k in batch}
-
-
 def masked_mse(pred: torch.Tensor, target: torch.Tensor, lost: torch.Tensor) -> torch.Tensor:
     """Mean squared error over the lost horizon steps (all 6 coordinates), normalised units."""
     w = lost.to(pred.dtype)[..., None]
     return ((pred - target) ** 2 * w).sum() / (w.sum() * pred.shape[-1]).clamp_min(1.0)
-
-
-def forward(model: nn.Module, t: dict[str, torch.Tensor]) -> torch.Tensor:
-    return model(t["x_enc"], t["x_dec"], t["err_enc"])
-
-
-@torch.inference_mode()
-def predict_source(model: nn.Module, source: WindowSource, prior: DampedPrior, stats: FeatureStats,
-                   batch_size: int = 512, proj=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Forecasts (N, H, 6) in metres for every window of ``source`` plus the concatenated batch fields."""
-    was_training = model.training
-    model.eval()
-    scale = np.asarray(stats.target_scale)
-    preds, keep = [], {"prior": [], "truth": [], "lost": [], "group": []}
-    for i in range(0, len(source), batch_size):
-        b = source.batch(np.arange(i, min(i + batch_size, len(source))), prior, stats)
-        delta = forward(model, to_tensors(b)).double().numpy()
-        fc = b["prior"] + scale * delta
-        preds.append(fc if proj is None else project_forecast_np(proj, fc, b["anchor"]))
-        for k in keep:
-            keep[k].append(b[k])
-    model.train(was_training)
-    H = source.cfg.horizon
-    if not preds:
-        return np.zeros((0, H, 6)), {"prior": np.zeros((0, H, 6)), "truth": np.zeros((0, H, 6)),
-                                     "lost": np.zeros((0, H), bool), "group": np.zeros(0, int)}
-    return np.concatenate(preds), {k: np.concatenate(v) for k, v in keep.items()}
 
 
 def window_metrics(model: nn.Module, source: WindowSource, prior: DampedPrior, stats: FeatureStats,

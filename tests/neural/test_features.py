@@ -10,16 +10,16 @@ from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stat
 
 from tipcast.kinematics.schema import DT, SCHEMA
 from tipcast.network.stream import ReceivedStream
-from tipcast.training.features import (
+from tipcast.neural.features import (
     FSL_SCALE,
     NET_STD_FLOOR,
     ROW,
     FeatureConfig,
     FeatureStats,
-    build_source,
     step_row,
     stream_rows,
 )
+from tipcast.neural.windows import build_source
 
 
 def naive_window(stream, s: int, stats: FeatureStats, cfg: FeatureConfig) -> dict:

@@ -7,11 +7,12 @@ normalisation stats, prior) is stored as plain data, never as pickled objects, s
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from tipcast.io import atomic_path
 
 FORMAT = "tipcast-neural-v1"
 BEST, LAST = "best.pt", "last.pt"
@@ -19,11 +20,8 @@ BEST, LAST = "best.pt", "last.pt"
 
 def save_checkpoint(path: Path | str, payload: dict[str, Any]) -> None:
     """Write ``payload`` to ``path`` atomically (a crash mid-write leaves the old file intact)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    torch.save({"format": FORMAT, **payload}, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save({"format": FORMAT, **payload}, tmp)
 
 
 def load_checkpoint(path: Path | str) -> dict[str, Any]:

@@ -21,8 +21,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tipcast.estimators.extrapolation import frames_since_received
 from tipcast.kinematics.schema import TARGET_NAMES
+from tipcast.network.stream import frames_since_received
 
 #: (label, k_min, k_max inclusive) of the "RMSE by frames since the last received packet" table
 GAP_BINS: tuple[tuple[str, int, int], ...] = (

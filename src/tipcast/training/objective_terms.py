@@ -1,6 +1,7 @@
 """The optional projection layer and extra objective terms, wired between the models and the trainer.
 
-- Projection (``TrainConfig.projection``): the forecast in metres, prior + scale·δ, is projected onto the
+- Projection (``TrainConfig.projection``; the layer at inference is ``tipcast.neural.projection``): the
+  forecast in metres, prior + scale·δ, is projected onto the
   workspace box of the training users (widened by ``margin``) and the per-tick step limit ε_sync (a factor
   times the largest per-coordinate step of the training users) with
   ``tipcast.objectives.ConstraintProjection``; training back-propagates through it and the estimator applies
@@ -20,25 +21,16 @@ import numpy as np
 import torch
 
 from tipcast.kinematics.trial import Trial
+from tipcast.objectives import ObjectiveConfig, TipcastObjective, WorkspaceBox
 
 
 def projection_params(train_trials: Sequence[Trial], margin: float = 0.005, step_factor: float = 1.5
                       ) -> dict[str, list[float]]:
     """Box = min/max of the training users' positions ± margin (m); ε_sync = factor × max |Δp| per tick."""
-    from tipcast.objectives import WorkspaceBox
-
     pos = [t.psm_position for t in train_trials]
     box = WorkspaceBox.from_positions(pos, margin=margin)
     eps = step_factor * np.max(np.concatenate([np.abs(np.diff(p, axis=0)) for p in pos]), axis=0)
     return {"box_lo": list(box.lo), "box_hi": list(box.hi), "eps_sync": [float(e) for e in eps]}
-
-
-def make_projection(params: dict[str, list[float]] | None):
-    if not params:
-        return None
-    from tipcast.objectives import ConstraintProjection
-
-    return ConstraintProjection(params["box_lo"], params["box_hi"], params["eps_sync"])
 
 
 def project_delta(proj, delta: torch.Tensor, prior: torch.Tensor, anchor: torch.Tensor,
@@ -48,18 +40,10 @@ def project_delta(proj, delta: torch.Tensor, prior: torch.Tensor, anchor: torch.
     return ((proj(pred_m, anchor.double()) - prior.double()) / scale.double()).to(delta.dtype)
 
 
-def project_forecast_np(proj, fc: np.ndarray, anchor: np.ndarray) -> np.ndarray:
-    """The same projection for forecasts in metres (numpy, inference)."""
-    with torch.no_grad():
-        return proj(torch.from_numpy(np.ascontiguousarray(fc)), torch.from_numpy(anchor)).numpy()
-
-
 class ExtraTerms:
     """``tipcast.objectives.TipcastObjective`` terms other than L_pos, in metres (see module docstring)."""
 
     def __init__(self, terms: dict[str, Any]) -> None:
-        from tipcast.objectives import ObjectiveConfig, TipcastObjective
-
         self.objective = TipcastObjective(ObjectiveConfig(**terms))
 
     def __call__(self, pred_m: torch.Tensor, truth_m: torch.Tensor, lost: torch.Tensor,

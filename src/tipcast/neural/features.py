@@ -40,17 +40,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from tipcast.estimators.extrapolation import damped_basis
-from tipcast.kinematics.schema import DT, SCHEMA
-from tipcast.network.stream import ReceivedStream
+from tipcast.kinematics.schema import SCHEMA
+from tipcast.network.stream import ReceivedStream, last_received_index
+from tipcast.neural.prior import DampedPrior
 
 N_OUT = 6
 FSL_SCALE = math.log1p(32.0)
 _AXES = ("lx", "ly", "lz", "rx", "ry", "rz")
+
+
+#: feature switches added after the first checkpoints: absent from a stored config means off
+CHECKPOINT_SWITCHES = ("master_features", "diff_features", "anchor_velocity_placeholders")
 
 
 @dataclass(frozen=True)
@@ -73,6 +77,19 @@ class FeatureConfig:
         if not 0 <= self.label_len <= self.seq_len or self.seq_len < 1 or self.horizon < 1:
             raise ValueError(f"bad window geometry: seq_len={self.seq_len}, label_len={self.label_len}, "
                              f"horizon={self.horizon} (need 0 <= label_len <= seq_len, both >= 1)")
+
+    @classmethod
+    def from_checkpoint_dict(cls, d: dict | None, source: str = "checkpoint") -> FeatureConfig:
+        """The feature config stored in a checkpoint. Checkpoints written before a switch existed were
+        trained without that feature, so a missing switch means off there (not the current default)."""
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - known)
+        if bad:
+            raise ValueError(f"{source}: unknown feature option(s) {bad}; known: {sorted(known)}")
+        for switch in CHECKPOINT_SWITCHES:
+            d.setdefault(switch, False)
+        return cls(**d)
 
     @property
     def channel_names(self) -> tuple[str, ...]:
@@ -113,30 +130,6 @@ class FeatureConfig:
 # network channels last, so a config with both switches off is a prefix of every other layout
 REL, VEL, MASK, FSL, INDEX = slice(0, 6), slice(6, 12), 12, 13, 14
 _BASE = 15
-
-
-@dataclass(frozen=True)
-class DampedPrior:
-    """prior_k = p_s + g · v_s · Δt · τ · (1 − e^(−k/τ)), τ in frames (the damped-velocity estimator)."""
-
-    gain: float = 1.0
-    tau: float = 8.0
-
-    def basis(self, k: np.ndarray) -> np.ndarray:
-        """g · Δt · τ(1 − e^(−k/τ)) per k: multiply by v (m/s) to get the offset in metres."""
-        return self.gain * DT * damped_basis(k, self.tau)
-
-    def offsets(self, v: np.ndarray, horizon: int) -> np.ndarray:
-        """(..., 6) velocities -> (..., horizon, 6) offsets for k = 1..horizon."""
-        b = self.basis(np.arange(1, horizon + 1))
-        return v[..., None, :] * b[:, None]
-
-    def to_dict(self) -> dict[str, float]:
-        return {"gain": float(self.gain), "tau": float(self.tau)}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, float]) -> DampedPrior:
-        return cls(gain=float(d["gain"]), tau=float(d["tau"]))
 
 
 @dataclass
@@ -263,7 +256,7 @@ def stream_rows(frames: np.ndarray, received: np.ndarray, net: np.ndarray, prior
     st = stats.arrays()
     T = len(received)
     t = np.arange(T)
-    last = np.maximum.accumulate(np.where(received, t, -1)) if T else np.zeros(0, int)
+    last = last_received_index(received)
     m = received.astype(float)
     pos = frames[:, SCHEMA.psm_position]
     vel = frames[:, SCHEMA.psm_velocity]
@@ -373,94 +366,3 @@ def assemble(enc_rows: np.ndarray, cfg: FeatureConfig) -> tuple[np.ndarray, np.n
     if cfg.network_features:
         ph[:, :, net] = enc_rows[:, -1, None, _R_NET]
     return x_enc, x_dec, enc_rows[:, :, _R_ERR].astype(np.float32)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# Many streams at once: concatenated, padded tick arrays and anchor indices.
-
-
-@dataclass
-class WindowSource:
-    """Tick rows of many streams laid end to end, each as [L-1 padding][T ticks][H tail], plus anchors.
-
-    ``anchors`` are global row indices of received ticks s; windows are gathered per batch with index
-    arrays (no Python loop over ticks or windows), so a source of 10^5 windows stays small in memory.
-    """
-
-    cfg: FeatureConfig
-    rows: np.ndarray  # (N_rows, ROW)
-    pos: np.ndarray  # (N_rows, 6) true PSM position, m (0 on padding)
-    vel: np.ndarray  # (N_rows, 6) PSM velocity, m/s (raw)
-    fsl: np.ndarray  # (N_rows,) int frames since last received (-1 on padding)
-    net: np.ndarray  # (N_rows, 3) raw network features (loss rate, latency s, jitter s)
-    valid: np.ndarray  # (N_rows,) bool: a real tick
-    anchors: np.ndarray  # (N_windows,) global rows
-    stream_of: np.ndarray  # (N_windows,) index of the stream the window belongs to
-    group_of: np.ndarray  # (N_windows,) condition index (for per-condition metrics)
-    groups: tuple[str, ...] = ()
-
-    def __len__(self) -> int:
-        return len(self.anchors)
-
-    def batch(self, which: np.ndarray, prior: DampedPrior, stats: FeatureStats) -> dict[str, np.ndarray]:
-        """Windows ``which`` (indices into ``anchors``) as model inputs, targets and bookkeeping."""
-        cfg = self.cfg
-        L, H = cfg.seq_len, cfg.horizon
-        g = self.anchors[which]
-        enc = self.rows[g[:, None] + np.arange(-L + 1, 1)]
-        x_enc, x_dec, err = assemble(enc, cfg)
-        hz = g[:, None] + np.arange(1, H + 1)  # horizon rows (the H-row tail keeps them in range)
-        p_s, v_s = self.pos[g], self.vel[g]
-        prior_h = p_s[:, None, :] + prior.offsets(v_s, H)
-        scale = np.asarray(stats.target_scale, dtype=float)
-        lost = self.valid[hz] & (self.fsl[hz] == np.arange(1, H + 1))
-        target = np.where(lost[..., None], (self.pos[hz] - prior_h) / scale, 0.0)
-        return {"x_enc": x_enc, "x_dec": x_dec, "err_enc": err, "target": target.astype(np.float32),
-                "lost": lost, "prior": prior_h, "truth": self.pos[hz], "anchor": p_s, "net": self.net[g],
-                "group": self.group_of[which]}
-
-
-def build_source(streams: Sequence[ReceivedStream], prior: DampedPrior, stats: FeatureStats,
-                 cfg: FeatureConfig, anchors: str = "loss", groups: Sequence[str] | None = None
-                 ) -> WindowSource:
-    """Lay ``streams`` end to end and pick anchors.
-
-    ``anchors="loss"``: received ticks s followed by a lost tick s+1 — exactly the forecasts the estimator
-    uses, each lost step scored once (by the last received packet before it), as the primary metric pools
-    them. ``"all"``: every received tick.
-    """
-    L, H = cfg.seq_len, cfg.horizon
-    group_names = tuple(groups) if groups is not None else tuple(sorted({s.condition for s in streams}))
-    rows_l, pos_l, vel_l, fsl_l, val_l, anc_l, sid_l, grp_l, net_l = [], [], [], [], [], [], [], [], []
-    offset = 0
-    for i, s in enumerate(streams):
-        T = len(s)
-        frames = s.trial.frames
-        rec = s.received
-        rows = stream_rows(frames, rec, s.features, prior, stats)
-        t = np.arange(T)
-        last = np.maximum.accumulate(np.where(rec, t, -1))
-        fsl = np.where(last >= 0, t - last, -1)
-        pad_f, pad_t = L - 1, H
-        n = pad_f + T + pad_t
-        rows_l.append(np.concatenate([np.zeros((pad_f, ROW)), rows, np.zeros((pad_t, ROW))]))
-        pos_l.append(np.concatenate([np.zeros((pad_f, 6)), s.truth, np.zeros((pad_t, 6))]))
-        vel_l.append(np.concatenate([np.zeros((pad_f, 6)), frames[:, SCHEMA.psm_velocity],
-                                     np.zeros((pad_t, 6))]))
-        fsl_l.append(np.concatenate([np.full(pad_f, -1), fsl, np.full(pad_t, -1)]))
-        net_l.append(np.concatenate([np.zeros((pad_f, 3)), s.features, np.zeros((pad_t, 3))]))
-        val_l.append(np.concatenate([np.zeros(pad_f, bool), np.ones(T, bool), np.zeros(pad_t, bool)]))
-        if anchors == "loss":
-            a = np.flatnonzero(rec[:-1] & ~rec[1:])
-        elif anchors == "all":
-            a = np.flatnonzero(rec)
-        else:
-            raise ValueError(f"anchors must be 'loss' or 'all', got {anchors!r}")
-        anc_l.append(a + offset + pad_f)
-        sid_l.append(np.full(len(a), i))
-        grp_l.append(np.full(len(a), group_names.index(s.condition) if s.condition in group_names else -1))
-        offset += n
-    cat = np.concatenate
-    return WindowSource(cfg=cfg, rows=cat(rows_l), pos=cat(pos_l), vel=cat(vel_l), fsl=cat(fsl_l),
-                        net=cat(net_l), valid=cat(val_l), anchors=cat(anc_l).astype(np.int64),
-                        stream_of=cat(sid_l), group_of=cat(grp_l), groups=group_names)

@@ -1,0 +1,50 @@
+"""The forecast call a running model and the trainer share: windows in, forecasts in metres out.
+
+``forward`` is the model's call on a batch of tensors; ``predict_source`` runs it over every window of a
+``WindowSource`` (batched, no gradient) and turns the normalised corrections into positions: prior +
+scale·δ, optionally projected onto the constraints. The estimator's batched ``estimate`` and the trainer's
+validation both go through it, so what is validated is what is deployed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from tipcast.neural.features import FeatureStats
+from tipcast.neural.prior import DampedPrior
+from tipcast.neural.projection import project_forecast_np
+from tipcast.neural.windows import WindowSource
+
+
+def to_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    keys = ("x_enc", "x_dec", "err_enc", "target", "lost", "prior", "truth", "anchor", "net")
+    return {k: torch.from_numpy(np.ascontiguousarray(batch[k])) for k in keys if k in batch}
+
+
+def forward(model: nn.Module, t: dict[str, torch.Tensor]) -> torch.Tensor:
+    return model(t["x_enc"], t["x_dec"], t["err_enc"])
+
+
+@torch.inference_mode()
+def predict_source(model: nn.Module, source: WindowSource, prior: DampedPrior, stats: FeatureStats,
+                   batch_size: int = 512, proj=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Forecasts (N, H, 6) in metres for every window of ``source`` plus the concatenated batch fields."""
+    was_training = model.training
+    model.eval()
+    scale = np.asarray(stats.target_scale)
+    preds, keep = [], {"prior": [], "truth": [], "lost": [], "group": []}
+    for i in range(0, len(source), batch_size):
+        b = source.batch(np.arange(i, min(i + batch_size, len(source))), prior, stats)
+        delta = forward(model, to_tensors(b)).double().numpy()
+        fc = b["prior"] + scale * delta
+        preds.append(fc if proj is None else project_forecast_np(proj, fc, b["anchor"]))
+        for k in keep:
+            keep[k].append(b[k])
+    model.train(was_training)
+    H = source.cfg.horizon
+    if not preds:
+        return np.zeros((0, H, 6)), {"prior": np.zeros((0, H, 6)), "truth": np.zeros((0, H, 6)),
+                                     "lost": np.zeros((0, H), bool), "group": np.zeros(0, int)}
+    return np.concatenate(preds), {k: np.concatenate(v) for k, v in keep.items()}
