@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import json
 import os
+import socket
+import sys
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -71,3 +74,74 @@ def save_figure(fig: Any, path: Path | str, **savefig_kw: Any) -> Path:
     finally:
         plt.close(fig)
     return Path(path)
+
+
+class LockHeldError(RuntimeError):
+    """Another live process holds the lock on a run folder."""
+
+
+@contextmanager
+def run_lock(folder: Path | str) -> Iterator[Path]:
+    """Hold ``folder/.lock`` for the duration of a run: a second process on the same folder is refused.
+
+    The lock file records the holder's pid, host and command line. A lock left by a process that no longer
+    exists on this host (killed with -9) is stale: it is taken over, with no error. ``O_EXCL`` creation makes
+    taking the lock atomic, so two processes starting together cannot both get it.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / ".lock"
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(sys.argv),
+          "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            holder = _read_lock(path)
+            if holder is not None and not _stale(holder):
+                raise LockHeldError(
+                    f"{folder} is in use by pid {holder.get('pid')} on {holder.get('host')} (since "
+                    f"{holder.get('started')}: {holder.get('command')!r}); wait for it to finish or use "
+                    f"another --out (if that process is gone, delete {path})") from None
+            path.unlink(missing_ok=True)  # stale (or unreadable half-written) lock of a dead process
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump(me, f)
+        break
+    else:
+        raise LockHeldError(f"{path}: could not take the lock (another process keeps taking it)")
+    try:
+        yield path
+    finally:
+        if (_read_lock(path) or {}).get("pid") == me["pid"]:
+            path.unlink(missing_ok=True)
+
+
+def _read_lock(path: Path) -> dict | None:
+    """The holder's record; a lock file created an instant ago may not be written yet, so an unreadable
+    young file is read once more before it counts as garbage."""
+    for attempt in range(2):
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            try:
+                young = time.time() - path.stat().st_mtime < 2.0
+            except OSError:
+                return None
+            if attempt or not young:
+                return None
+            time.sleep(0.5)
+    return None
+
+
+def _stale(holder: dict) -> bool:
+    """The holder ran on this host and its pid is gone. A lock from another host is never judged stale."""
+    if holder.get("host") != socket.gethostname():
+        return False
+    try:
+        os.kill(int(holder["pid"]), 0)
+    except ProcessLookupError:
+        return True
+    except (PermissionError, KeyError, ValueError, TypeError):
+        return False
+    return False
