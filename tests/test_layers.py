@@ -65,7 +65,8 @@ def test_every_import_points_down() -> None:
 
 @pytest.mark.xfail(strict=True, reason="in progress: cli/runtime/benchmark imports move to module level")
 def test_few_function_local_imports() -> None:
-    local = [f"{p.relative_to(SRC)} -> {pkg}" for p in SRC.rglob("*.py") for pkg, inside in _imports(p) if inside]
+    local = [f"{p.relative_to(SRC)} -> {pkg}" for p in sorted(SRC.rglob("*.py"))
+             for pkg, inside in _imports(p) if inside]
     assert len(local) < MAX_LOCAL_IMPORTS, "\n".join(local)
 
 
