@@ -90,7 +90,7 @@ def test_missing_meta_file(tmp_path: Path) -> None:
 
 
 def test_no_trials(tmp_path: Path) -> None:
-    make_task(tmp_path, trials={}, meta=[])
+    make_task(tmp_path, trials={}, meta=[("Suturing_B001", "N", 10)])
     with pytest.raises(KinematicsError, match="AllGestures: no trials"):
         load_task(tmp_path, "Suturing")
 

@@ -29,6 +29,17 @@ FIELDS: dict[str, tuple[int, int]] = {
     "gripper": (18, 19),
 }
 
+#: Largest physically possible |value| of each field, for rejecting corrupt input (not a tuning knob).
+#: The real JIGSAWS data stay far inside (Knot_Tying / Needle_Passing maxima: position 0.48 m, rotation
+#: 1.00002, linear velocity 0.34 m/s, angular velocity 12.6 rad/s, gripper 1.93 rad).
+PHYSICAL_BOUNDS: dict[str, tuple[float, str]] = {
+    "position": (10.0, "m"),               # no surgical workspace is 10 m from the robot's origin
+    "rotation": (1.5, ""),                 # rotation-matrix entries lie in [-1, 1]; margin for rounding
+    "linear_velocity": (100.0, "m/s"),     # a tool tip moving faster than this is a corrupt value
+    "angular_velocity": (1000.0, "rad/s"),  # ~160 turns per second
+    "gripper": (6.3, "rad"),               # a gripper cannot open more than a full turn (2 pi)
+}
+
 
 def field(arm: str, name: str) -> slice:
     """Columns of one field of one arm, e.g. ``field("psm_left", "position")`` -> slice(38, 41)."""
@@ -67,6 +78,15 @@ SCHEMA = Schema(
 
 #: Human-readable names of the 6 target values, in the order of ``SCHEMA.psm_position``.
 TARGET_NAMES = ("psm_left_x", "psm_left_y", "psm_left_z", "psm_right_x", "psm_right_y", "psm_right_z")
+
+
+def column_bounds() -> np.ndarray:
+    """The 76 per-column bounds of ``PHYSICAL_BOUNDS`` (|value| above its bound is not physical)."""
+    bounds = np.empty(N_COLUMNS)
+    for arm in ARMS:
+        for name, (bound, _unit) in PHYSICAL_BOUNDS.items():
+            bounds[field(arm, name)] = bound
+    return bounds
 
 
 def column_names() -> list[str]:
