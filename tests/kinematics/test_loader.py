@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import codecs
 import logging
+import os
+import re
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tipcast.kinematics import N_COLUMNS, KinematicsError, load_or_synthesize, load_task
+from tipcast.kinematics import N_COLUMNS, KinematicsError, load_or_synthesize, load_task, loader
 
 META_ROW = "{name}\t{skill}\t{grs}\t2\t2\t2\t2\t2\t3\n"
 
@@ -177,3 +180,188 @@ def test_bad_file_name(tmp_path: Path) -> None:
 
 def test_error_is_value_error() -> None:
     assert issubclass(KinematicsError, ValueError)
+
+
+# --------------------------------------------------------------------------------------------------
+# Hardening (issue 10): every bad input is one KinematicsError naming the file, the line and the column
+# --------------------------------------------------------------------------------------------------
+
+def _row(**columns: str) -> str:
+    """A 76-value line of '0.1' with some 1-based columns replaced."""
+    tokens = ["0.1"] * N_COLUMNS
+    for key, token in columns.items():
+        tokens[int(key[1:]) - 1] = token
+    return " ".join(tokens)
+
+
+def _raises(tmp_path: Path, file_name: str, where: str) -> str:
+    """load_task raises a KinematicsError whose message names ``file_name`` and then ``where``."""
+    with pytest.raises(KinematicsError) as info:
+        load_task(tmp_path, "Suturing")
+    message = str(info.value)
+    assert re.search(re.escape(file_name) + re.escape(where), message), message
+    assert "\n" not in message
+    return message
+
+
+def test_utf8_bom_is_dropped(tmp_path: Path) -> None:
+    kin = make_task(tmp_path)
+    plain = load_task(tmp_path, "Suturing")
+    for path in (kin / "Suturing_C002.txt", tmp_path / "Suturing" / "meta_file_Suturing.txt"):
+        path.write_bytes(codecs.BOM_UTF8 + path.read_bytes())
+    with_bom = load_task(tmp_path, "Suturing")
+    assert [t.name for t in with_bom] == [t.name for t in plain]
+    for a, b in zip(with_bom, plain, strict=True):
+        assert np.array_equal(a.frames, b.frames) and (a.skill, a.grs) == (b.skill, b.grs)
+
+
+def test_crlf_line_ends_load(tmp_path: Path) -> None:
+    kin = make_task(tmp_path)
+    path = kin / "Suturing_B001.txt"
+    expected = load_task(tmp_path, "Suturing")[0].frames
+    path.write_bytes(path.read_bytes().replace(b"\n", b"\r\n"))
+    assert np.array_equal(load_task(tmp_path, "Suturing")[0].frames, expected)
+    replace_line(path, 3, _row(c5="abc"))  # line numbers still count CRLF lines once
+    _raises(tmp_path, "Suturing_B001.txt", ", line 3, column 5: 'abc' is not a number")
+
+
+@pytest.mark.parametrize("meta", [False, True])
+def test_latin1_byte(tmp_path: Path, meta: bool) -> None:
+    kin = make_task(tmp_path)
+    path = tmp_path / "Suturing" / "meta_file_Suturing.txt" if meta else kin / "Suturing_C002.txt"
+    lines = path.read_bytes().splitlines(keepends=True)
+    lines[1] = b"Suturing_C002\tN\t10\t2\t2\t2\t2\t2\t3 caf\xe9\n" if meta else b"0.1 caf\xe9 " + lines[1]
+    path.write_bytes(b"".join(lines))
+    message = _raises(tmp_path, path.name, ", line 2, column " + ("35" if meta else "8"))
+    assert "byte 0xe9 is not UTF-8" in message
+
+
+@pytest.mark.parametrize("encoding", ["utf-16", "utf-16-le"])
+@pytest.mark.parametrize("meta", [False, True])
+def test_utf16(tmp_path: Path, encoding: str, meta: bool) -> None:
+    kin = make_task(tmp_path)
+    path = tmp_path / "Suturing" / "meta_file_Suturing.txt" if meta else kin / "Suturing_E001.txt"
+    path.write_bytes(path.read_text().encode(encoding))
+    if encoding == "utf-16":  # with a byte-order mark
+        message = _raises(tmp_path, path.name, ", line 1: UTF-16 text")
+    else:
+        message = _raises(tmp_path, path.name, ", line 1, column 2: NUL byte")
+        assert "UTF-16 text without a byte-order mark" in message
+
+
+def test_binary_file(tmp_path: Path) -> None:
+    kin = make_task(tmp_path)
+    path = kin / "Suturing_B001.txt"
+    head = b"".join(path.read_bytes().splitlines(keepends=True)[:2])
+    path.write_bytes(head + b"\x7fELF\x02\x01\x01\x00\x00\x00" + bytes(range(256)) * 4)
+    message = _raises(tmp_path, "Suturing_B001.txt", ", line 3, column 8: NUL byte")
+    assert "binary data" in message
+
+
+@pytest.mark.parametrize("meta", [False, True])
+@pytest.mark.parametrize("kind", ["directory", "dangling link", "link loop", "link to /dev/zero", "fifo"])
+def test_not_a_regular_file(tmp_path: Path, kind: str, meta: bool) -> None:
+    kin = make_task(tmp_path)
+    path = tmp_path / "Suturing" / "meta_file_Suturing.txt" if meta else kin / "Suturing_C002.txt"
+    path.unlink()
+    if kind == "directory":
+        path.mkdir()
+    elif kind == "dangling link":
+        path.symlink_to(tmp_path / "nowhere.txt")
+    elif kind == "link loop":
+        path.symlink_to(path)
+    elif kind == "link to /dev/zero":
+        path.symlink_to("/dev/zero")
+    else:
+        os.mkfifo(path)  # opening it must neither hang nor wait for a writer
+    expected = {"directory": "is a directory", "dangling link": "dangling symbolic link",
+                "link loop": "symbolic link loop", "link to /dev/zero": "is a character device",
+                "fifo": "is a named pipe"}[kind]
+    start = time.perf_counter()
+    message = _raises(tmp_path, path.name, f": {expected}")
+    assert "line" not in message.split(path.name)[1]  # a whole-file problem: no line to name
+    assert time.perf_counter() - start < 5
+
+
+def test_regular_file_behind_a_link_loads(tmp_path: Path) -> None:
+    kin = make_task(tmp_path)
+    target = tmp_path / "elsewhere.txt"
+    (kin / "Suturing_C002.txt").rename(target)
+    (kin / "Suturing_C002.txt").symlink_to(target)
+    assert len(load_task(tmp_path, "Suturing")[1]) == 15
+
+
+def test_size_cap(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    kin = make_task(tmp_path)
+    size = (kin / "Suturing_C002.txt").stat().st_size
+    monkeypatch.setattr(loader, "MAX_TRIAL_BYTES", size - 1)
+    with pytest.raises(KinematicsError, match=r"Suturing_C002\.txt: larger than the .* MiB limit"):
+        load_task(tmp_path, "Suturing")
+    monkeypatch.setattr(loader, "MAX_TRIAL_BYTES", size)
+    assert len(load_task(tmp_path, "Suturing")) == 3
+
+
+@pytest.mark.parametrize(("column", "token", "name"), [
+    (39, "10.5", "psm_left.position.x"),             # |position| > 10 m
+    (1, "-1e308", "master_left.position.x"),
+    (51, "100.01", "psm_left.linear_velocity.x"),    # |velocity| > 100 m/s
+    (4, "1.7", "master_left.rotation.r11"),
+    (74, "-2000", "psm_right.angular_velocity.y"),
+    (76, "90", "psm_right.gripper"),                 # degrees where radians belong
+])
+def test_absurd_magnitude(tmp_path: Path, column: int, token: str, name: str) -> None:
+    kin = make_task(tmp_path)
+    replace_line(kin / "Suturing_C002.txt", 6, _row(**{f"c{column}": token}))
+    message = _raises(tmp_path, "Suturing_C002.txt", f", line 6, column {column} ({name}): |{token}|")
+    assert "physical bound" in message
+
+
+def test_values_inside_the_bounds_load(tmp_path: Path) -> None:
+    kin = make_task(tmp_path)
+    replace_line(kin / "Suturing_C002.txt", 6, _row(c39="-9.99", c51="99", c4="1.2", c76="6"))
+    assert load_task(tmp_path, "Suturing")[1].frames[5, 38] == -9.99
+
+
+@pytest.mark.parametrize(("token", "what"), [
+    ("1_000", "is not a number (plain ASCII digits only"),
+    ("\u0661\u0662", "is not a number (plain ASCII digits only"),   # Arabic-Indic digits: float() takes them
+    ("\uff11.5", "is not a number (plain ASCII digits only"),       # fullwidth digit
+    ("0x10", "is not a number"),
+    ("1e999", "overflows to infinity"),
+])
+def test_number_spellings_name_the_line(tmp_path: Path, token: str, what: str) -> None:
+    kin = make_task(tmp_path)
+    replace_line(kin / "Suturing_E001.txt", 8, _row(c12=token))
+    _raises(tmp_path, "Suturing_E001.txt", f", line 8, column 12: {token!r} {what}")
+
+
+@pytest.mark.parametrize(("fields", "where"), [
+    ("I nan 2 2 2 2 2 3", ", line 2, column 3: GRS value 'nan' is not a number"),
+    ("I inf 2 2 2 2 2 3", ", line 2, column 3: GRS value 'inf' is not a number"),
+    ("I -1e9 2 2 2 2 2 3", ", line 2, column 3: GRS value -1e9 is outside the GRS scale"),
+    ("I 31 2 2 2 2 2 3", ", line 2, column 3: GRS value 31 is outside the GRS scale 6..30"),
+    ("I 1e400 2 2 2 2 2 3", ", line 2, column 3: GRS value '1e400' overflows"),
+    ("I 1_0 2 2 2 2 2 3", ", line 2, column 3: GRS value '1_0' is not a number"),
+    ("I 12 2 2 0 2 2 3", ", line 2, column 6: GRS item 0 is outside the GRS scale"),
+    ("I 12 2 2 2 2 2 6", ", line 2, column 9: GRS item 6 is outside the GRS scale"),
+    ("i 12 2 2 2 2 2 3", ", line 2: skill 'i' is not one of N/I/E"),
+])
+def test_meta_values_out_of_range(tmp_path: Path, fields: str, where: str) -> None:
+    make_task(tmp_path)
+    row = "Suturing_C002\t" + fields.replace(" ", "\t")
+    replace_line(tmp_path / "Suturing" / "meta_file_Suturing.txt", 2, row)
+    _raises(tmp_path, "meta_file_Suturing.txt", where)
+
+
+def test_meta_trial_name_with_non_ascii_digits(tmp_path: Path) -> None:
+    make_task(tmp_path)
+    row = "Suturing_C\u0660\u0660\u0662\tI\t12\t2\t2\t2\t2\t2\t3"  # '\d' alone would accept it
+    replace_line(tmp_path / "Suturing" / "meta_file_Suturing.txt", 2, row)
+    _raises(tmp_path, "meta_file_Suturing.txt", ", line 2: trial name 'Suturing_C\u0660")
+
+
+@pytest.mark.parametrize("content", ["", "\n \n\t\n"])
+def test_empty_meta_file(tmp_path: Path, content: str) -> None:
+    make_task(tmp_path)
+    (tmp_path / "Suturing" / "meta_file_Suturing.txt").write_text(content)
+    _raises(tmp_path, "meta_file_Suturing.txt", ": empty meta file")

@@ -96,11 +96,15 @@ def _read_regular_file(path: Path, what: str, max_bytes: int) -> bytes:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # O_NONBLOCK: opening a FIFO must not hang
     except OSError as e:
         raise _open_error(path, what, e) from None
-    with open(fd, "rb", closefd=True) as f:  # fstat the opened file: no window for a swap after a check
+    try:  # fstat the opened file, not the path: no window for a swap between check and read
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):
             kind = next((name for test, name in _FILE_KINDS if test(mode)), "not a regular file")
             raise KinematicsError(f"{path}: is {kind}, expected a {what} (a regular file)")
+    except BaseException:
+        os.close(fd)
+        raise
+    with open(fd, "rb") as f:  # closes fd
         data = f.read(max_bytes + 1)  # +1: a file that grew past the cap is still caught
     if len(data) > max_bytes:
         raise KinematicsError(f"{path}: larger than the {max_bytes / 2**20:g} MiB limit for a {what}")
