@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from tipcast.cli.main import app
-from tipcast.network import simulate_trace
+from tipcast.network import resolve_condition, simulate_trace
 
 runner = CliRunner()
 
@@ -42,15 +42,41 @@ def test_netem_with_delay_prints_jitter():
     assert "RFC 3550 jitter" in r.output and "late (> 55 ms)" in r.output
 
 
-@pytest.mark.parametrize("args", [
-    ["--steps", "10"],
-    ["--condition", "c1", "--netem", "loss 5%"],
-    ["--condition", "c9"],
-    ["--netem", "loss state 0.05 bogus"],
+@pytest.mark.parametrize(("args", "message"), [
+    (["--steps", "10"], "give exactly one of --condition, --netem, --matrix"),
+    (["--condition", "c1", "--netem", "loss 5%"], "give exactly one of"),
+    (["--condition", "c9"], "--condition: unknown condition 'c9'"),
+    (["--condition", ""], "--condition: unknown condition ''"),
+    (["--matrix", "0", "0.3"], "--matrix: P_B must be in (0, 1]"),
+    (["--condition", "c1", "--steps", "0"], "--steps must be >= 1"),
+    (["--netem", ""], "--netem: netem string '' is empty"),  # was a TypeError
+    (["--netem", "   "], "--netem: netem string '   ' is empty"),
+    (["--netem", "c1"], "--netem: netem string 'c1': unknown keyword 'c1'"),  # a preset is not a netem string
+    (["--netem", "loss state 0.05 bogus"], "unknown keyword 'bogus'"),
+    (["--netem", "loss gemodel"], "expected p (at end of string)"),
+    (["--netem", "loss state 5% 30% 10% 20% 96%"], "p13 + p14 = 101 % > 100 %"),
+    (["--netem", "delay 1e999s"], "delay must be a finite time >= 0"),
+    (["--netem", "loss \u0661\u0660%"], "expected 'random P'"),
+    (["--netem", "loss 5% delay 5ms delay 6ms"], "delay given twice (first at token 3)"),
+    (["--condition", "c1", "--plot", "x.png", "--data", "/nonexistent"], "--data: /nonexistent: dataset"),
 ])
-def test_bad_arguments_fail_clearly(args):
+def test_bad_arguments_fail_in_one_line(args, message, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     r = runner.invoke(app, ["simulate", *args])
-    assert r.exit_code != 0
+    assert r.exit_code == 2, r.output
+    assert r.stdout == ""
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], r.stderr
+    assert "Traceback" not in r.output
+
+
+def test_netem_string_reads_as_resolve_condition_does():
+    """The CLI parses --netem itself; the channel (and so the trace seed) must be the same as before."""
+    netem = " loss state 5% 30% 10% 20% 1% "
+    r = runner.invoke(app, ["simulate", "--netem", netem, "--steps", "4000", "--json"])
+    assert r.exit_code == 0, r.output
+    expected = simulate_trace(resolve_condition("loss state 5% 30% 10% 20% 1%"), 4000, 0).received
+    assert json.loads(r.stdout)["measured"]["loss_rate"] == pytest.approx(1 - expected.mean(), abs=0)
 
 
 def test_plot(tmp_path):

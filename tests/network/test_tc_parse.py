@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tipcast.network import BernoulliLoss, PeriodLossModel, TcParseError, parse_tc, resolve_condition
 
@@ -77,3 +79,58 @@ def test_resolve_condition_errors():
     with pytest.raises(ValueError, match="matrix P_B P_G"):
         resolve_condition("matrix 0.1")
     assert "50 %" in resolve_condition("matrix 0.1 0.3").warning
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("   ", "empty"),
+    ("netem", "neither loss nor delay"),
+    ("deadline 80ms", "neither loss nor delay"),
+    ("loss gemodel 5% 30% 80% 1% 5%", "unknown keyword '5%'"),
+    ("loss state 5% 30% 10% 20% 96%", r"p13 \+ p14 = 101 % > 100 %.*token 2 'state'"),
+    ("loss state 5% 80% 30%", r"p31 \+ p32 = 110 % > 100 %"),
+    ("delay 1e999s", "finite time >= 0.*'1e999s'"),
+    ("delay 5ms 1e400", "finite time"),
+    ("loss 1e999%", "between 0% and 100%"),
+    ("loss nan%", "expected 'random P'"),
+    ("loss \u0661\u0660%", "expected 'random P'"),       # Arabic-Indic digits: float() would read 10
+    ("delay \uff15ms", "time like 50ms"),                 # fullwidth 5
+    ("loss 5% drop 6%", "loss given twice.*token 3 'drop'"),
+    ("delay 5ms delay 6ms", r"delay given twice \(first at token 1\)"),
+    ("delay 5ms 1ms deadline 1s deadline 2s", "deadline given twice"),
+    ("delay 5ms 1ms distribution normal distribution uniform", "distribution given twice"),
+    ("loss 5% distribution uniform", "'distribution' needs 'delay"),
+    ("loss 5% deadline", "expected deadline time"),
+    ("loss 5% deadline -1ms", "finite time >= 0"),
+])
+def test_every_bad_string_is_a_tc_parse_error(text, match):
+    with pytest.raises(TcParseError, match=match):
+        parse_tc(text)
+
+
+def test_a_long_string_is_quoted_short():
+    text = "loss 5% " + "x" * 10_000
+    with pytest.raises(TcParseError) as info:
+        parse_tc(text)
+    assert len(str(info.value)) < 400 and "(10008 chars)" in str(info.value)
+
+
+_VOCABULARY = ["loss", "drop", "random", "state", "gemodel", "delay", "distribution", "deadline", "netem",
+               "uniform", "normal", "pareto", "5%", "0", "100%", "101%", "-1%", "50ms", "1s", "10us", "2",
+               "1e999", "nan", "inf", "%", "ms", "0.5", "1e-9%", "\u0661", "", "\x00", "é"]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.one_of(st.sampled_from(_VOCABULARY), st.text(max_size=6)), max_size=12))
+def test_fuzz_parse_tc_raises_only_tc_parse_error(words):
+    """Whatever the string: a TcSpec, or one TcParseError with a one-line message, never another error."""
+    text = " ".join(words)
+    try:
+        spec = parse_tc(text)
+    except TcParseError as e:
+        assert "\n" not in str(e) and str(e).startswith("netem string ")
+        return
+    assert spec.loss is not None or spec.delay is not None
+    if spec.loss is not None:
+        assert 0.0 <= spec.loss.loss_rate <= 1.0
+    if spec.delay is not None:
+        assert 0.0 <= spec.delay.latency_s < float("inf") and 0.0 <= spec.delay.jitter_s < float("inf")
