@@ -10,18 +10,9 @@ from tipcast.network.channel import (
     simulate_trace,
     transmit,
 )
+from tipcast.network.conditions import CONDITIONS, BurstGapConfig, netem_4state, netem_gemodel, study_matrix
 from tipcast.network.delay import DelayConfig
-from tipcast.network.loss import (
-    CONDITIONS,
-    BernoulliLoss,
-    BurstGapConfig,
-    LossModel,
-    MarkovLossModel,
-    PeriodLossModel,
-    netem_4state,
-    netem_gemodel,
-    study_matrix,
-)
+from tipcast.network.loss import BernoulliLoss, LossModel, MarkovLossModel, PeriodLossModel
 from tipcast.network.metrics import (
     BurstGapMetrics,
     rfc3550_jitter,

@@ -18,8 +18,9 @@ import numpy as np
 from scipy.signal import lfilter
 
 from tipcast.kinematics.trial import Trial
+from tipcast.network.conditions import CONDITIONS, study_matrix
 from tipcast.network.delay import DelayConfig
-from tipcast.network.loss import CONDITIONS, LossModel, study_matrix
+from tipcast.network.loss import LossModel
 from tipcast.network.stream import FEATURE_NAMES, ReceivedStream, trace_rng
 from tipcast.network.tc import parse_tc
 

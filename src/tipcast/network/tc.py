@@ -21,8 +21,9 @@ import math
 import re
 from dataclasses import dataclass
 
+from tipcast.network.conditions import netem_4state, netem_gemodel
 from tipcast.network.delay import DISTRIBUTIONS, DelayConfig
-from tipcast.network.loss import BernoulliLoss, LossModel, netem_4state, netem_gemodel
+from tipcast.network.loss import BernoulliLoss, LossModel
 
 # ASCII only: '\d' alone would also take '١٠' (and float() would read it as 10).
 _NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?", re.ASCII)
