@@ -12,7 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tipcast.kinematics import N_COLUMNS, KinematicsError, load_or_synthesize, load_task, loader
+from tipcast.kinematics import (
+    N_COLUMNS,
+    KinematicsError,
+    load_or_synthesize,
+    load_task,
+    loader,
+    read_kinematics,
+    read_meta,
+)
 
 META_ROW = "{name}\t{skill}\t{grs}\t2\t2\t2\t2\t2\t3\n"
 
@@ -365,3 +373,15 @@ def test_empty_meta_file(tmp_path: Path, content: str) -> None:
     make_task(tmp_path)
     (tmp_path / "Suturing" / "meta_file_Suturing.txt").write_text(content)
     _raises(tmp_path, "meta_file_Suturing.txt", ": empty meta file")
+
+
+def test_readers_take_str_paths(tmp_path: Path) -> None:
+    kin = make_task(tmp_path)
+    assert read_kinematics(str(kin / "Suturing_B001.txt")).shape == (12, N_COLUMNS)
+    assert list(read_meta(str(tmp_path / "Suturing" / "meta_file_Suturing.txt"), "Suturing")) == [
+        "Suturing_B001", "Suturing_C002", "Suturing_E001"]
+
+
+def test_synthetic_too_short_is_a_kinematics_error() -> None:
+    with pytest.raises(KinematicsError, match="shorter than min_length"):
+        load_or_synthesize(None, min_length=10**9)

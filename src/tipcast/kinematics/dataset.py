@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tipcast.kinematics.loader import load_task
+from tipcast.kinematics.loader import KinematicsError, load_task
 from tipcast.kinematics.synthetic import synthetic_task
 from tipcast.kinematics.trial import Trial
 
@@ -17,6 +17,6 @@ def load_or_synthesize(root: Path | str | None, task: str = "Knot_Tying", min_le
         trials = synthetic_task(seed=seed)
         short = [t.name for t in trials if len(t) < min_length]
         if short:
-            raise ValueError(f"synthetic trials {short} are shorter than min_length {min_length}")
+            raise KinematicsError(f"synthetic trials {short} are shorter than min_length {min_length}")
         return trials
     return load_task(root, task, min_length=min_length)

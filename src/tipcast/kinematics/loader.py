@@ -197,8 +197,9 @@ def _meta_entry(path: Path, lineno: int, raw: str, task: str) -> MetaEntry:
     return MetaEntry(name, skill, values[0], tuple(values[1:]), lineno)
 
 
-def read_meta(path: Path, task: str) -> dict[str, MetaEntry]:
+def read_meta(path: Path | str, task: str) -> dict[str, MetaEntry]:
     """Parse a JIGSAWS meta file: ``name skill grs item1..item6`` per line, tab or space separated."""
+    path = Path(path)
     entries: dict[str, MetaEntry] = {}
     for lineno, raw in _lines(read_text_file(path, "meta file", MAX_META_BYTES)):
         if not raw.split():
@@ -245,7 +246,7 @@ def _scan_for_error(path: Path, text: str, fast_error: str) -> None:
     raise KinematicsError(f"{path}: could not be parsed as {N_COLUMNS} numeric columns ({fast_error})")
 
 
-def read_kinematics(path: Path) -> np.ndarray:
+def read_kinematics(path: Path | str) -> np.ndarray:
     """Read one kinematics file into a T x 76 float64 array; raise KinematicsError on any bad line."""
     path = Path(path)
     text = read_text_file(path, "trial file", MAX_TRIAL_BYTES)
