@@ -13,8 +13,8 @@ from tipcast.benchmark.evaluate import evaluate, metrics_from_predictions
 from tipcast.cli.main import app
 from tipcast.estimators import make_estimator
 from tipcast.kinematics import load_task, split_by_user, synthetic_task
-from tipcast.kinematics.schema import SCHEMA
 from tipcast.network import CONDITIONS
+from tipcast.protocol.streams import fit_streams
 
 runner = CliRunner()
 
@@ -77,8 +77,7 @@ def test_another_task_folder_works_unchanged(tmp_path):
     assert 0 < kalman["rmse_lost_mm"] < hold["rmse_lost_mm"]  # smooth synthetic motion: the filter helps
     # the same through the Python API, with an already-fitted estimator (fit=False, e.g. a checkpoint)
     split = split_by_user(load_task(root, "Suturing"))
-    fitted = make_estimator("hold-last").fit([])
-    fitted.mean_position_ = np.concatenate([t.frames[:, SCHEMA.psm_position] for t in split.train]).mean(0)
+    fitted = make_estimator("hold-last").fit(fit_streams(split.train))
     again = evaluate(fitted, split, ["c2"], traces=1, fit=False, progress=False)
     assert again[0]["rmse_lost_mm"] == pytest.approx(hold["rmse_lost_mm"], rel=1e-12)
 

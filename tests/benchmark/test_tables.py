@@ -15,7 +15,7 @@ from .helpers import micro_folds
 def test_pool_equals_metrics_of_the_union():
     split = micro_folds()["protocol"]
     mean, std = training_stats(split.train)
-    est = make_estimator("velocity")
+    est = make_estimator("velocity").fit(make_streams(split.train, "c1", [0]))
     per, union = [], ([], [], [])
     for c in ("c1", "c6", "b3"):
         streams = make_streams(split.test, c, [0, 1])

@@ -73,7 +73,8 @@ def test_training_mean_before_the_first_packet(name):
 def test_hold_last_holds():
     pos = np.arange(10.0)[:, None] * np.ones(6) * 1e-3
     rec = np.array([1, 1, 0, 0, 0, 1, 0, 1, 1, 0], bool)
-    out = HoldLast().estimate(make_stream(make_trial(pos), rec))
+    stream = make_stream(make_trial(pos), rec)
+    out = HoldLast().fit([stream]).estimate(stream)
     expected_src = [0, 1, 1, 1, 1, 5, 5, 7, 8, 8]
     np.testing.assert_array_equal(out, pos[expected_src])
 
@@ -85,7 +86,8 @@ def test_linear_extrapolation_is_exact_on_a_line_with_uneven_gaps():
     rec = rng.random(40) < 0.5
     rec[:2] = [True, False]
     rec[5] = True
-    out = LinearExtrapolation().estimate(make_stream(make_trial(pos), rec))
+    stream = make_stream(make_trial(pos), rec)
+    out = LinearExtrapolation().fit([stream]).estimate(stream)
     first_slope = np.flatnonzero(rec)[1]
     np.testing.assert_allclose(out[first_slope:], pos[first_slope:], atol=1e-15)
     # one packet only: it holds
@@ -152,8 +154,10 @@ def test_kalman_converges_on_constant_velocity(cls):
     rec = np.ones(200, bool)
     rec[1] = False  # one packet only: the velocity is still unknown (prior 0) ...
     rec[150:170] = False  # ... after convergence the prediction through an outage follows the line
-    est = cls(process_noise=1e-14, measurement_noise=1e-12)
-    out = est.estimate(make_stream(make_trial(pos), rec))
+    stream = make_stream(make_trial(pos), rec)
+    est = cls(process_noise=1e-14, measurement_noise=1e-12).fit([stream])  # fixed noise: fit = the mean only
+    assert est.tuning_ == {}
+    out = est.estimate(stream)
     err = np.abs(out - pos).max(axis=1)
     assert err[1] == pytest.approx(np.abs(v).max() * DT)
     assert err[100:].max() < 1e-6
@@ -167,7 +171,7 @@ def test_kalman_tuning_picks_the_grid_minimum(cls):
     est = cls().fit(streams)
     rmse = np.array(est.tuning_["rmse_lost_mm"])
     best = int(np.argmin(rmse))
-    assert (est.q_, est.r_) == (est.tuning_["q"][best], est.tuning_["r"][best])
+    assert (est.process_noise_, est.measurement_noise_) == (est.tuning_["q"][best], est.tuning_["r"][best])
     assert rmse.max() > rmse.min()  # the grid matters
     # the tuned filter is the one scored: its lost-step RMSE on the training streams is the grid minimum
     sq, n = 0.0, 0

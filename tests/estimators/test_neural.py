@@ -7,7 +7,7 @@ import pytest
 import torch
 from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stats_for
 
-from tipcast.estimators.neural import NeuralEstimator
+from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.network.stream import ReceivedStream
 from tipcast.neural.features import FeatureConfig
 from tipcast.neural.models import build_model
@@ -29,7 +29,7 @@ def _estimator(name: str = "gru", cfg: FeatureConfig = CFG, beyond: str = "hold"
     with torch.no_grad():
         model.stage.weight.normal_(0.0, 0.05)
         model.stage.bias.normal_(0.0, 0.05)
-    est = NeuralEstimator(model, cfg, stats, PRIOR, beyond_horizon=beyond)
+    est = NeuralEstimator.from_parts(TrainedNetwork(model, cfg, stats, PRIOR), beyond_horizon=beyond)
     return est, trials
 
 
@@ -140,7 +140,8 @@ def test_untrained_model_is_the_prior() -> None:
 
     trials = short_trials(1, T=150)
     stats = stats_for(trials)
-    est = NeuralEstimator(build_model("lstm", CFG, {"d_model": 8}), CFG, stats, PRIOR)
+    model = build_model("lstm", CFG, {"d_model": 8})
+    est = NeuralEstimator.from_parts(TrainedNetwork(model, CFG, stats, PRIOR))
     stream = random_stream(trials[0], np.random.default_rng(3))
     est.fit([stream])
     ref = DampedVelocity(gain=PRIOR.gain, tau=PRIOR.tau).fit([stream]).estimate(stream)

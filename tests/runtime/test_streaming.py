@@ -69,7 +69,7 @@ def test_streaming_equals_offline_for_every_classical_estimator(name: str) -> No
 
 
 def test_offer_outcomes_and_bounded_buffer() -> None:
-    est = make_estimator("hold-last")
+    est = make_estimator("hold-last").fit([random_stream(seed=1)])
     s = StreamingEstimator(est, capacity=4)
     frame = np.ones(76)
     assert s.offer(0, frame) == STORED
@@ -89,7 +89,7 @@ def test_estimator_may_keep_the_frame_it_was_given() -> None:
     """The ring slot is reused; the frame handed to ``step`` must not change under the estimator's feet."""
     from tipcast.kinematics.schema import SCHEMA
 
-    s = StreamingEstimator(make_estimator("hold-last"), capacity=2)
+    s = StreamingEstimator(make_estimator("hold-last").fit([random_stream(seed=1)]), capacity=2)
     a, b = np.full(76, 1.0), np.full(76, 2.0)
     s.offer(0, a)
     np.testing.assert_array_equal(s.tick(), a[SCHEMA.psm_position])

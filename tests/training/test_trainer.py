@@ -9,7 +9,7 @@ import pytest
 import torch
 from tests.training.helpers import CFG, PRIOR, overfit, random_stream, short_trials, stats_for
 
-from tipcast.estimators.neural import NeuralEstimator
+from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.neural.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
 from tipcast.neural.forecast import to_tensors
 from tipcast.neural.models import build_model
@@ -61,7 +61,7 @@ def test_checkpoint_round_trip(tmp_path, tiny_split) -> None:
     est = NeuralEstimator.from_checkpoint(tmp_path / LAST)
     model = build_model("gru", cfg.features, ck["model_params"])
     model.load_state_dict(ck["model_state"])
-    est2 = NeuralEstimator(model, cfg.features, est.stats, est.prior)
+    est2 = NeuralEstimator.from_parts(TrainedNetwork(model, cfg.features, est.stats, est.prior))
     stream = random_stream(val_trials[0], np.random.default_rng(4))
     np.testing.assert_array_equal(est.estimate(stream), est2.estimate(stream))
     assert est.feature_config == cfg.features and est.name == "gru"

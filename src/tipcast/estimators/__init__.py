@@ -1,6 +1,6 @@
 """Estimators behind one causal interface (fit / estimate / step)."""
 
-from tipcast.estimators.base import N_TARGETS, Estimator
+from tipcast.estimators.base import N_TARGETS, Estimator, NotFittedError
 from tipcast.estimators.extrapolation import (
     DampedVelocity,
     HoldLast,
@@ -20,6 +20,7 @@ __all__ = [
     "KalmanCA",
     "KalmanCV",
     "LinearExtrapolation",
+    "NotFittedError",
     "VelocityExtrapolation",
     "make_estimator",
 ]

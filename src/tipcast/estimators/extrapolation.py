@@ -11,12 +11,14 @@ received packet, 0 on a received tick) with last received position p and PSM lin
 - damped-velocity:  p + g · v · Δt · τ · (1 − e^(−k/τ))                (τ in frames and g fitted)
 
 Before the first received packet every estimator outputs the training mean (``Estimator.mean_position_``).
+Fitted attributes (after ``fit`` only): ``mean_position_``; ``gain_`` (velocity, damped velocity); ``tau_``
+(damped velocity). A parameter given to the constructor is fixed, and its fitted attribute is that value.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Self
+from typing import Any
 
 import numpy as np
 
@@ -30,15 +32,15 @@ class HoldLast(Estimator):
 
     name = "hold-last"
 
-    def reset(self) -> None:
+    def _reset(self) -> None:
         self._p: np.ndarray | None = None
 
-    def step(self, frame: np.ndarray | None, features: np.ndarray | None = None) -> np.ndarray:
+    def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         if frame is not None:
             self._p = frame[SCHEMA.psm_position]
         return (self.mean_position_ if self._p is None else self._p).copy()
 
-    def estimate(self, stream: ReceivedStream) -> np.ndarray:
+    def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         last = last_received_index(stream.received)
         out = stream.trial.frames[np.maximum(last, 0)][:, SCHEMA.psm_position]
         out[last < 0] = self.mean_position_
@@ -53,12 +55,12 @@ class LinearExtrapolation(Estimator):
 
     name = "linear"
 
-    def reset(self) -> None:
+    def _reset(self) -> None:
         self._p: np.ndarray | None = None
         self._slope = np.zeros(N_TARGETS)  # metres per frame
         self._k = 0  # frames since the last received packet
 
-    def step(self, frame: np.ndarray | None, features: np.ndarray | None = None) -> np.ndarray:
+    def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         if frame is not None:
             p = frame[SCHEMA.psm_position]
             if self._p is not None:
@@ -70,7 +72,7 @@ class LinearExtrapolation(Estimator):
             return self.mean_position_.copy()
         return self._p + self._slope * self._k
 
-    def estimate(self, stream: ReceivedStream) -> np.ndarray:
+    def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         received = stream.received
         pos = stream.trial.frames[:, SCHEMA.psm_position]
         T = len(received)
@@ -95,19 +97,17 @@ class _VelocityBase(Estimator):
     """Shared machinery: p + g · v · Δt · b(k), with a basis b(k) chosen by the subclass."""
 
     def __init__(self, gain: float | None = None) -> None:
-        super().__init__()
         self.gain = gain
-        self.gain_ = 1.0 if gain is None else float(gain)
 
     def _basis(self, k: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def reset(self) -> None:
+    def _reset(self) -> None:
         self._p: np.ndarray | None = None
         self._v = np.zeros(N_TARGETS)
         self._k = 0
 
-    def step(self, frame: np.ndarray | None, features: np.ndarray | None = None) -> np.ndarray:
+    def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         if frame is not None:
             self._p, self._v, self._k = frame[SCHEMA.psm_position], frame[SCHEMA.psm_velocity], 0
         elif self._p is not None:
@@ -116,7 +116,7 @@ class _VelocityBase(Estimator):
             return self.mean_position_.copy()
         return self._p + (self.gain_ * DT * float(self._basis(np.array(self._k)))) * self._v
 
-    def estimate(self, stream: ReceivedStream) -> np.ndarray:
+    def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         frames = stream.trial.frames
         last = last_received_index(stream.received)
         safe_last = np.maximum(last, 0)
@@ -185,22 +185,20 @@ class VelocityExtrapolation(_VelocityBase):
     name = "velocity"
 
     def __init__(self, gain: float | None = None, fit_on: str = "one-step") -> None:
-        super().__init__(gain=gain)
         if fit_on not in ("one-step", "lost-steps"):
             raise ValueError(f"fit_on must be 'one-step' or 'lost-steps', got {fit_on!r}")
+        super().__init__(gain=gain)
         self.fit_on = fit_on
 
     def _basis(self, k: np.ndarray) -> np.ndarray:
         return k.astype(float)
 
-    def fit(self, streams: Sequence[ReceivedStream]) -> Self:
-        super().fit(streams)
+    def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         if self.gain is not None:
-            return self
+            return {"gain_": float(self.gain)}
         if self.fit_on == "lost-steps":
             k, A, B, _ = _gap_moments(streams)
-            self.gain_ = float((k * A).sum() / (k * k * B).sum())
-            return self
+            return {"gain_": float((k * A).sum() / (k * k * B).sum())}
         # one-step: each training trial once (several streams may carry the same trial)
         trials = {s.trial.name: s.trial for s in streams}.values()
         ru = uu = 0.0
@@ -211,8 +209,7 @@ class VelocityExtrapolation(_VelocityBase):
         if uu == 0.0:
             raise ValueError("cannot fit a velocity gain: the training trials' PSM velocity columns are "
                              "all zero")
-        self.gain_ = ru / uu
-        return self
+        return {"gain_": ru / uu}
 
 
 class DampedVelocity(_VelocityBase):
@@ -228,19 +225,17 @@ class DampedVelocity(_VelocityBase):
     TAU_GRID = np.geomspace(0.25, 1000.0, 4001)
 
     def __init__(self, gain: float | None = None, tau: float | None = None) -> None:
-        super().__init__(gain=gain)
         if tau is not None and tau <= 0:
             raise ValueError(f"tau must be > 0 frames, got {tau}")
+        super().__init__(gain=gain)
         self.tau = tau
-        self.tau_ = 8.0 if tau is None else float(tau)
 
     def _basis(self, k: np.ndarray) -> np.ndarray:
         return damped_basis(k, self.tau_)
 
-    def fit(self, streams: Sequence[ReceivedStream]) -> Self:
-        Estimator.fit(self, streams)
+    def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         if self.gain is not None and self.tau is not None:
-            return self
+            return {"gain_": float(self.gain), "tau_": float(self.tau)}
         k, A, B, C = _gap_moments(streams)
         taus = self.TAU_GRID if self.tau is None else np.array([self.tau])
         b = damped_basis(k[None, :], taus[:, None])  # (n_tau, n_k)
@@ -248,8 +243,7 @@ class DampedVelocity(_VelocityBase):
         gains = bA / bbB if self.gain is None else np.full(len(taus), float(self.gain))
         sse = C - 2 * gains * bA + gains**2 * bbB
         best = int(np.argmin(sse))
-        self.tau_, self.gain_ = float(taus[best]), float(gains[best])
-        return self
+        return {"tau_": float(taus[best]), "gain_": float(gains[best])}
 
     def fitted_params(self) -> dict[str, float]:
         return {"gain": self.gain_, "tau": self.tau_}

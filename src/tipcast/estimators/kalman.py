@@ -12,12 +12,14 @@ Tuning (``fit``, when ``process_noise`` / ``measurement_noise`` are None): a gri
 minimises the lost-step RMSE on the training streams. All grid points run side by side as one bank of
 filters (a leading axis G), so the search costs about as much as one filter pass over the training streams.
 The search and ``step`` use the same ``KalmanBank`` code, so the tuned filter is the one that is scored.
+
+Fitted attributes (after ``fit`` only): ``mean_position_``, ``process_noise_`` (q), ``measurement_noise_`` (r)
+and ``tuning_`` (the grid and its lost-step RMSE; empty when both noises were given).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Self
+from typing import Any
 
 import numpy as np
 
@@ -93,26 +95,26 @@ class _KalmanFilter(Estimator):
 
     def __init__(self, process_noise: float | None = None, measurement_noise: float | None = None,
                  rate_var: float = 1e-6) -> None:
-        super().__init__()
+        for label, value in (("process_noise", process_noise), ("measurement_noise", measurement_noise),
+                             ("rate_var", rate_var)):
+            if value is not None and not value > 0:
+                raise ValueError(f"{label} must be > 0, got {value}")
         self.process_noise = process_noise
         self.measurement_noise = measurement_noise
         self.rate_var = rate_var
-        self.q_ = 1e-10 if process_noise is None else float(process_noise)
-        self.r_ = 1e-10 if measurement_noise is None else float(measurement_noise)
-        self.tuning_: dict[str, list[float]] = {}
-        self.reset()
 
-    def reset(self) -> None:
-        self._bank = KalmanBank(self.order, np.array([self.q_]), np.array([self.r_]), self.rate_var)
+    def _reset(self) -> None:
+        self._bank = KalmanBank(self.order, np.array([self.process_noise_]),
+                                np.array([self.measurement_noise_]), self.rate_var)
 
-    def step(self, frame: np.ndarray | None, features: np.ndarray | None = None) -> np.ndarray:
+    def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         x = self._bank.step(None if frame is None else frame[SCHEMA.psm_position])
         return self.mean_position_.copy() if x is None else x[0].copy()
 
-    def fit(self, streams: Sequence[ReceivedStream]) -> Self:
-        super().fit(streams)
+    def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         if self.process_noise is not None and self.measurement_noise is not None:
-            return self
+            return {"process_noise_": float(self.process_noise),
+                    "measurement_noise_": float(self.measurement_noise), "tuning_": {}}
         qs = self.PROCESS_GRID if self.process_noise is None else np.array([self.process_noise])
         rs = self.MEASUREMENT_GRID if self.measurement_noise is None else np.array([self.measurement_noise])
         q, r = (a.ravel() for a in np.meshgrid(qs, rs, indexing="ij"))
@@ -133,14 +135,12 @@ class _KalmanFilter(Estimator):
             raise ValueError(f"{self.name}: cannot tune the noise: the training streams have no lost step "
                              "after a received packet")
         best = int(np.argmin(sse))
-        self.q_, self.r_ = float(q[best]), float(r[best])
         rmse_mm = 1e3 * np.sqrt(sse / (6 * n))
-        self.tuning_ = {"q": q.tolist(), "r": r.tolist(), "rmse_lost_mm": rmse_mm.tolist()}
-        self.reset()
-        return self
+        return {"process_noise_": float(q[best]), "measurement_noise_": float(r[best]),
+                "tuning_": {"q": q.tolist(), "r": r.tolist(), "rmse_lost_mm": rmse_mm.tolist()}}
 
     def fitted_params(self) -> dict[str, float]:
-        return {"process_noise": self.q_, "measurement_noise": self.r_}
+        return {"process_noise": self.process_noise_, "measurement_noise": self.measurement_noise_}
 
 
 class KalmanCV(_KalmanFilter):

@@ -16,19 +16,26 @@ packet itself), ``prepare`` runs the pending forecast between ticks, and a lost 
 pending runs it then (lazily), so the numbers never depend on whether ``prepare`` was called;
 ``estimate`` computes the same numbers for a whole stream with a few batched forward passes, running the
 model only at received ticks followed by a loss (the only forecasts ever used). Tests check both agree.
+
+Construction: the trained network (model, feature schema and statistics, prior, projection) is what
+training produces and a checkpoint stores: a ``TrainedNetwork``. ``NeuralEstimator(...)`` takes only the
+running parameters (beyond-horizon rule, threads, batch size, name); ``from_checkpoint(path)`` or
+``from_parts(network)`` gives it the network, ``with_model(model)`` a copy that runs another model (an
+exported backend) with every other field kept. Fitted attributes: ``network_`` and ``mean_position_``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Self
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from tipcast.estimators.base import N_TARGETS, Estimator
+from tipcast.estimators.base import N_TARGETS, Estimator, NotFittedError
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
 from tipcast.neural.checkpoint import load_checkpoint
@@ -40,64 +47,132 @@ from tipcast.neural.projection import make_projection, project_forecast_np
 from tipcast.neural.windows import build_source
 
 
+@dataclass(frozen=True)
+class TrainedNetwork:
+    """Everything training fixes and a checkpoint stores, that the estimator runs."""
+
+    model: nn.Module  # (x_enc, x_dec, err_enc) -> [B, H, 6] correction on the prior, in target-scale units
+    feature_config: FeatureConfig
+    stats: FeatureStats
+    prior: DampedPrior
+    # optional constraint projection of every forecast (as trained with TrainConfig.projection)
+    projection: dict[str, list[float]] | None = None
+
+
 class NeuralEstimator(Estimator):
-    """``NeuralEstimator(model, feature_config, stats, prior)`` or ``.from_checkpoint(run_dir)``."""
+    """``NeuralEstimator.from_checkpoint(run_dir)`` or ``NeuralEstimator.from_parts(TrainedNetwork(...))``."""
 
     name = "neural"
 
-    def __init__(self, model: nn.Module, feature_config: FeatureConfig, stats: FeatureStats,
-                 prior: DampedPrior, beyond_horizon: str = "hold", num_threads: int = 1,
-                 batch_size: int = 1024, name: str | None = None,
-                 projection: dict[str, list[float]] | None = None) -> None:
-        super().__init__()
+    def __init__(self, beyond_horizon: str = "hold", num_threads: int = 1, batch_size: int = 1024,
+                 name: str | None = None) -> None:
         if beyond_horizon not in ("hold", "prior"):
             raise ValueError(f"beyond_horizon must be 'hold' or 'prior', got {beyond_horizon!r}")
-        self.model = model.eval()
-        self.feature_config = feature_config
-        self.stats = stats
-        self.prior = prior
+        if num_threads < 1 or batch_size < 1:
+            raise ValueError(f"num_threads and batch_size must be >= 1, got {num_threads}, {batch_size}")
         self.beyond_horizon = beyond_horizon
-        # optional constraint projection of every forecast (as trained with TrainConfig.projection)
-        self.projection = projection
-        self._proj = make_projection(projection)
         self.num_threads = num_threads
         self.batch_size = batch_size
-        if name:
-            self.name = name
-        self._st = stats.arrays()
-        self._scale = self._st["target_scale"]  # (H, 6)
-        L, H = feature_config.seq_len, feature_config.horizon
-        # preallocated state for ``step``: ring of per-tick rows, gather index per head position, forecast
-        self._ring = np.zeros((L, ROW))
-        self._order = (np.arange(L)[:, None] + np.arange(L)[None, :]) % L  # _order[h] = oldest..newest
-        self._win = np.zeros((1, L, ROW))
-        self._fc = np.zeros((H, N_TARGETS))
-        self._basis_h = prior.basis(np.arange(1, H + 1))
-        self.reset()
+        self.name = name or type(self).name
 
     # -- construction -------------------------------------------------------------------------------------
     @classmethod
-    def from_checkpoint(cls, path: Path | str, **kw) -> NeuralEstimator:
-        """Rebuild from a run directory (its ``best.pt``) or a checkpoint file; weights_only loading."""
+    def from_parts(cls, network: TrainedNetwork, mean_position: np.ndarray | None = None,
+                   **params: Any) -> NeuralEstimator:
+        """An estimator running ``network``, ready to estimate. ``mean_position`` is the output before the
+        first packet (never scored); a checkpoint stores none, so it starts at the origin (what this code
+        always did) until ``fit`` learns it from training streams."""
+        est = cls(**params)
+        est.network_ = network
+        est.mean_position_ = np.zeros(N_TARGETS) if mean_position is None else np.array(mean_position, float)
+        est._bind()
+        est.reset()
+        return est
+
+    @classmethod
+    def from_checkpoint(cls, path: Path | str, **params: Any) -> NeuralEstimator:
+        """Rebuild from a run directory (its ``best.pt``) or a checkpoint file; weights_only loading.
+        ``params`` are the constructor's (``name`` defaults to the checkpoint's model name)."""
         ck = load_checkpoint(path)
         fcfg = FeatureConfig.from_checkpoint_dict(ck["config"].get("features"), source=str(path))
         # checkpoints from before the linear stage existed have no such key: they were trained without one
         model = build_model(ck["model_name"], fcfg, {"linear_ticks": 0, **ck["model_params"]})
         model.load_state_dict(ck["model_state"])
-        stats, prior = FeatureStats.from_dict(ck["stats"]), DampedPrior.from_dict(ck["prior"])
-        return cls(model, fcfg, stats, prior, name=kw.pop("name", ck["model_name"]),
-                   projection=ck.get("projection"), **kw)
+        network = TrainedNetwork(model=model, feature_config=fcfg, stats=FeatureStats.from_dict(ck["stats"]),
+                                 prior=DampedPrior.from_dict(ck["prior"]), projection=ck.get("projection"))
+        return cls.from_parts(network, **{"name": ck["model_name"], **params})
 
-    def fit(self, streams: Sequence[ReceivedStream]) -> Self:
-        """The model is trained by ``tipcast.training.train`` (or loaded); here only the mean position used
-        before the first packet is learnt from the training streams."""
+    def with_model(self, model: nn.Module, **params: Any) -> NeuralEstimator:
+        """A copy that runs ``model`` (e.g. the same network exported to ONNX) with every other field of this
+        one: the constructor's parameters (``params`` override some), the rest of the trained network (its
+        projection included) and the learnt mean position."""
+        self._check_fitted("with_model")
+        return type(self).from_parts(replace(self.network_, model=model), self.mean_position_.copy(),
+                                     **{**self.get_params(), **params})
+
+    def _bind(self) -> None:
+        """State derived from ``network_``: the arrays the step loop reads and its preallocated buffers."""
+        net = self.network_
+        net.model.eval()
+        self._proj = make_projection(net.projection)
+        self._st = net.stats.arrays()
+        self._scale = self._st["target_scale"]  # (H, 6)
+        L, H = net.feature_config.seq_len, net.feature_config.horizon
+        # preallocated state for ``step``: ring of per-tick rows, gather index per head position, forecast
+        self._ring = np.zeros((L, ROW))
+        self._order = (np.arange(L)[:, None] + np.arange(L)[None, :]) % L  # _order[h] = oldest..newest
+        self._win = np.zeros((1, L, ROW))
+        self._fc = np.zeros((H, N_TARGETS))
+        self._basis_h = net.prior.basis(np.arange(1, H + 1))
+
+    # Shortcuts into the trained network (read-only; change it with ``with_model`` / ``from_parts``).
+    @property
+    def model(self) -> nn.Module:
+        return self.network_.model
+
+    @property
+    def feature_config(self) -> FeatureConfig:
+        return self.network_.feature_config
+
+    @property
+    def stats(self) -> FeatureStats:
+        return self.network_.stats
+
+    @property
+    def prior(self) -> DampedPrior:
+        return self.network_.prior
+
+    @property
+    def projection(self) -> dict[str, list[float]] | None:
+        return self.network_.projection
+
+    def _check_fitted(self, what: str) -> None:
+        if "network_" not in self.__dict__:
+            raise NotFittedError("NeuralEstimator has no trained network: build it with NeuralEstimator."
+                                 f"from_checkpoint(path) or .from_parts(network) before {what}")
+        super()._check_fitted(what)
+
+    def _forget_fit(self) -> None:
+        # ``set_params`` forgets what ``fit`` learnt (the mean position), not the trained network, which
+        # ``fit`` does not produce: after it, ``fit`` again.
+        network = self.__dict__.get("network_")
+        super()._forget_fit()
+        if network is not None:
+            self.network_ = network
+
+    def fit(self, streams: Sequence[ReceivedStream]) -> NeuralEstimator:
+        """The network is trained by ``tipcast.training.train`` (and loaded here); ``fit`` learns only the
+        mean position used before the first packet, from the training streams."""
+        if "network_" not in self.__dict__:
+            self._check_fitted("fit")
         return super().fit(streams)
 
     def fitted_params(self) -> dict[str, float]:
+        self._check_fitted("fitted_params")
         return {"gain": self.prior.gain, "tau": self.prior.tau}
 
     # -- reference: one tick at a time -------------------------------------------------------------------
-    def reset(self) -> None:
+    def _reset(self) -> None:
         self._ring[:] = 0.0  # all-zero rows = padding before the stream starts
         self._head = 0  # next slot to write = the oldest row
         self._state = {"p": None, "v": None, "k": 0, "t": 0}
@@ -113,7 +188,7 @@ class NeuralEstimator(Estimator):
             delta = self.model(torch.from_numpy(x_enc), torch.from_numpy(x_dec), torch.from_numpy(err))
         return delta.double().numpy() * self._scale
 
-    def step(self, frame: np.ndarray | None, features: np.ndarray | None = None) -> np.ndarray:
+    def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         net = np.zeros(3) if features is None else features
         step_row(frame, net, self._state, self.prior, self._st, self._ring[self._head])
         self._head = (self._head + 1) % len(self._ring)
@@ -164,7 +239,7 @@ class NeuralEstimator(Estimator):
         fc, _ = predict_source(self.model, src, self.prior, self.stats, self.batch_size, proj=self._proj)
         return src.anchors - (self.feature_config.seq_len - 1), fc
 
-    def estimate(self, stream: ReceivedStream) -> np.ndarray:
+    def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         received = stream.received
         frames = stream.trial.frames
         T = len(received)

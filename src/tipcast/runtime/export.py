@@ -126,13 +126,16 @@ def load_neural_estimator(checkpoint: Path | str, backend: str = "eager",
         return est
     if model_file is None:
         return with_backend(est, backend, threads)
-    est.model = load_backend(backend, model_file, threads)
-    est.name = f"{est.name}[{backend}]"
-    return est
+    return est.with_model(load_backend(backend, model_file, threads), name=f"{est.name}[{backend}]")
 
 
 def with_backend(est: NeuralEstimator, backend: str, threads: int = 1) -> NeuralEstimator:
-    """A new ``NeuralEstimator`` with ``est``'s model on ``backend`` (exported through a temporary file)."""
+    """A copy of ``est`` whose model runs on ``backend`` (exported through a temporary file).
+
+    ``NeuralEstimator.with_model`` makes the copy, so every other field (the projection, the batch size, the
+    beyond-horizon rule, the learnt mean position, ...) is the estimator's own; only the model, the thread
+    count and the name change.
+    """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
     model = est.model
@@ -140,11 +143,7 @@ def with_backend(est: NeuralEstimator, backend: str, threads: int = 1) -> Neural
         with tempfile.TemporaryDirectory() as tmp:
             path = export_model(est.model, est.feature_config, backend, Path(tmp) / f"model.{backend}")
             model = load_backend(backend, path, threads)
-    out = NeuralEstimator(model, est.feature_config, est.stats, est.prior,
-                          beyond_horizon=est.beyond_horizon, num_threads=threads,
-                          name=f"{est.name}[{backend}]")
-    out.mean_position_ = est.mean_position_.copy()
-    return out
+    return est.with_model(model, num_threads=threads, name=f"{est.name}[{backend}]")
 
 
 __all__ = ["BACKENDS", "FORMATS", "OrtModel", "example_inputs", "export_checkpoint", "export_model",

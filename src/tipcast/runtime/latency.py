@@ -102,13 +102,13 @@ def bench(named: Sequence[tuple[str, str, Callable[[], Estimator]]], trials: Seq
 
 
 def default_informer(train: Sequence[Trial], threads: int = 1) -> Estimator:
-    """The default Informer (``tipcast.training.models.DEFAULTS``, default window) with untrained weights.
+    """The default Informer (``tipcast.neural.registry.DEFAULTS``, default window) with untrained weights.
 
     Latency does not depend on the weights' values, so this times the default model without a checkpoint.
     """
     import torch
 
-    from tipcast.estimators.neural import NeuralEstimator
+    from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
     from tipcast.neural.features import FeatureConfig, compute_stats
     from tipcast.neural.models import build_model
     from tipcast.neural.prior import DampedPrior
@@ -120,8 +120,9 @@ def default_informer(train: Sequence[Trial], threads: int = 1) -> Estimator:
     with torch.no_grad():  # the last layer starts at zero; make every layer do real arithmetic anyway
         for p in model.parameters():
             p.add_(0.02 * torch.randn_like(p))
-    return NeuralEstimator(model, fcfg, compute_stats(train, prior, fcfg), prior, num_threads=threads,
-                           name="informer")
+    network = TrainedNetwork(model=model, feature_config=fcfg, stats=compute_stats(train, prior, fcfg),
+                             prior=prior)
+    return NeuralEstimator.from_parts(network, num_threads=threads, name="informer")
 
 
 def format_rows(rows: Sequence[dict]) -> str:
