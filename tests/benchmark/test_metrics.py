@@ -1,9 +1,10 @@
-"""The protocol's metrics on hand-made numbers."""
+"""The protocol's metrics on hand-computed numbers and against scikit-learn (independent oracles)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from sklearn.metrics import r2_score
 
 from tipcast.kinematics.schema import TARGET_NAMES
 from tipcast.protocol.metrics import GAP_BINS, compute_metrics
@@ -55,7 +56,26 @@ def test_pooling_is_over_steps_not_a_mean_of_per_stream_numbers():
     assert m["scored_steps"] < pooled["scored_steps"]
 
 
-def test_r2_and_accuracy_per_axis_on_lost_steps():
+def test_r2_and_accuracy_on_a_hand_computed_case():
+    # tick 0 received (exact), ticks 1..4 lost. Axis i: truth (i+1)·[0, 2, 4, 6], error [1, −1, 1, −1].
+    # On the lost steps: mean 3(i+1), SST = 20(i+1)², SSE = 4, so R² = 1 − 1/(5(i+1)²); population std
+    # √5·(i+1) and RMSE 1, so accuracy = 100·(1 − 1/(√5·(i+1))). Axis 0: R² = 0.8, accuracy = 55.2786 %.
+    scale = np.arange(1, 7)
+    truth = np.vstack([np.full(6, 9.0), np.outer([0.0, 2, 4, 6], scale)])
+    est = truth + np.array([0.0, 1, -1, 1, -1])[:, None]
+    m = compute_metrics(truth, est, np.array([1, 0, 0, 0, 0], bool), MEAN, np.ones(6))
+    r2, acc = list(m["r2_axis"].values()), list(m["accuracy_axis"].values())
+    assert r2[0] == pytest.approx(0.8, rel=1e-12) and acc[0] == pytest.approx(55.278640450004206, rel=1e-12)
+    for i in range(6):
+        assert r2[i] == pytest.approx(1 - 1 / (5 * (i + 1) ** 2), rel=1e-12)
+        assert acc[i] == pytest.approx(100 * (1 - 1 / (5**0.5 * (i + 1))), rel=1e-12)
+    # on all scored steps (tick 0 too, error 0): axis 0 is 9, 0, 2, 4, 6 (mean 4.2, SST 48.8), SSE 4
+    first = TARGET_NAMES[0]
+    assert m["r2_axis_all"][first] == pytest.approx(1 - 4 / 48.8, rel=1e-12)
+    assert m["accuracy_axis_all"][first] == pytest.approx(100 * (1 - (4 / 5) ** 0.5 / (48.8 / 5) ** 0.5))
+
+
+def test_r2_and_accuracy_per_axis_agree_with_scikit_learn():
     rng = np.random.default_rng(1)
     T = 500
     truth = rng.normal(0.05, 1e-2, (T, 6))
@@ -64,13 +84,15 @@ def test_r2_and_accuracy_per_axis_on_lost_steps():
     rec[0] = True
     m = compute_metrics(truth, est, rec, MEAN, STD)
     lost = ~rec
+    r2 = r2_score(truth[lost], est[lost], multioutput="raw_values")
+    # accuracy = 100·(1 − RMSE/STD) = 100·(1 − √(1 − R²)), since R² = 1 − MSE/VAR on the same steps
+    accuracy = 100 * (1 - np.sqrt(1 - r2))
     for i, name in enumerate(TARGET_NAMES):
-        y, e = truth[lost, i], est[lost, i]
-        rmse = np.sqrt(((e - y) ** 2).mean())
-        assert m["accuracy_axis"][name] == pytest.approx(100 * (1 - rmse / y.std()))
-        assert m["r2_axis"][name] == pytest.approx(1 - ((e - y) ** 2).sum() / ((y - y.mean()) ** 2).sum())
+        assert m["r2_axis"][name] == pytest.approx(r2[i], rel=1e-10)
+        assert m["accuracy_axis"][name] == pytest.approx(accuracy[i], rel=1e-10)
+    r2_all = r2_score(truth, est, multioutput="raw_values")  # all scored steps: tick 0 is received
+    assert list(m["r2_axis_all"].values()) == pytest.approx(r2_all, rel=1e-10)
     assert m["accuracy_axis"]["psm_left_x"] > m["accuracy_axis"]["psm_right_z"]
-    assert set(m["r2_axis_all"]) == set(TARGET_NAMES)
     assert m["metric_steps"] == "lost"
 
 

@@ -1,7 +1,9 @@
-"""Export parity (TorchScript, ONNX) vs the PyTorch model, and the streaming estimator on ONNX Runtime."""
+"""Export parity (TorchScript, ONNX) vs the PyTorch model, the exported estimator keeps every field (the
+constraint projection included), and the streaming estimator on ONNX Runtime."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +13,12 @@ from tests.runtime.helpers import random_stream
 from tests.runtime.test_streaming import run_streaming
 
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.runtime.export import export_checkpoint, load_neural_estimator, parity
+from tipcast.kinematics import Trial, synthetic_task
+from tipcast.network import transmit
+from tipcast.runtime.export import export_checkpoint, load_neural_estimator, parity, with_backend
+
+# trained with the constraint projection (tests/data/make_checkpoints.py); it moves estimates by ~0.3 mm
+PROJECTED = Path(__file__).resolve().parents[1] / "data" / "checkpoints" / "gru_projection"
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
@@ -78,3 +85,40 @@ def test_latency_report_splits_estimate_from_tick_work(tiny_checkpoint: Path) ->
         for q in ("p50_us", "p99_us", "max_us"):
             assert e[q] <= w[q]
     assert r["estimate_latency"]["all"]["n"] == 300
+
+
+def _synthetic_stream(index: int, condition: str, seed: int):
+    t = synthetic_task(seed=0, n_users=8, trials_per_user=1)[index]
+    short = Trial(name=t.name, task=t.task, user=t.user, frames=t.frames[:250].copy())
+    return transmit(short, condition, seed)
+
+
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_exported_estimator_keeps_the_projection_and_every_field(tmp_path: Path, fmt: str) -> None:
+    torch.set_num_threads(1)
+    stream = _synthetic_stream(2, "b1", seed=3)
+    train = [_synthetic_stream(0, "c3", seed=1)]
+    eager = NeuralEstimator.from_checkpoint(PROJECTED, beyond_horizon="prior", batch_size=3).fit(train)
+    assert eager.projection is not None
+    offline = eager.estimate(stream)
+    # the projection is visible: without it the estimates move by far more than the tolerance below
+    bare = NeuralEstimator.from_parts(dataclasses.replace(eager.network_, projection=None),
+                                      eager.mean_position_, **eager.get_params())
+    assert np.abs(bare.estimate(stream) - offline).max() > 1e-4  # metres
+
+    exported = with_backend(eager, fmt)
+    assert exported.model is not eager.model and exported.name == f"gru[{fmt}]"
+    assert exported.projection == eager.projection
+    assert {**exported.get_params(), "name": eager.name} == eager.get_params()  # batch 3, "prior" kept
+    np.testing.assert_array_equal(exported.mean_position_, eager.mean_position_)
+    np.testing.assert_allclose(exported.estimate(stream), offline, rtol=0, atol=1e-6)
+    online, _ = run_streaming(exported, stream)  # the live step path projects too
+    np.testing.assert_allclose(online, offline, rtol=0, atol=1e-6)
+
+    # the same through a file written by ``tipcast export`` (default parameters)
+    path = tmp_path / f"m.{fmt}"
+    export_checkpoint(PROJECTED, fmt, path)
+    from_file = load_neural_estimator(PROJECTED, backend=fmt, model_file=path).fit(train)
+    reference = NeuralEstimator.from_checkpoint(PROJECTED).fit(train)
+    assert from_file.projection == reference.projection and from_file.name == f"gru[{fmt}]"
+    np.testing.assert_allclose(from_file.estimate(stream), reference.estimate(stream), rtol=0, atol=1e-6)
