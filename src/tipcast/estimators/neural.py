@@ -211,7 +211,7 @@ class NeuralEstimator(Estimator):
         a table lookup. Skipping it changes no number (a lost tick runs a pending forecast itself), only when
         the forward pass is paid. A no-op when nothing is pending.
         """
-        if not self._pending:
+        if not self.__dict__.get("_pending"):  # also before any tick (or on an unfitted estimator)
             return
         self._pending = False
         # p, v are still the anchor's: only a received tick changes them, and it would replace the window.
