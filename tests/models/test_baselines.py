@@ -42,7 +42,7 @@ def _randomise_output(model: torch.nn.Module) -> None:
 
 
 def test_tcn_is_causal_and_covers_the_window() -> None:
-    model = TCNBaseline(c_in=4, horizon=3, seq_len=48, d_model=8).eval()
+    model = TCNBaseline(c_in=4, horizon=3, seq_len=48, d_model=8, kernel=3, dropout=0.0).eval()
     _randomise_output(model)
     assert model.receptive_field >= 48
     h = model.inp(torch.randn(1, 4, 48))
@@ -56,7 +56,7 @@ def test_tcn_is_causal_and_covers_the_window() -> None:
 
 def test_transformer_causal_mask() -> None:
     model = TransformerBaseline(
-        c_in=4, horizon=5, seq_len=8, d_model=16, n_heads=2, n_layers=2, d_ff=16
+        c_in=4, horizon=5, seq_len=8, d_model=16, n_heads=2, n_layers=2, d_ff=16, dropout=0.0
     ).eval()
     _randomise_output(model)
     x_enc, x_dec = torch.randn(2, 8, 4), torch.randn(2, 5, 4)
@@ -72,4 +72,4 @@ def test_unknown_cell() -> None:
     from tipcast.models.baselines import RecurrentBaseline
 
     with pytest.raises(ValueError, match="unknown cell"):
-        RecurrentBaseline("elman", 4, 3)
+        RecurrentBaseline("elman", 4, 3, d_model=8, n_layers=1, dropout=0.0)

@@ -135,8 +135,10 @@ def test_config_validation_and_round_trip() -> None:
         InformerConfig(d_model=30, n_heads=4)
     with pytest.raises(ValueError, match="needs attention='prob'"):
         InformerConfig(attention="full", pos_aware_lambda=1.0)
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="d_modle: unknown option"):
         InformerConfig.from_dict({"d_modle": 8})
+    with pytest.raises(ValueError, match="dropout"):
+        InformerConfig(dropout=1.0)
 
 
 def test_bad_inputs_raise_clear_errors() -> None:

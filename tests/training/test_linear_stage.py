@@ -85,7 +85,7 @@ def test_wrapper_adds_the_stage_to_the_network() -> None:
 
 
 def _config(**kw) -> TrainConfig:
-    base = dict(model="gru", model_params={"d_model": 8}, features=CFG.__dict__ | {}, max_steps=2,
+    base = dict(model="gru", model_params={"d_model": 8}, features=CFG.model_dump(), max_steps=2,
                 eval_every=2, batch_size=16, warmup_steps=1, train_conditions=("c3", "b1"),
                 val_conditions=("c3", "b1"), num_threads=1, patience=100, linear_traces=1)
     base.update(kw)

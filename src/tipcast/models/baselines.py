@@ -5,6 +5,7 @@ encoder ticks and x_dec = label_len start tokens + H placeholders (only the plac
 — fsl, index, network — carry information the encoder lacks). The output is the correction on top of the
 prior, so every output layer starts at zero: an untrained baseline *is* the damped-velocity prior, exactly
 like the untrained Informer. err_enc is accepted and ignored (M_pos is the Informer's extension).
+The sizes have no defaults here: they live in ``tipcast.models.params`` (one place, validated).
 
 - RNN / LSTM / GRU: a stacked recurrent encoder over x_enc; its final hidden state plus a projection of
   each placeholder's features goes through a small MLP to the H outputs.
@@ -44,8 +45,8 @@ class RecurrentBaseline(nn.Module):
 
     CELLS = {"rnn": nn.RNN, "lstm": nn.LSTM, "gru": nn.GRU}
 
-    def __init__(self, cell: str, c_in: int, horizon: int, c_out: int = 6, d_model: int = 64,
-                 n_layers: int = 2, dropout: float = 0.0) -> None:
+    def __init__(self, cell: str, c_in: int, horizon: int, c_out: int = 6, *, d_model: int, n_layers: int,
+                 dropout: float) -> None:
         super().__init__()
         if cell not in self.CELLS:
             raise ValueError(f"unknown cell {cell!r}; expected one of {tuple(self.CELLS)}")
@@ -80,8 +81,8 @@ class CausalConvBlock(nn.Module):
 class TCNBaseline(nn.Module):
     """Temporal convolutional network over x_enc + horizon head."""
 
-    def __init__(self, c_in: int, horizon: int, seq_len: int, c_out: int = 6, d_model: int = 48,
-                 kernel: int = 3, dropout: float = 0.0) -> None:
+    def __init__(self, c_in: int, horizon: int, seq_len: int, c_out: int = 6, *, d_model: int, kernel: int,
+                 dropout: float) -> None:
         super().__init__()
         self.horizon = horizon
         self.inp = nn.Conv1d(c_in, d_model, 1)
@@ -103,8 +104,8 @@ class TCNBaseline(nn.Module):
 class TransformerBaseline(nn.Module):
     """Vanilla Transformer encoder over concat(x_enc, placeholders), causal mask, last H positions out."""
 
-    def __init__(self, c_in: int, horizon: int, seq_len: int, c_out: int = 6, d_model: int = 48,
-                 n_heads: int = 4, n_layers: int = 2, d_ff: int = 96, dropout: float = 0.0) -> None:
+    def __init__(self, c_in: int, horizon: int, seq_len: int, c_out: int = 6, *, d_model: int, n_heads: int,
+                 n_layers: int, d_ff: int, dropout: float) -> None:
         super().__init__()
         self.horizon = horizon
         n = seq_len + horizon

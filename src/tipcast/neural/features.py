@@ -40,11 +40,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
 
 import numpy as np
+from pydantic import ConfigDict, Field, model_validator
 
 from tipcast.kinematics.schema import SCHEMA
+from tipcast.models.params import Params, validated
 from tipcast.network.stream import ReceivedStream, last_received_index
 from tipcast.neural.prior import DampedPrior
 
@@ -57,13 +60,14 @@ _AXES = ("lx", "ly", "lz", "rx", "ry", "rz")
 CHECKPOINT_SWITCHES = ("master_features", "diff_features", "anchor_velocity_placeholders")
 
 
-@dataclass(frozen=True)
-class FeatureConfig:
-    """Window geometry and which channels the model sees."""
+class FeatureConfig(Params):
+    """Window geometry and which channels the model sees (frozen: hashable, read on the per-tick path)."""
 
-    seq_len: int = 48  # L: encoder ticks ending at the anchor s
-    label_len: int = 16  # start tokens of the generative decoder (the last label_len encoder ticks)
-    horizon: int = 32  # H: ticks s+1..s+H forecast in one pass
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    seq_len: int = Field(48, ge=1)  # L: encoder ticks ending at the anchor s
+    label_len: int = Field(16, ge=0)  # decoder start tokens (the last label_len encoder ticks)
+    horizon: int = Field(32, ge=1)  # H: ticks s+1..s+H forecast in one pass
     network_features: bool = True
     master_features: bool = True  # the master arms' channels (checkpoints without this key: False)
     #: decoder placeholders also carry the velocities at the anchor s (PSM, and master if on): the forecast
@@ -73,25 +77,23 @@ class FeatureConfig:
     #: this key: False)
     diff_features: bool = False
 
-    def __post_init__(self) -> None:
-        if not 0 <= self.label_len <= self.seq_len or self.seq_len < 1 or self.horizon < 1:
-            raise ValueError(f"bad window geometry: seq_len={self.seq_len}, label_len={self.label_len}, "
-                             f"horizon={self.horizon} (need 0 <= label_len <= seq_len, both >= 1)")
+    @model_validator(mode="after")
+    def _geometry(self) -> FeatureConfig:
+        if self.label_len > self.seq_len:
+            raise ValueError(f"bad window geometry: label_len={self.label_len} > seq_len={self.seq_len}")
+        return self
 
     @classmethod
     def from_checkpoint_dict(cls, d: dict | None, source: str = "checkpoint") -> FeatureConfig:
         """The feature config stored in a checkpoint. Checkpoints written before a switch existed were
         trained without that feature, so a missing switch means off there (not the current default)."""
         d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ValueError(f"{source}: unknown feature option(s) {bad}; known: {sorted(known)}")
         for switch in CHECKPOINT_SWITCHES:
             d.setdefault(switch, False)
-        return cls(**d)
+        return validated(cls, d, source)
 
-    @property
+    # cached: the estimator reads c_in / the slices on every tick, and the config is frozen
+    @cached_property
     def channel_names(self) -> tuple[str, ...]:
         names = tuple(f"rel_{a}" for a in _AXES) + tuple(f"vel_{a}" for a in _AXES) + ("mask", "fsl", "index")
         if self.master_features:
@@ -117,7 +119,7 @@ class FeatureConfig:
         start = _BASE + (12 if self.master_features else 0) + (12 if self.diff_features else 0)
         return slice(start, start + 3)
 
-    @property
+    @cached_property
     def c_in(self) -> int:
         return len(self.channel_names)
 

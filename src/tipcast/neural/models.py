@@ -1,7 +1,7 @@
 """Build any neural model of the study from its name, the feature config and plain keyword parameters.
 
 The parameters are stored in the checkpoint so the same call rebuilds the model for loading; their
-defaults are in ``tipcast.neural.registry``.
+defaults are in ``tipcast.models.params`` (validated by ``tipcast.neural.registry.model_params``).
 """
 
 from __future__ import annotations
@@ -17,9 +17,11 @@ from tipcast.neural.linear_stage import LinearStage, WithLinearStage
 from tipcast.neural.registry import model_params
 
 
-def build_model(name: str, fcfg: FeatureConfig, params: dict[str, Any] | None = None) -> nn.Module:
-    """The model ``name`` with ``params`` (defaults filled in) for inputs shaped by ``fcfg``."""
-    p = model_params(name, params)
+def build_model(name: str, fcfg: FeatureConfig, params: dict[str, Any] | None = None,
+                source: str = "model_params") -> nn.Module:
+    """The model ``name`` with ``params`` (defaults filled in, validated) for inputs shaped by ``fcfg``;
+    a bad parameter raises a one-line ``ValueError`` naming ``source`` (e.g. the checkpoint's path)."""
+    p = model_params(name, params, source=source)
     linear_ticks = int(p.pop("linear_ticks"))
     net = _build_net(name, fcfg, p)
     if linear_ticks <= 0:

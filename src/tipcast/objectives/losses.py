@@ -41,64 +41,71 @@ loss, computed under ``torch.no_grad()`` (``encoder_loss`` detaches it anyway, s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from typing import Annotated, Literal
 
 import torch
+from pydantic import Field, model_validator
 from torch import nn
 
+from tipcast.models.params import Params
 from tipcast.objectives.constraints import box_penalty, hinge2, norm_penalty, step_penalty
 
 DT = 1.0 / 30.0  # JIGSAWS kinematics rate: 30 Hz
-MODES = ("full", "split")
 
 
-@dataclass
-class ObjectiveConfig:
+NonNeg = Annotated[float, Field(ge=0)]
+Positive = Annotated[float, Field(gt=0)]
+
+
+class ObjectiveConfig(Params):
     """Every weight of the objective; a weight of 0 switches its term off (and skips computing it)."""
 
-    mode: str = "full"  # "full": L above; "split": L_dec + w_enc·L_enc
-    dt: float = DT
-    coord_weights: tuple[float, ...] | None = None  # per-coordinate weights of L_pos (None: all 1)
+    mode: Literal["full", "split"] = "full"  # "full": L above; "split": L_dec + w_enc·L_enc
+    dt: Positive = DT
+    coord_weights: tuple[NonNeg, ...] | None = None  # per-coordinate weights of L_pos (None: all 1)
     # motion regularisers (full mode): α·E + γ·‖a‖², E = λv‖v‖² + λω‖ω‖²
-    alpha: float = 0.0
-    lambda_v: float = 1.0
-    lambda_omega: float = 0.0  # needs an ω input (the models predict positions only)
-    gamma: float = 0.0
+    alpha: NonNeg = 0.0
+    lambda_v: NonNeg = 1.0
+    lambda_omega: NonNeg = 0.0  # needs an ω input (the models predict positions only)
+    gamma: NonNeg = 0.0
     # network robustness weighting of the position error: (1 + β·Φ), Φ = η1·loss + η2·latency + η3·jitter
-    beta: float = 0.0
-    eta_loss: float = 1.0
-    eta_latency: float = 1.0  # per second
-    eta_jitter: float = 1.0  # per second
+    beta: NonNeg = 0.0
+    eta_loss: NonNeg = 1.0
+    eta_latency: NonNeg = 1.0  # per second
+    eta_jitter: NonNeg = 1.0  # per second
     # constraint penalties (hinge² of the relative violation), SI units; set the limits from training data
-    w_sync: float = 0.0
-    eps_sync: float = 0.005  # m per tick, per coordinate
-    w_box: float = 0.0
+    w_sync: NonNeg = 0.0
+    eps_sync: Positive = 0.005  # m per tick, per coordinate
+    w_box: NonNeg = 0.0
     box_lo: tuple[float, ...] | None = None  # m, e.g. WorkspaceBox.from_positions(train).lo
     box_hi: tuple[float, ...] | None = None
-    w_vmax: float = 0.0
-    v_max: float = 0.3  # m/s per arm
-    w_amax: float = 0.0
-    a_max: float = 5.0  # m/s² per arm
-    w_energy: float = 0.0
-    e_max: float = 1e-3  # m²/s: Σ_k ‖v_k‖² Δt over the scored horizon
+    w_vmax: NonNeg = 0.0
+    v_max: Positive = 0.3  # m/s per arm
+    w_amax: NonNeg = 0.0
+    a_max: Positive = 5.0  # m/s² per arm
+    w_energy: NonNeg = 0.0
+    e_max: Positive = 1e-3  # m²/s: Σ_k ‖v_k‖² Δt over the scored horizon
     # split mode: L_dec = L_pos + δ1·E, L_enc = align + γ1‖a‖² + γ2·latency-weighted align
-    delta1: float = 0.0
-    w_enc: float = 0.0
-    gamma1: float = 0.0
-    gamma2: float = 0.0
+    delta1: NonNeg = 0.0
+    w_enc: NonNeg = 0.0
+    gamma1: NonNeg = 0.0
+    gamma2: NonNeg = 0.0
 
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"ObjectiveConfig.mode must be one of {MODES}, got {self.mode!r}")
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, float | int) and not isinstance(value, bool) and value < 0:
-                raise ValueError(f"ObjectiveConfig.{f.name} must be >= 0, got {value}")
-        for name in ("dt", "eps_sync", "v_max", "a_max", "e_max"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"ObjectiveConfig.{name} must be > 0")
+    @model_validator(mode="after")
+    def _box_given(self) -> ObjectiveConfig:
         if self.w_box > 0 and (self.box_lo is None or self.box_hi is None):
-            raise ValueError("ObjectiveConfig: w_box > 0 needs box_lo and box_hi (see WorkspaceBox)")
+            raise ValueError("w_box > 0 needs box_lo and box_hi (see WorkspaceBox)")
+        return self
+
+    @property
+    def energy_weight(self) -> float:
+        """The weight of E: α in "full" mode, δ1 in "split" mode."""
+        return self.alpha if self.mode == "full" else self.delta1
+
+    @property
+    def accel_weight(self) -> float:
+        """γ of ‖a‖² (a "full"-mode term)."""
+        return self.gamma if self.mode == "full" else 0.0
 
 
 def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -218,7 +225,6 @@ class TipcastObjective(nn.Module):
         z_corrupt: torch.Tensor | None = None,
         z_clean: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        c = self.config
         B, H, C = pred.shape
         if C != 6 or target.shape != pred.shape or lost.shape != (B, H) or anchor.shape != (B, 6):
             raise ValueError(
@@ -227,8 +233,24 @@ class TipcastObjective(nn.Module):
             )
         mask = lost.bool()
         terms: dict[str, torch.Tensor] = {}
+        total = self._position(pred, target, mask, net, terms)
+        # Motion in metres and seconds, the anchor as step 0.
+        x_m = pred * scale + offset
+        anchor_m = anchor * scale + offset
+        total = self._motion(total, x_m, anchor_m, mask, omega, anchor_velocity, terms)
+        if self.config.mode == "split" and self.config.w_enc > 0:
+            enc = self._encoder(x_m, anchor_m, mask, net, anchor_velocity, z_corrupt, z_clean, terms)
+            total = total + enc
 
-        # L_pos, weighted per sample by (1 + β·Φ): see the module docstring for why Φ is a weight.
+        out = {k: t.detach() for k, t in terms.items()}
+        out["total"] = total.detach()
+        return total, out
+
+    def _position(self, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+                  net: torch.Tensor | None, terms: dict[str, torch.Tensor]) -> torch.Tensor:
+        """L_pos, weighted per sample by (1 + β·Φ): see the module docstring for why Φ is a weight."""
+        c = self.config
+        B = pred.shape[0]
         err2 = ((pred - target) ** 2 * self.coord_weights.to(pred.dtype)).sum(dim=-1)  # [B, H]
         terms["mse"] = _masked_mean(err2, mask)
         weight = torch.ones(B, 1, dtype=pred.dtype, device=pred.device)
@@ -238,71 +260,75 @@ class TipcastObjective(nn.Module):
             phi = self.phi(net.to(pred.dtype))
             terms["phi"] = phi.mean()
             weight = (1.0 + c.beta * phi)[:, None]
-        pos = _masked_mean(err2 * weight, mask)
-        terms["pos"] = pos
-        total = pos
+        terms["pos"] = _masked_mean(err2 * weight, mask)
+        return terms["pos"]
 
-        # Motion in metres and seconds, the anchor as step 0.
-        x_m = pred * scale + offset
-        anchor_m = anchor * scale + offset
-        e_weight = c.alpha if c.mode == "full" else c.delta1
-        need_v = e_weight > 0 or c.w_vmax > 0 or c.w_energy > 0 or c.w_amax > 0 or c.gamma > 0
-        if need_v:
-            v = velocities(x_m, anchor_m, c.dt)
-            speed2 = (v**2).sum(dim=-1)  # [B, H], both arms
-        if e_weight > 0:
-            energy = c.lambda_v * _masked_mean(speed2, mask)
-            if c.lambda_omega > 0:
-                if omega is None:
-                    raise ValueError(
-                        "TipcastObjective: lambda_omega > 0 needs an angular-velocity input omega [B, H, 6]; "
-                        "the position-only models have none, so set lambda_omega = 0"
-                    )
-                energy = energy + c.lambda_omega * _masked_mean((omega**2).sum(dim=-1), mask)
-            terms["E"] = energy
-            total = total + e_weight * energy
-        if c.mode == "full" and c.gamma > 0 or c.w_amax > 0:
+    def _energy(self, speed2: torch.Tensor, mask: torch.Tensor, omega: torch.Tensor | None) -> torch.Tensor:
+        """E = λv‖v‖² + λω‖ω‖² over the scored steps."""
+        c = self.config
+        energy = c.lambda_v * _masked_mean(speed2, mask)
+        if c.lambda_omega > 0:
+            if omega is None:
+                raise ValueError(
+                    "TipcastObjective: lambda_omega > 0 needs an angular-velocity input omega [B, H, 6]; "
+                    "the position-only models have none, so set lambda_omega = 0"
+                )
+            energy = energy + c.lambda_omega * _masked_mean((omega**2).sum(dim=-1), mask)
+        return energy
+
+    def _motion(self, total: torch.Tensor, x_m: torch.Tensor, anchor_m: torch.Tensor, mask: torch.Tensor,
+                omega: torch.Tensor | None, anchor_velocity: torch.Tensor | None,
+                terms: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``total`` + the motion regularisers and the constraint penalties (both modes), weight·term each,
+        added in this order."""
+        c = self.config
+        need_v = c.energy_weight > 0 or c.w_vmax > 0 or c.w_energy > 0 or c.w_amax > 0 or c.accel_weight > 0
+        v = velocities(x_m, anchor_m, c.dt) if need_v else None
+        speed2 = (v**2).sum(dim=-1) if need_v else None  # [B, H], both arms
+        a = amask = None
+        if c.accel_weight > 0 or c.w_amax > 0:
             a, amask = accelerations(v, mask, c.dt, anchor_velocity)
-            if c.mode == "full" and c.gamma > 0:
-                terms["accel"] = _masked_mean((a**2).sum(dim=-1), amask)
-                total = total + c.gamma * terms["accel"]
+        # (name, weight, thunk): a weight of 0 skips computing the term
+        candidates = (
+            ("E", c.energy_weight, lambda: self._energy(speed2, mask, omega)),
+            ("accel", c.accel_weight, lambda: _masked_mean((a**2).sum(dim=-1), amask)),
+            ("pen_sync", c.w_sync, lambda: _masked_mean(
+                step_penalty(torch.diff(x_m, dim=1, prepend=anchor_m[:, None]), c.eps_sync), mask)),
+            ("pen_box", c.w_box, lambda: _masked_mean(
+                box_penalty(x_m, self.box_lo.to(x_m.dtype), self.box_hi.to(x_m.dtype)), mask)),
+            ("pen_vmax", c.w_vmax, lambda: _masked_mean(norm_penalty(v, c.v_max), mask)),
+            ("pen_amax", c.w_amax, lambda: _masked_mean(norm_penalty(a, c.a_max), amask)),
+            ("pen_energy", c.w_energy, lambda: _energy_penalty(speed2, mask, c.dt, c.e_max)),
+        )
+        for name, w, term in candidates:
+            if w > 0:
+                terms[name] = term()
+                total = total + w * terms[name]
+        return total
 
-        # Constraint penalties (both modes).
-        if c.w_sync > 0:
-            steps = torch.diff(x_m, dim=1, prepend=anchor_m[:, None])
-            terms["pen_sync"] = _masked_mean(step_penalty(steps, c.eps_sync), mask)
-            total = total + c.w_sync * terms["pen_sync"]
-        if c.w_box > 0:
-            lo, hi = self.box_lo.to(pred.dtype), self.box_hi.to(pred.dtype)
-            terms["pen_box"] = _masked_mean(box_penalty(x_m, lo, hi), mask)
-            total = total + c.w_box * terms["pen_box"]
-        if c.w_vmax > 0:
-            terms["pen_vmax"] = _masked_mean(norm_penalty(v, c.v_max), mask)
-            total = total + c.w_vmax * terms["pen_vmax"]
-        if c.w_amax > 0:
-            terms["pen_amax"] = _masked_mean(norm_penalty(a, c.a_max), amask)
-            total = total + c.w_amax * terms["pen_amax"]
-        if c.w_energy > 0:
-            budget = (speed2 * mask.to(speed2.dtype)).sum(dim=1) * c.dt  # [B], m²/s
-            scored = mask.any(dim=1)
-            terms["pen_energy"] = _masked_mean(hinge2(budget, c.e_max)[:, None], scored[:, None])
-            total = total + c.w_energy * terms["pen_energy"]
+    def _encoder(self, x_m: torch.Tensor, anchor_m: torch.Tensor, mask: torch.Tensor,
+                 net: torch.Tensor | None, anchor_velocity: torch.Tensor | None,
+                 z_corrupt: torch.Tensor | None, z_clean: torch.Tensor | None,
+                 terms: dict[str, torch.Tensor]) -> torch.Tensor:
+        """w_enc · L_enc, the study's encoder loss (split mode)."""
+        c = self.config
+        B = x_m.shape[0]
+        if z_corrupt is None or z_clean is None:
+            raise ValueError("TipcastObjective: split mode with w_enc > 0 needs z_corrupt and z_clean")
+        if c.gamma2 > 0 and (net is None or net.shape != (B, 3)):
+            raise ValueError("TipcastObjective: gamma2 > 0 needs net [B, 3] for the latency")
+        latency = net[:, 1] if net is not None else torch.zeros(B, device=x_m.device)
+        enc, enc_terms = encoder_loss(
+            z_corrupt, z_clean, x_m, latency, gamma1=c.gamma1, gamma2=c.gamma2,
+            anchor=anchor_m, lost=mask, dt=c.dt, anchor_velocity=anchor_velocity,
+        )  # fmt: skip
+        terms.update(enc_terms)
+        terms["enc"] = enc
+        return c.w_enc * enc
 
-        # The study's encoder loss (split mode).
-        if c.mode == "split" and c.w_enc > 0:
-            if z_corrupt is None or z_clean is None:
-                raise ValueError("TipcastObjective: split mode with w_enc > 0 needs z_corrupt and z_clean")
-            if c.gamma2 > 0 and (net is None or net.shape != (B, 3)):
-                raise ValueError("TipcastObjective: gamma2 > 0 needs net [B, 3] for the latency")
-            latency = net[:, 1] if net is not None else torch.zeros(B, device=pred.device)
-            enc, enc_terms = encoder_loss(
-                z_corrupt, z_clean, x_m, latency, gamma1=c.gamma1, gamma2=c.gamma2,
-                anchor=anchor_m, lost=mask, dt=c.dt, anchor_velocity=anchor_velocity,
-            )  # fmt: skip
-            terms.update(enc_terms)
-            terms["enc"] = enc
-            total = total + c.w_enc * enc
 
-        out = {k: t.detach() for k, t in terms.items()}
-        out["total"] = total.detach()
-        return total, out
+def _energy_penalty(speed2: torch.Tensor, mask: torch.Tensor, dt: float, e_max: float) -> torch.Tensor:
+    """Hinge² of the per-sample energy budget Σ_k ‖v_k‖²·Δt ≤ E_max over the scored steps."""
+    budget = (speed2 * mask.to(speed2.dtype)).sum(dim=1) * dt  # [B], m²/s
+    scored = mask.any(dim=1)
+    return _masked_mean(hinge2(budget, e_max)[:, None], scored[:, None])

@@ -1,82 +1,90 @@
-"""Training configuration: one dataclass, loadable from JSON or TOML (``tipcast train --config FILE``).
+"""Training configuration: one validated pydantic model, read from JSON or TOML (``tipcast train --config``).
 
-Stored in checkpoints as a plain dict (``to_dict``), so ``torch.load(weights_only=True)`` can read it back.
+Every option has its default and its bounds here (the model's own parameters in ``tipcast.models.params``,
+the feature switches in ``FeatureConfig``, the objective's weights in ``ObjectiveConfig``); unknown keys are
+errors. A bad value gives one ``ValueError`` line naming the source (file, checkpoint, profile) and the
+field. Stored in checkpoints as a plain dict (``to_dict``), so ``torch.load(weights_only=True)`` reads it.
 """
 
 from __future__ import annotations
 
 import json
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
+from pydantic import Field, field_validator, model_validator
+
+from tipcast.models.params import Params, validated
+from tipcast.network import CONDITIONS
 from tipcast.neural.features import FeatureConfig
+from tipcast.neural.registry import MODEL_NAMES, model_params
+from tipcast.objectives import ObjectiveConfig
 
 ALL_CONDITIONS = ("c1", "c2", "c3", "c4", "c5", "c6", "b1", "b2", "b3")
 
 
-@dataclass
-class TrainConfig:
+class TrainConfig(Params):
     """Everything a training run depends on (besides the data)."""
 
     model: str = "informer"
-    #: keyword arguments of the model's constructor / config (sizes, dropout, attention, ...)
-    model_params: dict[str, Any] = field(default_factory=dict)
-    features: FeatureConfig = field(default_factory=FeatureConfig)
-    seed: int = 0
+    #: overrides of the model's parameters (sizes, dropout, attention, ...; ``tipcast.models.params``)
+    model_params: dict[str, Any] = Field(default_factory=dict)
+    features: FeatureConfig = Field(default_factory=FeatureConfig)
+    seed: int = Field(0, ge=0)  # numpy seeds must be >= 0
     # optimisation
-    lr: float = 2e-3
-    weight_decay: float = 1e-4
-    batch_size: int = 64
-    max_steps: int = 3000
-    max_minutes: float = 15.0  # wall-clock budget of the whole run (resumes included)
-    warmup_steps: int = 200
-    schedule: str = "cosine"  # cosine | step | constant
-    step_gamma: float = 0.5  # "step": multiply the lr by this at 1/2 and 3/4 of max_steps
-    grad_clip: float = 1.0
+    lr: float = Field(2e-3, ge=0)  # 0 is allowed: the "stage-alone" ablation trains nothing on purpose
+    weight_decay: float = Field(1e-4, ge=0)
+    batch_size: int = Field(64, ge=1)
+    #: the run's budget: optimisation steps (deterministic, whatever the machine's load)
+    max_steps: int = Field(3000, ge=1)
+    #: wall-clock safety cap of the whole run (resumes included); when it bites, the result says
+    #: ``stopped_by = "time"`` and the run is no longer reproducible
+    max_minutes: float = Field(15.0, gt=0)
+    warmup_steps: int = Field(200, ge=0)
+    schedule: Literal["cosine", "step", "constant"] = "cosine"
+    step_gamma: float = Field(0.5, gt=0)  # "step": multiply the lr by this at 1/2 and 3/4 of max_steps
+    grad_clip: float = Field(1.0, ge=0)  # 0: no clipping
     # data: a fresh loss trace per (trial, condition) every epoch, from these training conditions
-    train_conditions: tuple[str, ...] = ALL_CONDITIONS
+    train_conditions: tuple[str, ...] = Field(ALL_CONDITIONS, min_length=1)
     # validation (user C only): fixed traces, seeds 0..val_traces-1
-    val_conditions: tuple[str, ...] = ALL_CONDITIONS
-    val_traces: int = 1
-    eval_every: int = 250
-    patience: int = 6  # evaluations without improvement before stopping early
+    val_conditions: tuple[str, ...] = Field(ALL_CONDITIONS, min_length=1)
+    val_traces: int = Field(1, ge=1)
+    eval_every: int = Field(250, ge=1)
+    patience: int = Field(6, ge=1)  # evaluations without improvement before stopping early
     # objective terms for tipcast.objectives (empty: position MSE on lost horizon steps only)
-    objective: dict[str, Any] = field(default_factory=dict)
+    objective: dict[str, Any] = Field(default_factory=dict)
     projection: bool = False
     #: sets of training traces (all training conditions each) the closed-form linear stage is fitted on
-    linear_traces: int = 3
-    num_threads: int = 2
+    linear_traces: int = Field(3, ge=1)
+    num_threads: int = Field(2, ge=1)
 
-    def __post_init__(self) -> None:
-        if isinstance(self.features, dict):
-            self.features = FeatureConfig(**self.features)
-        self.train_conditions = tuple(self.train_conditions)
-        self.val_conditions = tuple(self.val_conditions)
-        if self.schedule not in ("cosine", "step", "constant"):
-            raise ValueError(f"schedule must be cosine, step or constant, got {self.schedule!r}")
-        if self.batch_size < 1 or self.max_steps < 1 or self.eval_every < 1:
-            raise ValueError("batch_size, max_steps and eval_every must be >= 1")
+    @field_validator("model")
+    @classmethod
+    def _known_model(cls, v: str) -> str:
+        if v not in MODEL_NAMES:
+            raise ValueError(f"unknown model {v!r}; expected one of {', '.join(MODEL_NAMES)}")
+        return v
 
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["train_conditions"] = list(self.train_conditions)
-        d["val_conditions"] = list(self.val_conditions)
-        return d
+    @field_validator("train_conditions", "val_conditions")
+    @classmethod
+    def _known_conditions(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [c for c in v if c not in CONDITIONS]
+        if bad:
+            raise ValueError(f"unknown condition(s) {bad}; expected some of {', '.join(CONDITIONS)}")
+        return v
+
+    @model_validator(mode="after")
+    def _nested(self) -> TrainConfig:
+        # the free-form dicts are validated by their own schemas (stored as given, so config.json and the
+        # checkpoints keep the user's overrides, not every default)
+        model_params(self.model, self.model_params)
+        validated(ObjectiveConfig, self.objective, "objective")
+        return self
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown training option(s) {unknown}; known: {sorted(known)}")
-        if isinstance(d.get("features"), dict):
-            fknown = {f.name for f in fields(FeatureConfig)}
-            bad = sorted(set(d["features"]) - fknown)
-            if bad:
-                raise ValueError(f"{source}: unknown feature option(s) {bad}; known: {sorted(fknown)}")
-        return cls(**d)
+        return validated(cls, d, source)
 
     @classmethod
     def from_checkpoint_dict(cls, d: dict[str, Any], source: str = "checkpoint") -> TrainConfig:
@@ -90,14 +98,17 @@ class TrainConfig:
     def load(cls, path: Path | str) -> TrainConfig:
         """Read a JSON (``.json``) or TOML (anything else) file."""
         path = Path(path)
-        text = path.read_text()
         try:
+            text = path.read_text(encoding="utf-8")
             d = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+        except (OSError, UnicodeDecodeError) as e:
+            raise ValueError(f"{path}: cannot read training config: {e}") from None
         except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
-            raise ValueError(f"{path}: cannot parse training config: {e}") from e
+            raise ValueError(f"{path}: cannot parse training config: {e}") from None
         return cls.from_dict(d, source=str(path))
 
-    def with_overrides(self, **kw: Any) -> TrainConfig:
+    def with_overrides(self, source: str = "config", **kw: Any) -> TrainConfig:
+        """A copy with the given fields replaced (``None`` = keep), validated again."""
         d = self.to_dict()
         d.update({k: v for k, v in kw.items() if v is not None})
-        return TrainConfig.from_dict(d)
+        return TrainConfig.from_dict(d, source=source)

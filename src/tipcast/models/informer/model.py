@@ -12,64 +12,31 @@ the final projection is zero-initialised, so an untrained model predicts "no cor
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import torch
+from pydantic import Field
 from torch import nn
 
 from tipcast.models.informer.attention import AttentionLayer, FullAttention, ProbAttention
 from tipcast.models.informer.decoder import Decoder, DecoderLayer
 from tipcast.models.informer.embedding import DataEmbedding
 from tipcast.models.informer.encoder import DistilLayer, Encoder, EncoderLayer
+from tipcast.models.params import InformerArch, validated
 
 
-@dataclass
-class InformerConfig:
-    c_in: int = 18  # input channels per tick (positions, velocities, mask, frames-since-last, index, network)
-    c_out: int = 6  # output channels per horizon step (the 6 PSM tip coordinates)
-    d_model: int = 32
-    n_heads: int = 2
-    e_layers: int = 2
-    d_layers: int = 1
-    d_ff: int = 64
-    seq_len: int = 48  # L: encoder window
-    label_len: int = 16  # L_label: start tokens of the decoder
-    horizon: int = 32  # H: forecast steps (the last H decoder positions)
-    attention: Literal["prob", "full"] = "prob"  # self-attention kind (cross-attention is always full)
-    factor: float = 5.0  # c in u = ⌈c·ln L⌉
-    dropout: float = 0.05
-    distil: bool = True
-    pos_aware_lambda: float = 0.0  # λ1 of M_pos = M + λ1·eᵀWe (0: plain ProbSparse)
-    err_dim: int = 6
-    max_len: int = 512  # size of the positional table
+class InformerConfig(InformerArch):
+    """The architecture (defaults in ``tipcast.models.params.InformerArch``) plus the data's shape."""
 
-    def __post_init__(self) -> None:
-        if self.attention not in ("prob", "full"):
-            raise ValueError(f"InformerConfig.attention must be 'prob' or 'full', got {self.attention!r}")
-        if self.d_model % self.n_heads:
-            raise ValueError(
-                f"InformerConfig: d_model={self.d_model} not divisible by n_heads {self.n_heads}"
-            )
-        for name in ("c_in", "c_out", "d_model", "n_heads", "e_layers", "d_layers", "d_ff", "horizon"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"InformerConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.label_len < 0 or self.factor <= 0 or self.pos_aware_lambda < 0:
-            raise ValueError("InformerConfig: label_len >= 0, factor > 0 and pos_aware_lambda >= 0 required")
-        if self.pos_aware_lambda > 0 and self.attention != "prob":
-            raise ValueError("InformerConfig: pos_aware_lambda > 0 needs attention='prob' (it ranks queries)")
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+    c_in: int = Field(18, ge=1)  # input channels per tick (positions, velocities, mask, fsl, index, network)
+    c_out: int = Field(6, ge=1)  # output channels per horizon step (the 6 PSM tip coordinates)
+    seq_len: int = Field(48, ge=1)  # L: encoder window
+    label_len: int = Field(16, ge=0)  # L_label: start tokens of the decoder
+    horizon: int = Field(32, ge=1)  # H: forecast steps (the last H decoder positions)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> InformerConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"InformerConfig: unknown keys {sorted(unknown)}")
-        return cls(**d)
+        return validated(cls, d, "InformerConfig")
 
 
 class Informer(nn.Module):
