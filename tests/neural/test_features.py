@@ -22,14 +22,54 @@ from tipcast.neural.features import (
 from tipcast.neural.windows import build_source
 
 
+def _naive_received(x_row: np.ndarray, stream, t: int, s: int, st: dict, cfg: FeatureConfig, d0: int
+                    ) -> np.ndarray:
+    """The channels of received tick t (anchor s) into ``x_row``; returns the err channels of t."""
+    f = stream.trial.frames
+    pos, vel = f[:, SCHEMA.psm_position], f[:, SCHEMA.psm_velocity]
+    mpos, mvel = f[:, SCHEMA.master_position], f[:, SCHEMA.master_velocity]
+    rec = stream.received
+    x_row[0:6] = (pos[t] - pos[s]) / st["pos_scale"]
+    x_row[6:12] = (vel[t] - st["vel_mean"]) / st["vel_std"]
+    x_row[12] = 1.0
+    if cfg.master_features:
+        x_row[15:21] = (mpos[t] - mpos[s]) / st["mpos_scale"]
+        x_row[21:27] = (mvel[t] - st["mvel_mean"]) / st["mvel_std"]
+    if cfg.diff_features and t >= 1 and rec[t - 1]:
+        x_row[d0:d0 + 6] = (pos[t] - pos[t - 1]) / st["pdiff_scale"]
+        x_row[d0 + 6:d0 + 12] = (mpos[t] - mpos[t - 1]) / st["mdiff_scale"]
+    prev = [r for r in range(t) if rec[r]]
+    if not prev:
+        return np.zeros(6)
+    r = prev[-1]
+    k = t - r
+    pred = pos[r] + PRIOR.gain * DT * PRIOR.tau * (1 - math.exp(-k / PRIOR.tau)) * vel[r]
+    return (pred - pos[t]) / st["err_sigma"]
+
+
+def _naive_decoder(x: np.ndarray, cfg: FeatureConfig, net: slice) -> np.ndarray:
+    """Start tokens (the last label_len encoder rows), then H placeholders."""
+    L, H = cfg.seq_len, cfg.horizon
+    dec = np.zeros((cfg.label_len + H, cfg.c_in))
+    dec[: cfg.label_len] = x[L - cfg.label_len:]
+    for k in range(1, H + 1):
+        dec[cfg.label_len + k - 1, 13] = math.log1p(k) / FSL_SCALE
+        dec[cfg.label_len + k - 1, 14] = k / L
+        if cfg.network_features:
+            dec[cfg.label_len + k - 1, net] = x[-1, net]
+        if cfg.anchor_velocity_placeholders:
+            dec[cfg.label_len + k - 1, 6:12] = x[-1, 6:12]
+            if cfg.master_features:
+                dec[cfg.label_len + k - 1, 21:27] = x[-1, 21:27]
+    return dec
+
+
 def naive_window(stream, s: int, stats: FeatureStats, cfg: FeatureConfig) -> dict:
     """Every channel of the window anchored at received tick s, written from the definitions, tick by tick."""
     st = stats.arrays()
     L, H = cfg.seq_len, cfg.horizon
     pos = stream.trial.frames[:, SCHEMA.psm_position]
     vel = stream.trial.frames[:, SCHEMA.psm_velocity]
-    mpos = stream.trial.frames[:, SCHEMA.master_position]
-    mvel = stream.trial.frames[:, SCHEMA.master_velocity]
     rec = stream.received
     # layout written out: rel 0:6, vel 6:12, mask 12, fsl 13, index 14, [mrel 15:21, mvel 21:27],
     # [pdiff, mdiff: the next 12], net last
@@ -43,40 +83,16 @@ def naive_window(stream, s: int, stats: FeatureStats, cfg: FeatureConfig) -> dic
         x[j, 14] = (j - (L - 1)) / L
         if t < 0:
             continue  # padding
-        prev = [r for r in range(t) if rec[r]]
         last = [r for r in range(t + 1) if rec[r]]
         fsl = t - last[-1] if last else t + 1
         x[j, 13] = math.log1p(fsl) / FSL_SCALE
         if cfg.network_features:
             x[j, net] = (stream.features[t] - st["net_mean"]) / np.maximum(st["net_std"], NET_STD_FLOOR)
         if rec[t]:
-            x[j, 0:6] = (pos[t] - pos[s]) / st["pos_scale"]
-            x[j, 6:12] = (vel[t] - st["vel_mean"]) / st["vel_std"]
-            x[j, 12] = 1.0
-            if cfg.master_features:
-                x[j, 15:21] = (mpos[t] - mpos[s]) / st["mpos_scale"]
-                x[j, 21:27] = (mvel[t] - st["mvel_mean"]) / st["mvel_std"]
-            if cfg.diff_features and t >= 1 and rec[t - 1]:
-                x[j, d0:d0 + 6] = (pos[t] - pos[t - 1]) / st["pdiff_scale"]
-                x[j, d0 + 6:d0 + 12] = (mpos[t] - mpos[t - 1]) / st["mdiff_scale"]
-            if prev:
-                r = prev[-1]
-                k = t - r
-                pred = pos[r] + PRIOR.gain * DT * PRIOR.tau * (1 - math.exp(-k / PRIOR.tau)) * vel[r]
-                err[j] = (pred - pos[t]) / st["err_sigma"]
+            err[j] = _naive_received(x[j], stream, t, s, st, cfg, d0)
         elif last:
             err[j] = math.sqrt(fsl)
-    dec = np.zeros((cfg.label_len + H, cfg.c_in))
-    dec[: cfg.label_len] = x[L - cfg.label_len:]
-    for k in range(1, H + 1):
-        dec[cfg.label_len + k - 1, 13] = math.log1p(k) / FSL_SCALE
-        dec[cfg.label_len + k - 1, 14] = k / L
-        if cfg.network_features:
-            dec[cfg.label_len + k - 1, net] = x[-1, net]
-        if cfg.anchor_velocity_placeholders:
-            dec[cfg.label_len + k - 1, 6:12] = x[-1, 6:12]
-            if cfg.master_features:
-                dec[cfg.label_len + k - 1, 21:27] = x[-1, 21:27]
+    dec = _naive_decoder(x, cfg, net)
     lost = np.zeros(H, bool)
     target = np.zeros((H, 6))
     prior = np.zeros((H, 6))

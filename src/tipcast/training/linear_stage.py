@@ -50,6 +50,29 @@ def fit_linear_stage(train_sources: Sequence[WindowSource], val_source: WindowSo
     """
     if not train_sources:
         raise ValueError("fit_linear_stage needs at least one training source")
+    xtx, xty = _normal_equations(train_sources, prior, stats, n_ticks, chunk)
+    H, F1 = xtx.shape[0], xtx.shape[1]
+    vb = val_source.batch(np.arange(len(val_source)), prior, stats) if len(val_source) else None
+    Xv = design_matrix(vb, n_ticks) if vb is not None else None
+    sol = np.zeros((H, F1, N_OUT))
+    chosen: list[float | None] = []
+    ratio: list[float] = []
+    for k in range(H):
+        sel = vb["lost"][:, k] if vb is not None else np.zeros(0, bool)
+        best = None
+        if sel.any() and xtx[k, -1, -1] > 0:  # windows to fit and to choose with
+            best = _choose_ridge(xtx[k], xty[k], Xv[sel], vb["target"][sel, k], grid)
+        if best is not None:
+            sol[k] = best[2]
+        chosen.append(best[0] if best is not None else None)
+        ratio.append(best[1] if best is not None else 1.0)
+    ticks = n_ticks if isinstance(n_ticks, int) else list(n_ticks)
+    return sol[:, :-1], sol[:, -1], {"n_ticks": ticks, "lambda": chosen, "val_mse_ratio": ratio}
+
+
+def _normal_equations(train_sources: Sequence[WindowSource], prior: DampedPrior, stats: FeatureStats,
+                      n_ticks: int | Sequence[int], chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """XᵀX (H, F+1, F+1) and XᵀY (H, F+1, 6) per horizon step k, over the windows whose step k is lost."""
     H = train_sources[0].cfg.horizon
     xtx = xty = None
     for src in train_sources:
@@ -67,27 +90,20 @@ def fit_linear_stage(train_sources: Sequence[WindowSource], val_source: WindowSo
                     xty[k] += Xs.T @ b["target"][sel, k]
     if xtx is None:
         raise ValueError("fit_linear_stage: the training sources hold no window")
-    F1 = xtx.shape[1]
-    vb = val_source.batch(np.arange(len(val_source)), prior, stats) if len(val_source) else None
-    Xv = design_matrix(vb, n_ticks) if vb is not None else None
-    sol = np.zeros((H, F1, N_OUT))
-    chosen: list[float | None] = []
-    ratio: list[float] = []
-    for k in range(H):
-        diag = max(np.trace(xtx[k]) / F1, 1e-12)
-        sel = vb["lost"][:, k] if vb is not None else np.zeros(0, bool)
-        best, best_lam, base = None, None, None
-        if sel.any() and xtx[k, -1, -1] > 0:  # windows to fit and to choose with
-            Xs, Ys = Xv[sel], vb["target"][sel, k]
-            base = float((Ys**2).mean())
-            for lam in grid:
-                w = np.linalg.solve(xtx[k] + lam * diag * np.eye(F1), xty[k])
-                err = float(((Xs @ w - Ys) ** 2).mean())
-                if err < (base if best is None else best[0]):
-                    best, best_lam = (err, w), lam
-        if best is not None:
-            sol[k] = best[1]
-        chosen.append(best_lam)
-        ratio.append(best[0] / base if best is not None else 1.0)
-    ticks = n_ticks if isinstance(n_ticks, int) else list(n_ticks)
-    return sol[:, :-1], sol[:, -1], {"n_ticks": ticks, "lambda": chosen, "val_mse_ratio": ratio}
+    return xtx, xty
+
+
+def _choose_ridge(xtx: np.ndarray, xty: np.ndarray, Xs: np.ndarray, Ys: np.ndarray, grid: Sequence[float]
+                  ) -> tuple[float, float, np.ndarray] | None:
+    """The λ of ``grid`` with the lowest validation MSE on (Xs, Ys), if any beats no correction:
+    (λ, its MSE over the no-correction MSE, the solution), else None."""
+    F1 = xtx.shape[0]
+    diag = max(np.trace(xtx) / F1, 1e-12)
+    base = float((Ys**2).mean())
+    best = None
+    for lam in grid:
+        w = np.linalg.solve(xtx + lam * diag * np.eye(F1), xty)
+        err = float(((Xs @ w - Ys) ** 2).mean())
+        if err < (base if best is None else best[0]):
+            best = (err, lam, w)
+    return None if best is None else (best[1], best[0] / base, best[2])
