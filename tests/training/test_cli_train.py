@@ -36,3 +36,20 @@ def test_train_then_evaluate_checkpoint(tmp_path) -> None:
 def test_unknown_model_is_rejected(tmp_path) -> None:
     r = CliRunner().invoke(app, ["train", "--model", "bert", "--out", str(tmp_path)])
     assert r.exit_code != 0 and "unknown model" in r.output
+
+
+@pytest.mark.parametrize("args,expected", [
+    (["--config", "{bad}"], "{bad}: invalid TrainConfig: lr: Input should be greater than or equal to 0"),
+    (["--max-steps", "0"], "command-line options: invalid TrainConfig: max_steps:"),
+    (["--config", "{missing}"], "{missing}: cannot read training config"),
+])
+def test_bad_config_is_one_line_and_exit_2(tmp_path, args, expected) -> None:
+    bad, missing = tmp_path / "bad.toml", tmp_path / "missing.toml"
+    bad.write_text("lr = -1.0\n")
+    args = [a.format(bad=bad, missing=missing) for a in args]
+    r = CliRunner().invoke(app, ["train", "--out", str(tmp_path / "run"), *args])
+    assert r.exit_code == 2, r.output
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in r.output, r.output
+    assert expected.format(bad=bad, missing=missing) in lines[0], lines[0]
+    assert not (tmp_path / "run" / "config.json").exists()

@@ -11,6 +11,7 @@ from tests.training.helpers import CFG, PRIOR, overfit, random_stream, short_tri
 
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.neural.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from tipcast.neural.features import FeatureConfig
 from tipcast.neural.forecast import to_tensors
 from tipcast.neural.models import build_model
 from tipcast.neural.windows import build_source
@@ -34,7 +35,7 @@ def test_tiny_model_overfits_a_tiny_stream() -> None:
 
 
 def _tiny_config(**kw) -> TrainConfig:
-    base = dict(model="gru", model_params={"d_model": 8}, features=CFG.__dict__ | {}, max_steps=4,
+    base = dict(model="gru", model_params={"d_model": 8}, features=CFG.model_dump(), max_steps=4,
                 eval_every=2, batch_size=16, warmup_steps=1, train_conditions=("c3", "b1"),
                 val_conditions=("c3", "b1"), num_threads=1, patience=100)
     base.update(kw)
@@ -94,8 +95,43 @@ def test_config_files(tmp_path) -> None:
     (tmp_path / "c.json").write_text(json.dumps(cfg.to_dict()))
     assert TrainConfig.load(tmp_path / "c.json") == cfg
     (tmp_path / "bad.toml").write_text("lrr = 1\n")
-    with pytest.raises(ValueError, match=r"bad.toml: unknown training option.*lrr"):
+    with pytest.raises(ValueError, match=r"bad.toml: invalid TrainConfig: lrr: unknown option"):
         TrainConfig.load(tmp_path / "bad.toml")
+
+
+@pytest.mark.parametrize("text,field", [
+    ("lr = -1.0", "lr"),
+    ('schedule = "linear"', "schedule"),
+    ("batch_size = 0", "batch_size"),
+    ('val_conditions = ["c9"]', "val_conditions"),
+    ('model = "bert"', "model"),
+    ("model_params = { d_modle = 8 }", "d_modle"),
+    ("model_params = { d_model = 30 }", "divisible"),  # informer: 4 heads
+    ("model_params = { dropout = 1.0 }", "dropout"),
+    ("objective = { alpha = -1.0 }", "alpha"),
+    ("[features]\nseq_len = 8\nlabel_len = 9", "label_len"),
+    ("[features]\nmaster = true", "features.master: unknown option"),
+])
+def test_bad_config_gives_one_line_naming_file_and_field(tmp_path, text: str, field: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text + "\n")
+    with pytest.raises(ValueError) as e:
+        TrainConfig.load(path)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{path}: ") and field in msg, msg
+
+
+def test_one_set_of_defaults() -> None:
+    """The Informer's config and the registry agree (they are one schema): the values every model used."""
+    from tipcast.models.informer import InformerConfig
+    from tipcast.neural.registry import model_params
+
+    p = model_params("informer")
+    assert (p["d_model"], p["n_heads"], p["dropout"], p["d_ff"]) == (48, 4, 0.0, 96)
+    cfg = InformerConfig()
+    assert {k: getattr(cfg, k) for k in p if k != "linear_ticks"} == {k: v for k, v in p.items()
+                                                                      if k != "linear_ticks"}
+    assert TrainConfig().features == FeatureConfig()
 
 
 def test_projection_and_objective_terms_train_and_load(tmp_path, tiny_split) -> None:
@@ -136,3 +172,40 @@ def test_checkpoint_from_before_master_channels_loads(tmp_path, tiny_split) -> N
     assert not est.feature_config.master_features and est.feature_config.c_in == 18
     stream = random_stream(val_trials[0], np.random.default_rng(4))
     assert np.isfinite(est.estimate(stream)).all()
+
+
+class _KilledError(Exception):
+    """Stands for kill -9 right after a checkpoint: nothing after the write runs."""
+
+
+def test_killed_and_resumed_run_gives_bit_identical_weights(tmp_path, tiny_split) -> None:
+    # dropout: the torch RNG matters; eval_every 3 does not divide the epoch: the kill lands mid-epoch
+    train_trials, val_trials = tiny_split
+    cfg = _tiny_config(model_params={"d_model": 8, "dropout": 0.3}, max_steps=14, eval_every=3,
+                       batch_size=8, train_conditions=("c3",), val_conditions=("c3",))
+    ref = train(cfg, train_trials, val_trials, tmp_path / "ref", resume=False, progress=False)
+
+    def kill_at_6(step: int) -> None:
+        if step == 6:
+            raise _KilledError
+
+    with pytest.raises(_KilledError):
+        train(cfg, train_trials, val_trials, tmp_path / "run", resume=False, progress=False,
+              on_checkpoint=kill_at_6)
+    killed = load_checkpoint(tmp_path / "run" / LAST)
+    assert killed["step"] == 6 and killed["batch"] != 0, "the kill should land mid-epoch"
+    res = train(cfg, train_trials, val_trials, tmp_path / "run", resume=True, progress=False)
+    assert res.steps == ref.steps == 14 and res.stopped_by == ref.stopped_by == "steps"
+    a, b = load_checkpoint(tmp_path / "ref" / LAST), load_checkpoint(tmp_path / "run" / LAST)
+    assert a["model_state"].keys() == b["model_state"].keys()
+    for k in a["model_state"]:
+        assert torch.equal(a["model_state"][k], b["model_state"][k]), k
+    assert [h["score"] for h in res.history] == [h["score"] for h in ref.history]
+
+
+def test_time_cap_is_recorded(tmp_path, tiny_split) -> None:
+    train_trials, val_trials = tiny_split
+    res = train(_tiny_config(max_minutes=1e-9, max_steps=50), train_trials, val_trials, tmp_path,
+                resume=False, progress=False)
+    assert res.steps == 1 and res.stopped_by == "time" and res.history[-1]["stopped_by"] == "time"
+    assert load_checkpoint(tmp_path / LAST)["stopped_by"] == "time"

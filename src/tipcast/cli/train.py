@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -22,26 +21,30 @@ def train_command(
     config: Annotated[Path | None, typer.Option(help="training config, JSON or TOML (TrainConfig fields)")
                       ] = None,
     seed: Annotated[int | None, typer.Option(help="run seed (torch, numpy, training traces)")] = None,
-    max_minutes: Annotated[float | None, typer.Option(help="wall-clock budget of the run")] = None,
+    max_minutes: Annotated[float | None, typer.Option(help="wall-clock safety cap of the run (the budget is "
+                                                       "--max-steps)")] = None,
     max_steps: Annotated[int | None, typer.Option(help="optimisation steps")] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads while training")] = None,
     resume: Annotated[bool, typer.Option(help="continue from OUT/last.pt when it exists")] = True,
 ) -> None:
     """Train on users B, D, F, G, H; early stopping and model choice on user C; test users are not touched."""
+    from tipcast.io import write_json
     from tipcast.kinematics import load_or_synthesize, split_by_user
-    from tipcast.neural.registry import MODEL_NAMES
     from tipcast.training import TrainConfig, train
 
-    if model not in MODEL_NAMES:
-        raise typer.BadParameter(f"unknown model {model!r}; expected one of {', '.join(MODEL_NAMES)}")
-    cfg = TrainConfig.load(config) if config is not None else TrainConfig()
-    cfg = cfg.with_overrides(model=model, seed=seed, max_minutes=max_minutes, max_steps=max_steps,
-                             num_threads=threads)
+    try:  # a bad config file or option is the user's mistake: one line naming it, exit code 2
+        cfg = TrainConfig.load(config) if config is not None else TrainConfig()
+        cfg = cfg.with_overrides(source="command-line options", model=model, seed=seed,
+                                 max_minutes=max_minutes, max_steps=max_steps, num_threads=threads)
+    except ValueError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
     split = split_by_user(load_or_synthesize(data, task))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    write_json(cfg.to_dict(), out / "config.json")
     res = train(cfg, split.train, split.val, out, resume=resume)
-    (out / "history.json").write_text(json.dumps(res.history, indent=1))
+    write_json(res.history, out / "history.json")
+    capped = " (stopped by the wall-clock cap: not reproducible)" if res.stopped_by == "time" else ""
     typer.echo(f"{model}: best validation score {res.best_score:.4f} (model RMSE / prior RMSE on lost "
-               f"steps, mean over conditions) at step {res.best_step}; {res.steps} steps, "
+               f"steps, mean over conditions) at step {res.best_step}; {res.steps} steps{capped}, "
                f"{res.elapsed_s / 60:.1f} min, {res.steps_per_s:.2f} steps/s -> {out / 'best.pt'}")

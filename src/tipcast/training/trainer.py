@@ -5,6 +5,16 @@ and condition every epoch (``tipcast.training.data``), evaluation on the validat
 ``eval_every`` steps, early stopping and model choice on that evaluation only, checkpoints (``last.pt``
 every evaluation, ``best.pt`` at each improvement) written atomically, resume from ``last.pt``.
 
+Budget and reproducibility (documented choice): the budget is ``max_steps`` optimisation steps, so a run
+does not depend on the machine's load; ``max_minutes`` is only a safety cap, and when it bites the result
+and the last history entry say ``stopped_by = "time"``. An epoch's windows and their order are a function
+of (seed, epoch) only, and ``last.pt`` stores the epoch, the next batch within it, the optimiser and
+schedule states and torch's / numpy's RNG states (dropout, ProbSparse's key sampling). A run killed after
+a checkpoint (even ``kill -9``: the files are written atomically) and resumed therefore continues at the
+next batch with the same random numbers and ends with bit-identical weights to an uninterrupted run on the
+same machine and thread count (tests/training/test_trainer.py). Checkpoints written before this stored no
+batch index or RNG state: they resume at the start of their epoch with the run seed's RNG.
+
 Loss: the target is the truth minus the damped-velocity prior on horizon step k, divided by that step's
 training RMS (``FeatureStats.target_scale``): a 1-frame and a 30-frame forecast then weigh alike, so
 the short outages of c1 are not drowned by the long bursts of b3. Only horizon steps that are lost in
@@ -24,7 +34,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -145,110 +155,219 @@ class TrainResult:
     elapsed_s: float
     steps_per_s: float
     history: list[dict[str, Any]] = field(default_factory=list)
+    #: why the run ended: "steps" (max_steps reached), "patience" (early stop) or "time" (the safety cap)
+    stopped_by: str = "steps"
+
+
+@dataclass
+class _Progress:
+    """The loop's position and bookkeeping: what ``last.pt`` must hold to continue exactly where it was."""
+
+    step: int = 0
+    epoch: int = 0
+    batch: int = 0  # next batch of ``epoch`` to train on
+    elapsed: float = 0.0
+    best: float = float("inf")
+    best_step: int = 0
+    bad: int = 0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    stopped_by: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"step": self.step, "epoch": self.epoch, "batch": self.batch, "elapsed_s": self.elapsed,
+                "best_score": self.best, "best_step": self.best_step, "bad_evals": self.bad,
+                "history": self.history, "stopped_by": self.stopped_by}
+
+    @classmethod
+    def from_checkpoint(cls, ck: dict[str, Any]) -> _Progress:
+        # "batch" is absent from checkpoints written before mid-epoch resume: they restarted the epoch
+        return cls(step=ck["step"], epoch=ck["epoch"], batch=ck.get("batch", 0), elapsed=ck["elapsed_s"],
+                   best=ck["best_score"], best_step=ck["best_step"], bad=ck["bad_evals"],
+                   history=list(ck["history"]))  # stopped_by stays None: a resume may extend the budget
+
+
+def rng_state() -> dict[str, Any]:
+    """torch's and numpy's global RNG states as plain data (a tensor and lists: weights_only loading)."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"torch": torch.get_rng_state(), "numpy": [kind, keys.tolist(), pos, has_gauss, cached]}
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    kind, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((kind, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached))
+
+
+@dataclass
+class _Setup:
+    """What a run is trained with besides its weights: fitted once, or read back from ``last.pt``."""
+
+    prior: DampedPrior
+    stats: FeatureStats
+    proj_params: dict[str, list[float]] | None
+    linear_report: dict[str, Any] | None = None
+
+    @classmethod
+    def fit(cls, cfg: TrainConfig, train_trials: Sequence[Trial], prior: DampedPrior | None) -> _Setup:
+        fitted_prior, stats = prepare(train_trials, cfg.train_conditions, cfg.features, cfg.seed)
+        proj_params = projection_params(train_trials) if cfg.projection else None
+        return cls(prior or fitted_prior, stats, proj_params)
+
+    @classmethod
+    def from_checkpoint(cls, ck: dict[str, Any]) -> _Setup:
+        return cls(DampedPrior.from_dict(ck["prior"]), FeatureStats.from_dict(ck["stats"]),
+                   ck.get("projection"), ck.get("linear_stage"))
+
+
+def _restore(ck: dict[str, Any], path: Path, model: nn.Module, opt: torch.optim.Optimizer,
+             sched: torch.optim.lr_scheduler.LRScheduler) -> _Progress:
+    """Weights, optimiser, schedule and RNG states from ``last.pt``: the run continues as if never stopped."""
+    try:
+        model.load_state_dict(ck["model_state"])
+    except RuntimeError as e:
+        first = str(e).splitlines()[1:2]
+        raise ValueError(f"{path} holds a {ck.get('model_name')} trained with another model or feature "
+                         f"setting than this config (first mismatch: {first}); train into a fresh --out "
+                         f"directory or delete {LAST} to start over") from e
+    opt.load_state_dict(ck["optim_state"])
+    sched.load_state_dict(ck["sched_state"])
+    if "rng" in ck:  # absent from checkpoints written before exact resume: their RNG restarts from the seed
+        set_rng_state(ck["rng"])
+    return _Progress.from_checkpoint(ck)
+
+
+def _epoch_order(cfg: TrainConfig, train_trials: Sequence[Trial], setup: _Setup, epoch: int
+                 ) -> tuple[WindowSource, np.ndarray, int]:
+    """One epoch's windows (fresh traces of every training trial under every training condition), their
+    order and the number of batches: a function of (seed, epoch) only, so a resumed run rebuilds them."""
+    src = build_source(send(train_trials, cfg.train_conditions, [epoch_seed(cfg.seed, epoch)]),
+                       setup.prior, setup.stats, cfg.features, groups=cfg.train_conditions)
+    if len(src) == 0:
+        raise ValueError("no training window: the training streams have no loss after a received packet")
+    order = np.random.default_rng([cfg.seed, epoch]).permutation(len(src))
+    return src, order, max(1, len(order) // cfg.batch_size)
+
+
+def _sgd_step(model: nn.Module, opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler,
+              objective, t: dict[str, torch.Tensor], grad_clip: float) -> torch.Tensor:
+    loss = objective(forward(model, t), t)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip > 0:
+        nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    opt.step()
+    sched.step()
+    return loss
+
+
+def _stop_reason(cfg: TrainConfig, run: _Progress) -> str | None:
+    """Checked after every step: the step budget first (the protocol's), then the wall-clock safety cap."""
+    if run.step >= cfg.max_steps:
+        return "steps"
+    if run.elapsed >= cfg.max_minutes * 60.0:
+        return "time"
+    return None
+
+
+class _Run:
+    """One training run: the model, its optimiser and schedule, the validation windows and the progress."""
+
+    def __init__(self, cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[Trial],
+                 out_dir: Path, ck: dict[str, Any] | None, prior: DampedPrior | None, progress: bool) -> None:
+        self.cfg, self.train_trials, self.out_dir = cfg, train_trials, out_dir
+        self.params = model_params(cfg.model, cfg.model_params)
+        self.setup = _Setup.from_checkpoint(ck) if ck is not None else _Setup.fit(cfg, train_trials, prior)
+        self.proj = make_projection(self.setup.proj_params)
+        self.model = build_model(cfg.model, cfg.features, self.params)
+        val_streams = send(val_trials, cfg.val_conditions, range(cfg.val_traces))
+        self.val_src = build_source(val_streams, self.setup.prior, self.setup.stats, cfg.features,
+                                    groups=cfg.val_conditions)
+        self.objective = make_objective(cfg, self.setup.stats, self.proj)
+        if ck is None and isinstance(self.model, WithLinearStage):
+            self.setup.linear_report = _fit_stage(self.model.stage, cfg, train_trials, self.val_src,
+                                                  self.setup.prior, self.setup.stats, progress)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(cfg))
+        self.run = _restore(ck, out_dir / LAST, self.model, self.opt, self.sched) if ck else _Progress()
+        self.bar = tqdm(total=cfg.max_steps, initial=self.run.step, disable=not progress,
+                        desc=f"train {cfg.model}", dynamic_ncols=True)
+
+    def save(self, name: str) -> None:
+        s = self.setup
+        save_checkpoint(self.out_dir / name, {
+            "model_name": self.cfg.model, "model_params": self.params, "model_state": self.model.state_dict(),
+            "optim_state": self.opt.state_dict(), "sched_state": self.sched.state_dict(),
+            **self.run.to_dict(),
+            "rng": rng_state(), "config": self.cfg.to_dict(), "stats": s.stats.to_dict(),
+            "prior": s.prior.to_dict(), "projection": s.proj_params, "linear_stage": s.linear_report})
+
+    def evaluate(self, loss: torch.Tensor) -> None:
+        """Validation score, early-stopping count, ``best.pt`` on improvement, ``last.pt`` always."""
+        run, cfg = self.run, self.cfg
+        m = window_metrics(self.model, self.val_src, self.setup.prior, self.setup.stats, self.proj)
+        run.history.append({"step": run.step, "elapsed_s": run.elapsed, "loss": loss.item(),
+                            "lr": self.sched.get_last_lr()[0], "score": m["score"], "val_mm": m["model_mm"],
+                            "prior_mm": m["prior_mm"]})
+        self.bar.set_postfix(loss=f"{loss.item():.3f}", val=f"{m['score']:.4f}")
+        improved = m["score"] < run.best
+        if improved:
+            run.best, run.best_step, run.bad = m["score"], run.step, 0
+        else:
+            run.bad += 1
+        if run.stopped_by is None and run.bad >= cfg.patience:
+            run.stopped_by = "patience"
+        if run.stopped_by is not None:
+            run.history[-1]["stopped_by"] = run.stopped_by
+        if improved:
+            self.save(BEST)
+        self.save(LAST)
+
+    def epoch(self, t0: float, on_checkpoint: Callable[[int], None] | None) -> None:
+        """The rest of the current epoch (from ``run.batch``), or up to the stop."""
+        run, cfg, s = self.run, self.cfg, self.setup
+        epoch = run.epoch
+        src, order, n_batches = _epoch_order(cfg, self.train_trials, s, epoch)
+        while run.epoch == epoch and run.stopped_by is None:
+            idx = order[run.batch * cfg.batch_size: (run.batch + 1) * cfg.batch_size]
+            t = to_tensors(src.batch(idx, s.prior, s.stats))
+            loss = _sgd_step(self.model, self.opt, self.sched, self.objective, t, cfg.grad_clip)
+            run.step, run.batch = run.step + 1, run.batch + 1
+            if run.batch == n_batches:
+                run.epoch, run.batch = epoch + 1, 0
+            self.bar.update(1)
+            run.elapsed = time.perf_counter() - t0
+            run.stopped_by = _stop_reason(cfg, run)
+            if run.step % cfg.eval_every == 0 or run.stopped_by is not None:
+                self.evaluate(loss)
+                if on_checkpoint is not None:
+                    on_checkpoint(run.step)
 
 
 def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[Trial], out_dir: Path | str,
-          resume: bool = True, progress: bool = True, prior: DampedPrior | None = None) -> TrainResult:
-    """Train ``cfg.model`` on ``train_trials``, choose on ``val_trials``; checkpoints in ``out_dir``."""
+          resume: bool = True, progress: bool = True, prior: DampedPrior | None = None,
+          on_checkpoint: Callable[[int], None] | None = None) -> TrainResult:
+    """Train ``cfg.model`` on ``train_trials``, choose on ``val_trials``; checkpoints in ``out_dir``.
+
+    ``on_checkpoint(step)`` runs after each ``last.pt`` is written (tests stop a run there to resume it).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.num_threads)
     seed_everything(cfg.seed)
-    fcfg = cfg.features
-    params = model_params(cfg.model, cfg.model_params)
-
-    state: dict[str, Any] | None = None
-    if resume and (out_dir / LAST).is_file():
-        state = load_checkpoint(out_dir / LAST)
-        prior = DampedPrior.from_dict(state["prior"])
-        stats = FeatureStats.from_dict(state["stats"])
-        proj_params = state.get("projection")
-    else:
-        fitted_prior, stats = prepare(train_trials, cfg.train_conditions, fcfg, cfg.seed)
-        prior = prior or fitted_prior
-        proj_params = projection_params(train_trials) if cfg.projection else None
-    proj = make_projection(proj_params)
-
-    model = build_model(cfg.model, fcfg, params)
-    val_streams = send(val_trials, cfg.val_conditions, range(cfg.val_traces))
-    val_src = build_source(val_streams, prior, stats, fcfg, groups=cfg.val_conditions)
-    objective = make_objective(cfg, stats, proj)
-    linear_report = state.get("linear_stage") if state is not None else None
-    if state is None and isinstance(model, WithLinearStage):
-        linear_report = _fit_stage(model.stage, cfg, train_trials, val_src, prior, stats, progress)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg))
-    step, epoch, elapsed, best, best_step, bad = 0, 0, 0.0, float("inf"), 0, 0
-    history: list[dict[str, Any]] = []
-    if state is not None:
-        try:
-            model.load_state_dict(state["model_state"])
-        except RuntimeError as e:
-            first = str(e).splitlines()[1:2]
-            raise ValueError(f"{out_dir / LAST} holds a {state.get('model_name')} trained with another model "
-                             f"or feature setting than this config (first mismatch: {first}); "
-                             f"train into a fresh --out directory or delete {LAST} to start over") from e
-        opt.load_state_dict(state["optim_state"])
-        sched.load_state_dict(state["sched_state"])
-        step, epoch, elapsed = state["step"], state["epoch"], state["elapsed_s"]
-        best, best_step, bad, history = state["best_score"], state["best_step"], state["bad_evals"], \
-            list(state["history"])
-
-    def payload() -> dict[str, Any]:
-        return {"model_name": cfg.model, "model_params": params, "model_state": model.state_dict(),
-                "optim_state": opt.state_dict(), "sched_state": sched.state_dict(), "step": step,
-                "epoch": epoch, "elapsed_s": elapsed, "best_score": best, "best_step": best_step,
-                "bad_evals": bad, "history": history, "config": cfg.to_dict(), "stats": stats.to_dict(),
-                "prior": prior.to_dict(), "projection": proj_params, "linear_stage": linear_report}
-
-    budget_s = cfg.max_minutes * 60.0
-    t0, start_step, session_t0 = time.perf_counter() - elapsed, step, time.perf_counter()
-    bar = tqdm(total=cfg.max_steps, initial=step, disable=not progress, desc=f"train {cfg.model}",
-               dynamic_ncols=True)
-    model.train()
-    stop = step >= cfg.max_steps or bad >= cfg.patience
-    while not stop:
-        # one epoch: fresh traces of every training trial under every training condition
-        src = build_source(send(train_trials, cfg.train_conditions, [epoch_seed(cfg.seed, epoch)]),
-                           prior, stats, fcfg, groups=cfg.train_conditions)
-        if len(src) == 0:
-            raise ValueError("no training window: the training streams have no loss after a received packet")
-        order = np.random.default_rng([cfg.seed, epoch]).permutation(len(src))
-        for i in range(max(1, len(order) // cfg.batch_size)):
-            b = src.batch(order[i * cfg.batch_size: (i + 1) * cfg.batch_size], prior, stats)
-            t = to_tensors(b)
-            loss = objective(forward(model, t), t)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.grad_clip > 0:
-                nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            opt.step()
-            sched.step()
-            step += 1
-            bar.update(1)
-            elapsed = time.perf_counter() - t0
-            last_step = step >= cfg.max_steps or elapsed >= budget_s
-            if step % cfg.eval_every == 0 or last_step:
-                m = window_metrics(model, val_src, prior, stats, proj)
-                history.append({"step": step, "elapsed_s": elapsed, "loss": loss.item(),
-                                "lr": sched.get_last_lr()[0], "score": m["score"], "val_mm": m["model_mm"],
-                                "prior_mm": m["prior_mm"]})
-                bar.set_postfix(loss=f"{loss.item():.3f}", val=f"{m['score']:.4f}")
-                if m["score"] < best:
-                    best, best_step, bad = m["score"], step, 0
-                    save_checkpoint(out_dir / BEST, payload())
-                else:
-                    bad += 1
-                save_checkpoint(out_dir / LAST, payload())
-                if bad >= cfg.patience:
-                    last_step = True
-            if last_step:
-                stop = True
-                break
-        epoch += 1
-    bar.close()
-    elapsed = time.perf_counter() - t0
-    done = step - start_step
-    return TrainResult(out_dir=out_dir, best_score=best, best_step=best_step, steps=step, elapsed_s=elapsed,
-                       steps_per_s=done / max(time.perf_counter() - session_t0, 1e-9),
-                       history=history)
+    ck = load_checkpoint(out_dir / LAST) if resume and (out_dir / LAST).is_file() else None
+    r = _Run(cfg, train_trials, val_trials, out_dir, ck, prior, progress)
+    run = r.run
+    t0, start_step, session_t0 = time.perf_counter() - run.elapsed, run.step, time.perf_counter()
+    r.model.train()
+    if run.step >= cfg.max_steps:
+        run.stopped_by = "steps"
+    elif run.bad >= cfg.patience:
+        run.stopped_by = "patience"
+    while run.stopped_by is None:
+        r.epoch(t0, on_checkpoint)
+    r.bar.close()
+    run.elapsed = time.perf_counter() - t0
+    return TrainResult(out_dir=out_dir, best_score=run.best, best_step=run.best_step, steps=run.step,
+                       elapsed_s=run.elapsed,
+                       steps_per_s=(run.step - start_step) / max(time.perf_counter() - session_t0, 1e-9),
+                       history=run.history, stopped_by=run.stopped_by)
