@@ -182,7 +182,7 @@ def test_killed_and_resumed_run_gives_bit_identical_weights(tmp_path, tiny_split
     # dropout: the torch RNG matters; eval_every 3 does not divide the epoch: the kill lands mid-epoch
     train_trials, val_trials = tiny_split
     cfg = _tiny_config(model_params={"d_model": 8, "dropout": 0.3}, max_steps=14, eval_every=3,
-                       batch_size=8, train_conditions=("c3",), val_conditions=("c3",))
+                       batch_size=8, train_conditions=("c3",), val_conditions=("c3",), linear_traces=1)
     ref = train(cfg, train_trials, val_trials, tmp_path / "ref", resume=False, progress=False)
 
     def kill_at_6(step: int) -> None:
@@ -205,7 +205,8 @@ def test_killed_and_resumed_run_gives_bit_identical_weights(tmp_path, tiny_split
 
 def test_time_cap_is_recorded(tmp_path, tiny_split) -> None:
     train_trials, val_trials = tiny_split
-    res = train(_tiny_config(max_minutes=1e-9, max_steps=50), train_trials, val_trials, tmp_path,
+    cfg = _tiny_config(max_minutes=1e-9, max_steps=50, model_params={"d_model": 8, "linear_ticks": 0})
+    res = train(cfg, train_trials, val_trials, tmp_path,
                 resume=False, progress=False)
     assert res.steps == 1 and res.stopped_by == "time" and res.history[-1]["stopped_by"] == "time"
     assert load_checkpoint(tmp_path / LAST)["stopped_by"] == "time"
