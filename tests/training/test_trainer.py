@@ -185,7 +185,7 @@ def test_killed_and_resumed_run_gives_bit_identical_weights(tmp_path, tiny_split
                        batch_size=8, train_conditions=("c3",), val_conditions=("c3",), linear_traces=1)
     ref = train(cfg, train_trials, val_trials, tmp_path / "ref", resume=False, progress=False)
 
-    def kill_at_6(step: int) -> None:
+    def kill_at_6(step: int, score: float) -> None:
         if step == 6:
             raise _KilledError
 

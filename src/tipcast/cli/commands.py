@@ -8,4 +8,5 @@ from tipcast.cli import (  # noqa: F401  (imported for their @app.command side e
     export,
     simulate,
     train,
+    tune,
 )

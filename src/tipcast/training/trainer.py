@@ -322,7 +322,7 @@ class _Run:
             self.save(BEST)
         self.save(LAST)
 
-    def epoch(self, t0: float, on_checkpoint: Callable[[int], None] | None) -> None:
+    def epoch(self, t0: float, on_checkpoint: Callable[[int, float], None] | None) -> None:
         """The rest of the current epoch (from ``run.batch``), or up to the stop."""
         run, cfg, s = self.run, self.cfg, self.setup
         epoch = run.epoch
@@ -340,15 +340,17 @@ class _Run:
             if run.step % cfg.eval_every == 0 or run.stopped_by is not None:
                 self.evaluate(loss)
                 if on_checkpoint is not None:
-                    on_checkpoint(run.step)
+                    on_checkpoint(run.step, run.history[-1]["score"])
 
 
 def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[Trial], out_dir: Path | str,
           resume: bool = True, progress: bool = True, prior: DampedPrior | None = None,
-          on_checkpoint: Callable[[int], None] | None = None) -> TrainResult:
+          on_checkpoint: Callable[[int, float], None] | None = None) -> TrainResult:
     """Train ``cfg.model`` on ``train_trials``, choose on ``val_trials``; checkpoints in ``out_dir``.
 
-    ``on_checkpoint(step)`` runs after each ``last.pt`` is written (tests stop a run there to resume it).
+    ``on_checkpoint(step, score)`` runs after each evaluation's ``last.pt`` is written, with that
+    evaluation's validation score: tests stop a run there to resume it, ``tipcast tune`` prunes a trial
+    there (an exception it raises leaves a resumable run behind).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

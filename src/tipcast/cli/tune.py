@@ -1,0 +1,52 @@
+"""``tipcast tune``: search a neural estimator's hyper-parameters with Optuna on the validation user."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from tipcast.cli.main import app
+
+
+@app.command("tune")
+def tune_command(
+    out: Annotated[Path, typer.Option(help="study folder: study.db (default storage), trials/, "
+                                      "best_config.json, trials.json, optimization_history.png")],
+    model: Annotated[str, typer.Option(help="informer | lstm | gru | rnn | tcn | transformer")] = "informer",
+    trials: Annotated[int, typer.Option(min=1, help="trials to have finished in the study (a rerun "
+                                        "continues it)")] = 40,
+    timeout: Annotated[float | None, typer.Option(min=1, help="stop starting trials after this many "
+                                                  "seconds")] = None,
+    storage: Annotated[str | None, typer.Option(help="Optuna storage URL; default sqlite:///OUT/study.db; "
+                                                "a postgresql+psycopg://… URL shares one study between "
+                                                "machines")] = None,
+    study: Annotated[str | None, typer.Option(help="study name (default tipcast-MODEL)")] = None,
+    data: Annotated[Path | None, typer.Option(help="JIGSAWS root; default: built-in synthetic data")] = None,
+    task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
+    config: Annotated[Path | None, typer.Option(help="base training config (JSON or TOML); the search "
+                                                "overrides its model size, window, horizon and lr")] = None,
+    max_steps: Annotated[int, typer.Option(min=1, help="training steps per trial")] = 600,
+    seed: Annotated[int, typer.Option(help="sampler seed")] = 0,
+) -> None:
+    """Each trial trains on users B, D, F, G, H and is scored on user C only (test users untouched); the
+    best trial's config is written as a file `tipcast train --config` takes."""
+    from tipcast.kinematics import load_or_synthesize, split_by_user
+    from tipcast.neural.registry import MODEL_NAMES
+    from tipcast.training.config import TrainConfig
+    from tipcast.training.tune import tune
+
+    if model not in MODEL_NAMES:
+        raise typer.BadParameter(f"unknown model {model!r}; expected one of {', '.join(MODEL_NAMES)}")
+    base = TrainConfig.load(config) if config is not None else TrainConfig()
+    base = base.with_overrides(model=model, max_steps=max_steps, eval_every=max(1, max_steps // 6))
+    split = split_by_user(load_or_synthesize(data, task))
+    st = tune(model, split, out, trials, base=base, storage=storage, study_name=study, timeout_s=timeout,
+              seed=seed)
+    done = [t for t in st.trials if t.value is not None]
+    if done:
+        typer.echo(f"{model}: best validation score {st.best_value:.4f} (trial {st.best_trial.number} of "
+                   f"{len(st.trials)}) -> {out / 'best_config.json'}")
+    else:
+        typer.echo(f"{model}: no trial finished yet ({len(st.trials)} started)")
