@@ -1,11 +1,16 @@
 """Fuzz: >= 10,000 random and mutated datagrams at the parser and at the live receive loop.
 
 Properties: the parser either returns a well-formed packet or raises ``PacketError`` (never anything
-else); the receive loop never raises, its counters add up, its estimates stay finite, and with a key
-no mutated datagram changes a single estimate.
+else); the receive loop never raises, its counters add up, every drop is counted under a known reason,
+its estimates stay finite, and with a key no mutated, injected (well-formed, unauthenticated, 5 cm off)
+or out-of-range (seq >= 2^63) datagram changes a single estimate.
 """
 
 from __future__ import annotations
+
+import hashlib
+import hmac
+import struct
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
@@ -13,9 +18,11 @@ from hypothesis import strategies as st
 from tests.runtime.helpers import random_stream
 
 from tipcast.estimators.registry import make_estimator
+from tipcast.runtime.inject import forged_frames
 from tipcast.runtime.packet import (
     HEADER_SIZE,
     MAX_PACKET_SIZE,
+    MAX_SEQ,
     PACKET_SIZE,
     REASONS,
     PacketError,
@@ -26,18 +33,29 @@ from tipcast.runtime.receiver import Receiver
 from tipcast.runtime.streaming import StreamingEstimator
 
 KEY = b"fuzz-key-0123456789abcdef"
+STREAM = random_stream(T=60, loss=0.3, seed=5)
+FORGED = forged_frames(STREAM.trial.frames, 0.05)
 BATCH = 20
 EXAMPLES = 520  # x BATCH = 10,400 datagrams per fuzz test
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
+def raw_packet(seq: int, ts: int, values: np.ndarray, key: bytes | None) -> bytes:
+    """``encode`` for any uint64 sequence number (``encode`` itself refuses seq >= 2^63)."""
+    if seq <= MAX_SEQ:
+        return encode(seq, ts, values, key)
+    body = struct.pack("!4sBBHQq", b"TPC1", 1, 1 if key else 0, 76, seq, ts) + values.astype(">f8").tobytes()
+    return body + (hmac.new(key, body, hashlib.sha256).digest() if key else b"")
+
+
 @st.composite
 def valid_packet(draw, key: bytes | None) -> bytes:
-    seq = draw(st.integers(0, 2**64 - 1) | st.integers(0, 400))
+    """Well-formed on the wire: any uint64 sequence number (beyond 2^63 - 1 it is a ``bad_seq`` drop)."""
+    seq = draw(st.integers(0, 2**64 - 1) | st.integers(0, 400) | st.integers(2**63 - 2, 2**63 + 2))
     ts = draw(st.integers(-(2**63), 2**63 - 1))
     values = np.linspace(-1.0, 1.0, 76) * draw(st.floats(-1e3, 1e3))
-    return encode(seq, ts, values, key)
+    return raw_packet(seq, ts, values, key)
 
 
 @st.composite
@@ -67,11 +85,19 @@ def mutated(draw, key: bytes | None) -> bytes:
     return bytes(data)
 
 
+@st.composite
+def injected(draw) -> bytes:
+    """The local attacker: a well-formed unauthenticated packet for an upcoming tick, positions 5 cm off."""
+    seq = draw(st.integers(0, len(STREAM) - 1))
+    return encode(seq, 0, FORGED[seq])
+
+
 def garbage(key: bytes | None) -> st.SearchStrategy[bytes]:
     return st.one_of(
         st.binary(max_size=MAX_PACKET_SIZE + 64),  # random bytes of any plausible size
         st.binary(min_size=PACKET_SIZE, max_size=MAX_PACKET_SIZE),  # right size, random contents
-        mutated(key), mutated(None),
+        mutated(key), mutated(None), injected(),
+        valid_packet(key).filter(lambda d: len(d) >= 16 and struct.unpack_from("!Q", d, 8)[0] > MAX_SEQ),
     )
 
 
@@ -106,9 +132,6 @@ def test_parser_fuzz() -> None:
 
     run()
     assert seen[0] >= 10_000
-
-
-STREAM = random_stream(T=60, loss=0.3, seed=5)
 
 
 def _clean_run(key: bytes | None) -> np.ndarray:
@@ -147,11 +170,42 @@ def test_receive_loop_fuzz() -> None:
         s = r.stats
         assert s.datagrams == len(junk) + int(STREAM.received.sum())
         assert s.datagrams == s.on_time + s.late + s.n_rejected
+        assert set(s.rejected) <= set(REASONS)
         assert np.isfinite(out).all()
         if keyed:  # authenticated: garbage is rejected, every estimate is the clean run's
             assert s.n_rejected == len(junk)
+            assert s.on_time == int(STREAM.received.sum())
             np.testing.assert_array_equal(out, CLEAN[KEY])
+            last = int(np.flatnonzero(STREAM.received)[-1])  # gaps: numbers up to the highest never accepted
+            assert s.sequence_gaps == last + 1 - int(STREAM.received.sum())
         seen[0] += len(junk)
 
     run()
     assert seen[0] >= 10_000
+
+
+def test_each_foreign_kind_is_counted_under_its_reason() -> None:
+    """Seeded: every kind of foreign datagram, with a key, lands under the one reason it must."""
+    from tipcast.runtime.garbage import garbage_kinds, make_garbage
+
+    expected = {"random": None, "truncated": "truncated", "oversized": "oversized", "bad_magic": "bad_magic",
+                "bad_version": "bad_version", "non_finite": "non_finite", "too_early": "too_early",
+                "replay": "replayed", "forged": "bad_tag", "bit_flip": "bad_tag"}
+    rng = np.random.default_rng(0)
+    r = Receiver(StreamingEstimator(make_estimator("damped-velocity"), capacity=64), key=KEY)
+    counts: dict[str, int] = {}
+    for t in range(len(STREAM)):
+        genuine = encode(t, t, STREAM.trial.frames[t], KEY)
+        r.handle_datagram(genuine, t)
+        for kind in garbage_kinds(KEY):
+            got = r.handle_datagram(make_garbage(kind, genuine, rng, KEY), t)
+            assert got in REASONS and (expected[kind] is None or got == expected[kind]), (kind, got)
+            counts[got] = counts.get(got, 0) + 1
+        for data in (encode(t + 1, 0, FORGED[min(t + 1, len(STREAM) - 1)]),  # injected, unauthenticated
+                     raw_packet(2**63 + t, 0, FORGED[t], KEY), raw_packet(2**64 - 1 - t, 0, FORGED[t], KEY)):
+            got = r.handle_datagram(data, t)
+            counts[got] = counts.get(got, 0) + 1
+        r.tick()
+    assert counts["missing_tag"] == len(STREAM) and counts["bad_seq"] == 2 * len(STREAM)
+    assert r.stats.on_time == len(STREAM) and r.stats.sequence_gaps == 0
+    assert dict(r.stats.rejected) == {k: v for k, v in counts.items() if k in REASONS}

@@ -10,6 +10,7 @@ import pytest
 from tipcast.runtime.packet import (
     HEADER_SIZE,
     MAX_PACKET_SIZE,
+    MAX_SEQ,
     PACKET_SIZE,
     PacketError,
     ReplayWindow,
@@ -71,8 +72,40 @@ def test_error_messages_name_the_problem() -> None:
 def test_encode_refuses_bad_input() -> None:
     with pytest.raises(ValueError, match="76 values"):
         encode(0, 0, np.zeros(75))
-    with pytest.raises(ValueError, match="uint64"):
+    with pytest.raises(ValueError, match="out of range"):
         encode(-1, 0, VALUES)
+    with pytest.raises(ValueError, match="out of range"):
+        encode(MAX_SEQ + 1, 0, VALUES)
+
+
+def raw(seq: int, values: np.ndarray = VALUES, key: bytes | None = None) -> bytes:
+    """A datagram built by hand with any uint64 sequence number (``encode`` refuses the invalid ones)."""
+    import hashlib
+    import hmac
+
+    body = struct.pack("!4sBBHQq", b"TPC1", 1, 1 if key else 0, 76, seq, 0) + values.astype(">f8").tobytes()
+    return body + (hmac.new(key, body, hashlib.sha256).digest() if key else b"")
+
+
+def test_sequence_numbers_beyond_int64_are_a_counted_drop() -> None:
+    from tipcast.estimators.registry import make_estimator
+    from tipcast.runtime.receiver import Receiver
+    from tipcast.runtime.streaming import StreamingEstimator
+
+    assert raw(MAX_SEQ) == encode(MAX_SEQ, 0, VALUES)  # the hand-built layout is the real one
+    for key in (None, KEY):
+        for seq in (MAX_SEQ + 1, 2**63 + 12345, 2**64 - 1):
+            assert reason(raw(seq, key=key), key) == "bad_seq"
+        r = Receiver(StreamingEstimator(make_estimator("hold-last"), capacity=8), key=key)
+        for seq in (2**63, 2**64 - 1, MAX_SEQ):  # MAX_SEQ itself is valid on the wire, but far too early
+            r.handle_datagram(raw(seq, key=key))
+        assert dict(r.stats.rejected) == {"bad_seq": 2, "too_early": 1}
+        r.handle_datagram(raw(0, key=key))
+        assert r.stats.on_time == 1 and r.stats.sequence_gaps == 0
+        r.handle_datagram(raw(5, key=key))
+        assert r.stats.sequence_gaps == 4  # 1..4 never came
+        r.expect_up_to(7)
+        assert r.stats.sequence_gaps == 6  # nor 6, 7
 
 
 def test_key_file(tmp_path) -> None:

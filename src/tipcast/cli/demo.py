@@ -11,8 +11,27 @@ import typer
 
 from tipcast.cli.main import app
 
+_HELP = """Stream a trial over UDP through a lossy channel and estimate it live on a 30 Hz clock.
 
-@app.command("demo")
+Exit status: 0 when every tick met its deadline, no demo process crashed and every counter adds up; 1
+otherwise. Datagrams from other senders are counted (by reason) and do not change the exit status.
+
+\b
+Threat model. Any local process can send UDP datagrams to the patient's port on 127.0.0.1.
+Every packet carries an HMAC-SHA256 tag under a key shared by the surgeon and the patient: the --key
+file, or by default a fresh random key known only to the demo's own processes. A replay window
+accepts each sequence number once.
+\b
+- Protected: integrity and authenticity (without the key no one can make the patient use a position,
+  or alter one in flight) and replay (an old genuine packet is dropped).
+- Not protected: confidentiality (payloads are plaintext: whoever can read loopback traffic sees the
+  positions) and denial of service (a flood can fill the socket buffer so genuine packets are lost;
+  those are counted as kernel drops and sequence gaps and bridged by the estimator like any loss).
+- --insecure turns authentication off: then any local process can inject positions.
+"""
+
+
+@app.command("demo", help=_HELP)
 def demo_command(
     data: Annotated[Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: "
                                               "synthetic")] = None,
@@ -25,28 +44,50 @@ def demo_command(
     checkpoint: Annotated[Path | None, typer.Option(help="neural run dir / checkpoint instead of "
                                                     "--estimator")] = None,
     backend: Annotated[str, typer.Option(help="for --checkpoint: eager, torchscript or onnx")] = "eager",
-    seconds: Annotated[float, typer.Option(help="how much of the trial to stream")] = 20.0,
+    seconds: Annotated[float, typer.Option(help="how much of the trial to stream (> 0)")] = 20.0,
     port: Annotated[int, typer.Option(help="patient UDP port on 127.0.0.1 (0: any free port)")] = 0,
-    key: Annotated[Path | None, typer.Option(help="shared HMAC-SHA256 key file (>= 16 bytes)")] = None,
+    key: Annotated[Path | None, typer.Option(help="shared HMAC-SHA256 key file (>= 16 bytes); default: a "
+                                             "fresh random key shared by the demo's processes")] = None,
+    insecure: Annotated[bool, typer.Option("--insecure", help="accept UNAUTHENTICATED packets: any local "
+                                           "process can then inject positions")] = False,
     garbage_rate: Annotated[float, typer.Option(help="bad datagrams per second sent to the patient")] = 0.0,
     seed: Annotated[int, typer.Option(help="channel trace seed (the offline comparison uses the same)")] = 0,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the summary as JSON here")] = None,
     plot: Annotated[Path | None, typer.Option(help="write a truth-vs-estimate PNG here")] = None,
 ) -> None:
-    """Stream a trial over UDP through a lossy channel and estimate it live on a 30 Hz clock."""
     from tipcast.io import write_json
     from tipcast.runtime.demo import DemoConfig, format_summary, loopback_session, plot_summary
     from tipcast.runtime.packet import load_key
 
     if estimator is not None and checkpoint is not None:
         raise typer.BadParameter("give --estimator or --checkpoint, not both")
-    config = DemoConfig(seconds=seconds, port=port, key=None if key is None else load_key(key),
+    if insecure and key is not None:
+        raise typer.BadParameter("give --key or --insecure, not both")
+    if seconds <= 0:
+        raise typer.BadParameter(f"must be > 0, got {seconds}", param_hint="--seconds")
+    if not 0 <= port <= 65535:
+        raise typer.BadParameter(f"must be in 0..65535, got {port}", param_hint="--port")
+    try:
+        key_bytes = None if key is None else load_key(key)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--key") from exc
+    if insecure:
+        typer.echo("warning: --insecure: packets are not authenticated; any local process can inject "
+                   "positions into this run", err=True)
+    config = DemoConfig(seconds=seconds, port=port, key=key_bytes, insecure=insecure,
                         garbage_rate=garbage_rate)
+
+    def on_listen(address: tuple[str, int], cfg: DemoConfig) -> None:
+        # One line on stderr so a companion process (e.g. an injector test) can find the port.
+        auth = "no authentication" if cfg.key is None else (
+            "HMAC-SHA256, key from " + str(key) if key is not None else "HMAC-SHA256, fresh random key")
+        typer.echo(f"tipcast demo: patient listening on {address[0]}:{address[1]} ({auth})", err=True)
+
     summary = loopback_session(data=None if data is None else str(data), trial_name=trial,
                                condition=netem if netem is not None else condition, task=task,
                                estimator=estimator,
                                checkpoint=None if checkpoint is None else str(checkpoint),
-                               backend=backend, config=config, trace_seed=seed)
+                               backend=backend, config=config, trace_seed=seed, on_listen=on_listen)
     typer.echo(format_summary(summary))
     if plot is not None:
         plot_summary(summary, str(plot))
@@ -54,5 +95,5 @@ def demo_command(
         doc = {"command": "tipcast " + " ".join(sys.argv[1:]),
                **{k: v for k, v in summary.items() if k != "arrays"}}
         write_json(json.loads(json.dumps(doc, default=float)), json_path)
-    if not summary["all_counters_add_up"]:
+    if summary["failures"]:
         raise typer.Exit(code=1)

@@ -7,7 +7,9 @@ Layout, network byte order (big-endian), built and parsed with ``struct`` only::
     4       1     version        uint8, = 1 (this document); other versions are rejected, not guessed at
     5       1     flags          uint8; bit 0 = an HMAC-SHA256 tag follows the payload; other bits must be 0
     6       2     n_values       uint16, number of payload values; = 76 (the JIGSAWS frame) in version 1
-    8       8     seq            uint64 sequence number = the frame index t (tick t at 30 Hz)
+    8       8     seq            uint64 sequence number = the frame index t (tick t at 30 Hz); only
+                                 0 .. 2^63 - 1 is valid (the receiver's buffers are int64): more is
+                                 ``bad_seq``, dropped and counted, never an overflow
     16      8     send_time_ns   int64 sender's clock at send, nanoseconds (time.monotonic_ns on loopback)
     24      8*n   payload        n_values float64 (IEEE 754 binary64; float64 so that the receiver sees
                                  exactly the numbers the sender had: a float32 wire would cost ~1e-7
@@ -21,12 +23,14 @@ path (no IP fragmentation at a 1500-byte MTU).
 ``decode`` checks, in this order, and raises ``PacketError`` whose ``reason`` is one of ``REASONS``:
 ``truncated`` (shorter than the header or than the header says), ``oversized`` (longer than the largest
 valid datagram, or longer than the header says), ``bad_magic``, ``bad_version``, ``bad_flags`` (unknown
-bits), ``bad_length`` (n_values != 76), ``missing_tag`` (a key is configured but the datagram has no
-tag), ``bad_tag`` (the tag does not verify; compared in constant time), ``non_finite`` (NaN or inf in the
-payload; checked after the tag so a forged packet is reported as forged).
+bits), ``bad_length`` (n_values != 76), ``bad_seq`` (seq >= 2^63), ``missing_tag`` (a key is configured
+but the datagram has no tag), ``bad_tag`` (the tag does not verify; compared in constant time),
+``non_finite`` (NaN or inf in the payload; checked after the tag so a forged packet is reported as forged).
 
 Without a key, a tag that is present is not verified (the receiver has nothing to check it with) and the
-packet is accepted as unauthenticated: configure a key on both sides to authenticate.
+packet is accepted as unauthenticated. The live path (``runtime.loopback``) therefore never runs without a
+key unless asked to explicitly (``insecure=True``, ``tipcast demo --insecure``); ``decode(data, None)``
+itself stays available for offline tools and tests.
 
 Replay protection (``ReplayWindow``) is the sliding bitmap of IPsec (RFC 4303 section 3.4.3,
 anti-replay window): a sequence number is accepted once, and only if it is newer than
@@ -58,12 +62,13 @@ PAYLOAD_SIZE = 8 * N_COLUMNS
 PACKET_SIZE = HEADER_SIZE + PAYLOAD_SIZE  # 632
 MAX_PACKET_SIZE = PACKET_SIZE + TAG_SIZE  # 664
 _PAYLOAD_DTYPE = np.dtype(">f8")
-_UINT64_MAX = 2**64 - 1
+#: Largest valid sequence number: the wire field is uint64, but receive buffers index with int64.
+MAX_SEQ = 2**63 - 1
 
 #: Every reason ``PacketError`` may carry: decode's, the replay window's, and the receiver's ``too_early``
 #: (a sequence number implausibly far ahead of the current tick, refused before it could move the window).
 REASONS = (
-    "truncated", "oversized", "bad_magic", "bad_version", "bad_flags", "bad_length",
+    "truncated", "oversized", "bad_magic", "bad_version", "bad_flags", "bad_length", "bad_seq",
     "missing_tag", "bad_tag", "non_finite", "replayed", "too_old", "too_early",
 )
 
@@ -105,8 +110,8 @@ def encode(seq: int, send_time_ns: int, values: np.ndarray, key: bytes | None = 
     values = np.asarray(values, dtype=np.float64)
     if values.shape != (N_COLUMNS,):
         raise ValueError(f"packet payload must be {N_COLUMNS} values, got shape {values.shape}")
-    if not 0 <= seq <= _UINT64_MAX:
-        raise ValueError(f"sequence number {seq} out of uint64 range")
+    if not 0 <= seq <= MAX_SEQ:
+        raise ValueError(f"sequence number {seq} out of range 0 .. 2^63 - 1")
     flags = FLAG_HMAC if key is not None else 0
     header = _HEADER.pack(MAGIC, VERSION, flags, N_COLUMNS, seq, send_time_ns)
     body = header + values.astype(_PAYLOAD_DTYPE).tobytes()
@@ -115,8 +120,8 @@ def encode(seq: int, send_time_ns: int, values: np.ndarray, key: bytes | None = 
     return body + hmac.new(key, body, hashlib.sha256).digest()
 
 
-def decode(data: bytes, key: bytes | None = None) -> Packet:
-    """Parse and check one datagram; raise ``PacketError`` (with a reason) for anything not valid v1."""
+def _check_header(data: bytes) -> tuple[int, int, bool]:
+    """The header's checks (structure only, nothing trusted yet): return (seq, send_time_ns, has_tag)."""
     n = len(data)
     if n < HEADER_SIZE:
         raise PacketError("truncated", f"{n} bytes, header needs {HEADER_SIZE}")
@@ -133,23 +138,31 @@ def decode(data: bytes, key: bytes | None = None) -> Packet:
         raise PacketError("bad_length", f"{n_values} values, expected {N_COLUMNS}")
     has_tag = bool(flags & FLAG_HMAC)
     expected = PACKET_SIZE + (TAG_SIZE if has_tag else 0)
-    if n < expected:
-        raise PacketError("truncated", f"{n} bytes, header says {expected}")
-    if n > expected:
-        raise PacketError("oversized", f"{n} bytes, header says {expected}")
-    authenticated = False
+    if n != expected:
+        raise PacketError("truncated" if n < expected else "oversized", f"{n} bytes, header says {expected}")
+    if seq > MAX_SEQ:
+        raise PacketError("bad_seq", f"seq {seq} > 2^63 - 1")
+    return seq, send_time_ns, has_tag
+
+
+def _verify_tag(data: bytes, key: bytes, has_tag: bool, seq: int) -> None:
+    if not has_tag:
+        raise PacketError("missing_tag", f"seq {seq}")
+    tag = hmac.new(key, data[:PACKET_SIZE], hashlib.sha256).digest()
+    if not hmac.compare_digest(tag, data[PACKET_SIZE:]):
+        raise PacketError("bad_tag", f"seq {seq}")
+
+
+def decode(data: bytes, key: bytes | None = None) -> Packet:
+    """Parse and check one datagram; raise ``PacketError`` (with a reason) for anything not valid v1."""
+    seq, send_time_ns, has_tag = _check_header(data)
     if key is not None:
-        if not has_tag:
-            raise PacketError("missing_tag", f"seq {seq}")
-        tag = hmac.new(key, data[:PACKET_SIZE], hashlib.sha256).digest()
-        if not hmac.compare_digest(tag, data[PACKET_SIZE:]):
-            raise PacketError("bad_tag", f"seq {seq}")
-        authenticated = True
+        _verify_tag(data, key, has_tag, seq)
     values = np.frombuffer(data, dtype=_PAYLOAD_DTYPE, count=N_COLUMNS, offset=HEADER_SIZE).astype(np.float64)
     if not np.isfinite(values).all():
         bad = int(np.flatnonzero(~np.isfinite(values))[0])
         raise PacketError("non_finite", f"seq {seq}, value {bad} is {values[bad]}")
-    return Packet(seq=seq, send_time_ns=send_time_ns, values=values, authenticated=authenticated)
+    return Packet(seq=seq, send_time_ns=send_time_ns, values=values, authenticated=key is not None)
 
 
 class ReplayWindow:
@@ -190,6 +203,7 @@ class ReplayWindow:
 
 
 __all__ = [
-    "FLAG_HMAC", "HEADER_SIZE", "MAGIC", "MAX_PACKET_SIZE", "PACKET_SIZE", "REASONS", "TAG_SIZE", "VERSION",
+    "FLAG_HMAC", "HEADER_SIZE", "MAGIC", "MAX_PACKET_SIZE", "MAX_SEQ", "PACKET_SIZE", "REASONS", "TAG_SIZE",
+    "VERSION",
     "Packet", "PacketError", "ReplayWindow", "decode", "encode", "load_key",
 ]

@@ -32,12 +32,20 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class ReceiverStats:
-    """Counters of the receive path. ``datagrams == on_time + late + sum(rejected.values())`` always."""
+    """Counters of the receive path. ``datagrams == on_time + late + sum(rejected.values())`` always.
+
+    Two counts of what never reached ``handle_datagram``: ``sequence_gaps`` (sequence numbers from the
+    first tick up to the highest accepted one that were never accepted: lost in the channel *or* on this
+    host) and ``kernel_drops`` (datagrams the kernel dropped because the socket buffer was full, any
+    sender's; set by the socket layer where the OS reports it, None where it does not).
+    """
 
     datagrams: int = 0
     on_time: int = 0  # valid, new, arrived before its tick: used
     late: int = 0  # valid and new but its tick had passed: not used
     rejected: Counter[str] = field(default_factory=Counter)  # reason -> count
+    sequence_gaps: int = 0
+    kernel_drops: int | None = None
 
     @property
     def n_rejected(self) -> int:
@@ -45,7 +53,8 @@ class ReceiverStats:
 
     def as_dict(self) -> dict:
         return {"datagrams": self.datagrams, "on_time": self.on_time, "late": self.late,
-                "rejected": self.n_rejected, "rejected_by_reason": dict(sorted(self.rejected.items()))}
+                "rejected": self.n_rejected, "rejected_by_reason": dict(sorted(self.rejected.items())),
+                "sequence_gaps": self.sequence_gaps, "kernel_drops": self.kernel_drops}
 
 
 class NetworkFeatureTracker:
@@ -114,14 +123,27 @@ class Receiver:
             return exc.reason
         self.last_latency_s = (arrival_ns - packet.send_time_ns) * 1e-9
         outcome = self.streaming.offer(packet.seq, packet.values)
+        # The window already refused duplicates and too-early numbers, so only STORED or LATE can remain.
+        assert outcome in (STORED, LATE), outcome
         if outcome == STORED:
             self._latency_s[packet.seq % self.streaming.capacity] = self.last_latency_s
             self.stats.on_time += 1
-            return "on_time"
-        # The window already refused duplicates and too-early numbers, so only LATE can remain.
-        assert outcome == LATE, outcome
-        self.stats.late += 1
-        return "late"
+        else:
+            self.stats.late += 1
+        self._update_gaps()
+        return "on_time" if outcome == STORED else "late"
+
+    def _update_gaps(self, last: int | None = None) -> None:
+        # Each accepted number is unique (the replay window), so the never-accepted ones up to ``last`` are
+        # a subtraction; numbers below the first tick are never expected.
+        first = self.streaming.first_tick
+        last = self.window.highest if last is None else max(last, self.window.highest)
+        self.stats.sequence_gaps = max(0, last + 1 - first - (self.stats.on_time + self.stats.late))
+
+    def expect_up_to(self, last_seq: int) -> None:
+        """The sender says it sent every number up to ``last_seq``: count the ones never accepted as gaps
+        (the trailing ones too, which the highest accepted number alone cannot reveal)."""
+        self._update_gaps(last_seq)
 
     def tick(self, features: np.ndarray | None = None) -> np.ndarray:
         """Emit the estimate of the current tick. ``features`` overrides the live tracker (offline parity)."""

@@ -38,13 +38,13 @@ class StreamingEstimator:
         self.capacity = capacity
         self._frames = np.zeros((capacity, N_COLUMNS))
         self._seqs = np.full(capacity, -1, dtype=np.int64)
-        self._first_tick = first_tick
+        self.first_tick = first_tick
         self.reset()
 
     def reset(self) -> None:
         """Start a new stream at ``first_tick``: forget buffered packets and the estimator's state."""
         self._seqs.fill(-1)
-        self.tick_index = self._first_tick  # the next tick to emit
+        self.tick_index = self.first_tick  # the next tick to emit
         self.last_received = False  # whether the last emitted tick had its packet
         self.estimator.reset()
 
