@@ -126,6 +126,7 @@ def test_cli_help_states_the_threat_model_and_refuses_bad_flags(tmp_path) -> Non
     key = tmp_path / "key"
     key.write_bytes(b"k" * 32)
     for args in (["--insecure", "--key", str(key)], ["--seconds", "0"], ["--port", "99999"],
-                 ["--key", str(tmp_path / "missing")]):
+                 ["--key", str(tmp_path / "missing")], ["--trial", "no_such_trial"], ["--condition", "c99"]):
         r = runner.invoke(app, ["demo", *args])
         assert r.exit_code == 2, (args, r.output)
+        assert "Traceback" not in r.output, args

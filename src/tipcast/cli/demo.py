@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from tipcast.cli.main import app
+
+if TYPE_CHECKING:  # the runtime import stays inside the command, so `tipcast --help` stays fast
+    from tipcast.runtime.loopback import DemoConfig
 
 _HELP = """Stream a trial over UDP through a lossy channel and estimate it live on a 30 Hz clock.
 
@@ -29,6 +33,28 @@ accepts each sequence number once.
   those are counted as kernel drops and sequence gaps and bridged by the estimator like any loss).
 - --insecure turns authentication off: then any local process can inject positions.
 """
+
+
+def _config(seconds: float, port: int, key: Path | None, insecure: bool, garbage_rate: float
+            ) -> DemoConfig:
+    """The run's ``DemoConfig`` from the flags; a bad flag is a usage error naming it."""
+    from tipcast.runtime.demo import DemoConfig
+    from tipcast.runtime.packet import load_key
+
+    if insecure and key is not None:
+        raise typer.BadParameter("give --key or --insecure, not both")
+    if seconds <= 0:
+        raise typer.BadParameter(f"must be > 0, got {seconds}", param_hint="--seconds")
+    if not 0 <= port <= 65535:
+        raise typer.BadParameter(f"must be in 0..65535, got {port}", param_hint="--port")
+    try:
+        key_bytes = None if key is None else load_key(key)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--key") from exc
+    if insecure:
+        typer.echo("warning: --insecure: packets are not authenticated; any local process can inject "
+                   "positions into this run", err=True)
+    return DemoConfig(seconds=seconds, port=port, key=key_bytes, insecure=insecure, garbage_rate=garbage_rate)
 
 
 @app.command("demo", help=_HELP)
@@ -56,26 +82,11 @@ def demo_command(
     plot: Annotated[Path | None, typer.Option(help="write a truth-vs-estimate PNG here")] = None,
 ) -> None:
     from tipcast.io import write_json
-    from tipcast.runtime.demo import DemoConfig, format_summary, loopback_session, plot_summary
-    from tipcast.runtime.packet import load_key
+    from tipcast.runtime.demo import format_summary, loopback_session, plot_summary
 
     if estimator is not None and checkpoint is not None:
         raise typer.BadParameter("give --estimator or --checkpoint, not both")
-    if insecure and key is not None:
-        raise typer.BadParameter("give --key or --insecure, not both")
-    if seconds <= 0:
-        raise typer.BadParameter(f"must be > 0, got {seconds}", param_hint="--seconds")
-    if not 0 <= port <= 65535:
-        raise typer.BadParameter(f"must be in 0..65535, got {port}", param_hint="--port")
-    try:
-        key_bytes = None if key is None else load_key(key)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--key") from exc
-    if insecure:
-        typer.echo("warning: --insecure: packets are not authenticated; any local process can inject "
-                   "positions into this run", err=True)
-    config = DemoConfig(seconds=seconds, port=port, key=key_bytes, insecure=insecure,
-                        garbage_rate=garbage_rate)
+    config = _config(seconds, port, key, insecure, garbage_rate)
 
     def on_listen(address: tuple[str, int], cfg: DemoConfig) -> None:
         # One line on stderr so a companion process (e.g. an injector test) can find the port.
@@ -83,11 +94,19 @@ def demo_command(
             "HMAC-SHA256, key from " + str(key) if key is not None else "HMAC-SHA256, fresh random key")
         typer.echo(f"tipcast demo: patient listening on {address[0]}:{address[1]} ({auth})", err=True)
 
-    summary = loopback_session(data=None if data is None else str(data), trial_name=trial,
-                               condition=netem if netem is not None else condition, task=task,
-                               estimator=estimator,
-                               checkpoint=None if checkpoint is None else str(checkpoint),
-                               backend=backend, config=config, trace_seed=seed, on_listen=on_listen)
+    try:
+        summary = loopback_session(data=None if data is None else str(data), trial_name=trial,
+                                   condition=netem if netem is not None else condition, task=task,
+                                   estimator=estimator,
+                                   checkpoint=None if checkpoint is None else str(checkpoint),
+                                   backend=backend, config=config, trace_seed=seed, on_listen=on_listen)
+    except (ValueError, RuntimeError, OSError) as exc:
+        # One line, not a traceback: ValueError is a bad input (trial, condition, data), 2; the others a
+        # run that could not go on (a child died, the port is taken), 1. TIPCAST_DEBUG=1 shows the trace.
+        if os.environ.get("TIPCAST_DEBUG") == "1":
+            raise
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(code=2 if isinstance(exc, ValueError) else 1) from None
     typer.echo(format_summary(summary))
     if plot is not None:
         plot_summary(summary, str(plot))

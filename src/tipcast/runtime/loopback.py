@@ -1,5 +1,7 @@
 """The loopback harness: surgeon process -> network process -> patient (this process), UDP on 127.0.0.1 only.
 
+(The two sender processes are in ``runtime.senders``; this module starts them and runs the patient.)
+
 - The **surgeon** replays a trial at 30 Hz: packet t (``runtime.packet`` format) leaves at t0 + t/30.
 - The **network** applies one realisation of the channel, ``tipcast.network.simulate_trace(condition,
   len(trial), seed, trial.name)``, the very trace ``transmit`` uses offline: the k-th datagram from the
@@ -23,7 +25,6 @@ overrun; sockets have timeouts and are closed. Nothing outlives ``run_loopback``
 
 from __future__ import annotations
 
-import heapq
 import logging
 import multiprocessing as mp
 import secrets
@@ -40,15 +41,12 @@ import numpy as np
 from tipcast.estimators.base import Estimator
 from tipcast.kinematics.schema import DT
 from tipcast.kinematics.trial import Trial
-from tipcast.runtime.garbage import garbage_kinds, make_garbage
-from tipcast.runtime.packet import encode
 from tipcast.runtime.receiver import Receiver
+from tipcast.runtime.senders import MAX_BURST, NS, TICK_NS, network, surgeon
 from tipcast.runtime.streaming import StreamingEstimator
 
 log = logging.getLogger(__name__)
 
-NS = 1_000_000_000
-TICK_NS = round(DT * NS)
 LOOPBACK = "127.0.0.1"
 #: Transport + scheduling allowance added to the playout delay of a channel *without* a deadline (nothing is
 #: late offline there): a live packet also crosses two loopback hops and two process wake-ups (p99 ~5 ms on a
@@ -57,8 +55,6 @@ LOOPBACK_MARGIN_S = 0.010
 #: With a deadline D the playout is D + this: any margin also admits packets with delay in (D, D + margin]
 #: that the offline model counts late, so it is kept small (the live/offline mismatch is reported).
 DEADLINE_MARGIN_S = 0.001
-#: At most this many datagrams are read per wake-up, so a flood cannot hold a tick back.
-MAX_BURST = 256
 #: Requested receive buffer: ~12,000 datagrams, 0.1 s of a 125k/s flood. The kernel caps it at
 #: net.core.rmem_max (and reports double the accepted value); the effective size is read back and reported.
 RCVBUF_BYTES = 8 << 20
@@ -96,114 +92,6 @@ class DemoConfig:
         if self.insecure or self.key is not None:
             return self
         return replace(self, key=secrets.token_bytes(KEY_BYTES))
-
-
-def _wait_until(deadline_ns: int) -> None:
-    while (rem := deadline_ns - time.monotonic_ns()) > 0:
-        time.sleep(min(rem / NS, 0.05))
-
-
-def _surgeon(sock: socket.socket, dest: tuple[str, int], frames: np.ndarray, key: bytes | None,
-             t0_ns: Any, ready: Any, go: Any, results: Any, timeout_s: float) -> None:
-    """Send frame t at t0 + t/30 (a sleep per packet; lateness is measured, not assumed)."""
-    ready.set()
-    if not go.wait(timeout_s):
-        results.put(("surgeon", {"error": "no start signal"}))
-        return
-    t0 = t0_ns.value
-    sent, lateness = 0, []
-    for t in range(len(frames)):
-        due = t0 + t * TICK_NS
-        _wait_until(due)
-        now = time.monotonic_ns()
-        lateness.append(now - due)
-        sock.sendto(encode(t, now, frames[t], key), dest)
-        sent += 1
-    sock.close()
-    results.put(("surgeon", {"sent": sent, "send_lateness_ms_p99": float(np.percentile(lateness, 99) / 1e6)
-                             if lateness else 0.0}))
-
-
-class _Channel:
-    """The network process's state: the trace's verdict per surgeon datagram, a delay heap, garbage times."""
-
-    def __init__(self, lost: np.ndarray, delay_s: np.ndarray, key: bytes | None, garbage_rate: float,
-                 seed: int, t0: int) -> None:
-        self.lost, self.delay_s, self.key, self.n = lost, delay_s, key, len(lost)
-        self.rng = np.random.default_rng(seed)
-        self.kinds = garbage_kinds(key)
-        self.end = t0 + self.n * TICK_NS
-        # Poisson garbage times over the stream's duration
-        n_garbage = int(self.rng.poisson(garbage_rate * self.n * DT)) if garbage_rate > 0 else 0
-        self.garbage_at = sorted((t0 + self.rng.integers(0, max(self.n, 1) * TICK_NS, n_garbage)).tolist())
-        self.heap: list[tuple[int, int, bytes]] = []
-        self.k = self.dropped = self.delivered = self.extra = 0
-        self.garbage_sent: dict[str, int] = {}
-        self.last_delivered: bytes | None = None
-
-    def admit(self, data: bytes, arrival: int) -> None:
-        if self.k >= self.n:
-            self.extra += 1  # not part of the trace (should not happen): forwarded untouched
-            heapq.heappush(self.heap, (arrival, -1, data))
-        elif self.lost[self.k]:
-            self.dropped += 1
-        else:
-            heapq.heappush(self.heap, (arrival + round(self.delay_s[self.k] * NS), self.k, data))
-        self.k += 1
-
-    def send_due(self, sock: socket.socket, dest: tuple[str, int], now: int) -> None:
-        while self.heap and self.heap[0][0] <= now:
-            _, _, data = heapq.heappop(self.heap)
-            sock.sendto(data, dest)
-            self.delivered += 1
-            self.last_delivered = data
-        while self.garbage_at and self.garbage_at[0] <= now and self.last_delivered is not None:
-            self.garbage_at.pop(0)
-            kind = self.kinds[int(self.rng.integers(0, len(self.kinds)))]
-            sock.sendto(make_garbage(kind, self.last_delivered, self.rng, self.key), dest)
-            self.garbage_sent[kind] = self.garbage_sent.get(kind, 0) + 1
-
-    def finished(self, now: int) -> bool:
-        return self.k >= self.n and not self.heap and (not self.garbage_at or now > self.end)
-
-    def next_wake(self, default: int) -> int:
-        return min(default, self.heap[0][0] if self.heap else default,
-                   self.garbage_at[0] if self.garbage_at else default)
-
-    def report(self) -> dict:
-        return {"from_surgeon": self.k, "dropped": self.dropped, "delivered": self.delivered,
-                "undelivered_at_shutdown": len(self.heap), "extra": self.extra,
-                "garbage_sent": sum(self.garbage_sent.values()),
-                "garbage_by_kind": dict(sorted(self.garbage_sent.items()))}
-
-
-def _network(sock: socket.socket, dest: tuple[str, int], lost: np.ndarray, delay_s: np.ndarray,
-             key: bytes | None, garbage_rate: float, seed: int, t0_ns: Any, ready: Any, go: Any, done: Any,
-             results: Any, timeout_s: float) -> None:
-    """Drop / delay the surgeon's datagrams per the trace, forward them to ``dest``; inject garbage."""
-    ready.set()
-    if not go.wait(timeout_s):
-        results.put(("network", {"error": "no start signal"}))
-        return
-    ch = _Channel(lost, delay_s, key, garbage_rate, seed, t0_ns.value)
-    hard_deadline = ch.end + round((float(np.max(delay_s, initial=0.0)) + 2.0) * NS)
-    sock.settimeout(0.0)
-    while (now := time.monotonic_ns()) < hard_deadline:
-        ch.send_due(sock, dest, now)
-        if ch.finished(now):
-            break
-        wait_s = max(0.0, min(ch.next_wake(hard_deadline) - now, 0.05 * NS) / NS)
-        if not select.select([sock], [], [], wait_s)[0]:
-            continue
-        for _ in range(MAX_BURST):
-            try:
-                data = sock.recv(65536)
-            except BlockingIOError:
-                break
-            ch.admit(data, time.monotonic_ns())
-    done.set()
-    sock.close()
-    results.put(("network", ch.report()))
 
 
 class PatientSocket:
@@ -330,10 +218,10 @@ def _make_children(ctx: Any, frames: np.ndarray, lost: np.ndarray, delay_s: np.n
     results = ctx.Queue()
     timeout = config.startup_timeout_s
     procs = [
-        ctx.Process(target=_surgeon, name="tipcast-surgeon", daemon=True,
+        ctx.Process(target=surgeon, name="tipcast-surgeon", daemon=True,
                     args=(surgeon_sock, net_sock.getsockname(), frames, config.key, t0_ns, ready_s, go,
                           results, timeout)),
-        ctx.Process(target=_network, name="tipcast-network", daemon=True,
+        ctx.Process(target=network, name="tipcast-network", daemon=True,
                     args=(net_sock, dest, lost, delay_s, config.key, config.garbage_rate, config.seed, t0_ns,
                           ready_n, go, done, results, timeout)),
     ]

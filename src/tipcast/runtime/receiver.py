@@ -6,7 +6,7 @@ with ``PacketError``: a bad datagram is counted under its reason and logged, any
 and surfaces.
 
 Order of checks (each one before anything trusts the packet):
-1. ``decode`` (structure, tag when a key is set, finite payload);
+1. ``decode`` (structure, sequence number in 0 .. 2^63 - 1, tag when a key is set, finite payload);
 2. ``too_early``: a sequence number more than ``capacity`` ticks ahead of the clock is refused *before*
    the replay window sees it: without a key, one forged far-future number would otherwise move the
    window and make every genuine packet ``too_old``;
@@ -94,7 +94,12 @@ class NetworkFeatureTracker:
 
 
 class Receiver:
-    """Checks datagrams, feeds the valid ones to a ``StreamingEstimator``, counts the rest by reason."""
+    """Checks datagrams, feeds the valid ones to a ``StreamingEstimator``, counts the rest by reason.
+
+    ``key=None`` accepts unauthenticated packets: right for offline tools fed by this process (tests, the
+    latency benchmark), wrong for a socket anyone can send to. The live path (``runtime.loopback``)
+    therefore always passes a key unless the user asked for ``insecure``.
+    """
 
     def __init__(self, streaming: StreamingEstimator, key: bytes | None = None,
                  replay_window: int | None = None) -> None:
