@@ -33,8 +33,6 @@ from tipcast.runtime.receiver import Receiver
 from tipcast.runtime.streaming import StreamingEstimator
 
 KEY = b"fuzz-key-0123456789abcdef"
-STREAM = random_stream(T=60, loss=0.3, seed=5)
-FORGED = forged_frames(STREAM.trial.frames, 0.05)
 BATCH = 20
 EXAMPLES = 520  # x BATCH = 10,400 datagrams per fuzz test
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
@@ -89,7 +87,7 @@ def mutated(draw, key: bytes | None) -> bytes:
 def injected(draw) -> bytes:
     """The local attacker: a well-formed unauthenticated packet for an upcoming tick, positions 5 cm off."""
     seq = draw(st.integers(0, len(STREAM) - 1))
-    return encode(seq, 0, FORGED[seq])
+    return encode(seq, 0, forged_frames(STREAM.trial.frames[seq:seq + 1], 0.05)[0])
 
 
 def garbage(key: bytes | None) -> st.SearchStrategy[bytes]:
@@ -132,6 +130,9 @@ def test_parser_fuzz() -> None:
 
     run()
     assert seen[0] >= 10_000
+
+
+STREAM = random_stream(T=60, loss=0.3, seed=5)
 
 
 def _clean_run(key: bytes | None) -> np.ndarray:
@@ -192,7 +193,9 @@ def test_each_foreign_kind_is_counted_under_its_reason() -> None:
                 "bad_version": "bad_version", "non_finite": "non_finite", "too_early": "too_early",
                 "replay": "replayed", "forged": "bad_tag", "bit_flip": "bad_tag"}
     rng = np.random.default_rng(0)
-    r = Receiver(StreamingEstimator(make_estimator("damped-velocity"), capacity=64), key=KEY)
+    fitted = make_estimator("damped-velocity").fit([random_stream(seed=1)])
+    r = Receiver(StreamingEstimator(fitted, capacity=64), key=KEY)
+    forged = forged_frames(STREAM.trial.frames, 0.05)
     counts: dict[str, int] = {}
     for t in range(len(STREAM)):
         genuine = encode(t, t, STREAM.trial.frames[t], KEY)
@@ -201,8 +204,8 @@ def test_each_foreign_kind_is_counted_under_its_reason() -> None:
             got = r.handle_datagram(make_garbage(kind, genuine, rng, KEY), t)
             assert got in REASONS and (expected[kind] is None or got == expected[kind]), (kind, got)
             counts[got] = counts.get(got, 0) + 1
-        for data in (encode(t + 1, 0, FORGED[min(t + 1, len(STREAM) - 1)]),  # injected, unauthenticated
-                     raw_packet(2**63 + t, 0, FORGED[t], KEY), raw_packet(2**64 - 1 - t, 0, FORGED[t], KEY)):
+        for data in (encode(t + 1, 0, forged[min(t + 1, len(STREAM) - 1)]),  # injected, unauthenticated
+                     raw_packet(2**63 + t, 0, forged[t], KEY), raw_packet(2**64 - 1 - t, 0, forged[t], KEY)):
             got = r.handle_datagram(data, t)
             counts[got] = counts.get(got, 0) + 1
         r.tick()

@@ -88,6 +88,8 @@ def raw(seq: int, values: np.ndarray = VALUES, key: bytes | None = None) -> byte
 
 
 def test_sequence_numbers_beyond_int64_are_a_counted_drop() -> None:
+    from tests.runtime.helpers import random_stream
+
     from tipcast.estimators.registry import make_estimator
     from tipcast.runtime.receiver import Receiver
     from tipcast.runtime.streaming import StreamingEstimator
@@ -96,7 +98,8 @@ def test_sequence_numbers_beyond_int64_are_a_counted_drop() -> None:
     for key in (None, KEY):
         for seq in (MAX_SEQ + 1, 2**63 + 12345, 2**64 - 1):
             assert reason(raw(seq, key=key), key) == "bad_seq"
-        r = Receiver(StreamingEstimator(make_estimator("hold-last"), capacity=8), key=key)
+        hold = make_estimator("hold-last").fit([random_stream(seed=1)])
+        r = Receiver(StreamingEstimator(hold, capacity=8), key=key)
         for seq in (2**63, 2**64 - 1, MAX_SEQ):  # MAX_SEQ itself is valid on the wire, but far too early
             r.handle_datagram(raw(seq, key=key))
         assert dict(r.stats.rejected) == {"bad_seq": 2, "too_early": 1}
