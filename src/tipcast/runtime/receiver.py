@@ -6,7 +6,7 @@ with ``PacketError``: a bad datagram is counted under its reason and logged, any
 and surfaces.
 
 Order of checks (each one before anything trusts the packet):
-1. ``decode`` (structure, tag when a key is set, finite payload);
+1. ``decode`` (structure, sequence number in 0 .. 2^63 - 1, tag when a key is set, finite payload);
 2. ``too_early``: a sequence number more than ``capacity`` ticks ahead of the clock is refused *before*
    the replay window sees it: without a key, one forged far-future number would otherwise move the
    window and make every genuine packet ``too_old``;
@@ -32,12 +32,20 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class ReceiverStats:
-    """Counters of the receive path. ``datagrams == on_time + late + sum(rejected.values())`` always."""
+    """Counters of the receive path. ``datagrams == on_time + late + sum(rejected.values())`` always.
+
+    Two counts of what never reached ``handle_datagram``: ``sequence_gaps`` (sequence numbers from the
+    first tick up to the highest accepted one that were never accepted: lost in the channel *or* on this
+    host) and ``kernel_drops`` (datagrams the kernel dropped because the socket buffer was full, any
+    sender's; set by the socket layer where the OS reports it, None where it does not).
+    """
 
     datagrams: int = 0
     on_time: int = 0  # valid, new, arrived before its tick: used
     late: int = 0  # valid and new but its tick had passed: not used
     rejected: Counter[str] = field(default_factory=Counter)  # reason -> count
+    sequence_gaps: int = 0
+    kernel_drops: int | None = None
 
     @property
     def n_rejected(self) -> int:
@@ -45,7 +53,8 @@ class ReceiverStats:
 
     def as_dict(self) -> dict:
         return {"datagrams": self.datagrams, "on_time": self.on_time, "late": self.late,
-                "rejected": self.n_rejected, "rejected_by_reason": dict(sorted(self.rejected.items()))}
+                "rejected": self.n_rejected, "rejected_by_reason": dict(sorted(self.rejected.items())),
+                "sequence_gaps": self.sequence_gaps, "kernel_drops": self.kernel_drops}
 
 
 class NetworkFeatureTracker:
@@ -85,7 +94,12 @@ class NetworkFeatureTracker:
 
 
 class Receiver:
-    """Checks datagrams, feeds the valid ones to a ``StreamingEstimator``, counts the rest by reason."""
+    """Checks datagrams, feeds the valid ones to a ``StreamingEstimator``, counts the rest by reason.
+
+    ``key=None`` accepts unauthenticated packets: right for offline tools fed by this process (tests, the
+    latency benchmark), wrong for a socket anyone can send to. The live path (``runtime.loopback``)
+    therefore always passes a key unless the user asked for ``insecure``.
+    """
 
     def __init__(self, streaming: StreamingEstimator, key: bytes | None = None,
                  replay_window: int | None = None) -> None:
@@ -114,14 +128,27 @@ class Receiver:
             return exc.reason
         self.last_latency_s = (arrival_ns - packet.send_time_ns) * 1e-9
         outcome = self.streaming.offer(packet.seq, packet.values)
+        # The window already refused duplicates and too-early numbers, so only STORED or LATE can remain.
+        assert outcome in (STORED, LATE), outcome
         if outcome == STORED:
             self._latency_s[packet.seq % self.streaming.capacity] = self.last_latency_s
             self.stats.on_time += 1
-            return "on_time"
-        # The window already refused duplicates and too-early numbers, so only LATE can remain.
-        assert outcome == LATE, outcome
-        self.stats.late += 1
-        return "late"
+        else:
+            self.stats.late += 1
+        self._update_gaps()
+        return "on_time" if outcome == STORED else "late"
+
+    def _update_gaps(self, last: int | None = None) -> None:
+        # Each accepted number is unique (the replay window), so the never-accepted ones up to ``last`` are
+        # a subtraction; numbers below the first tick are never expected.
+        first = self.streaming.first_tick
+        last = self.window.highest if last is None else max(last, self.window.highest)
+        self.stats.sequence_gaps = max(0, last + 1 - first - (self.stats.on_time + self.stats.late))
+
+    def expect_up_to(self, last_seq: int) -> None:
+        """The sender says it sent every number up to ``last_seq``: count the ones never accepted as gaps
+        (the trailing ones too, which the highest accepted number alone cannot reveal)."""
+        self._update_gaps(last_seq)
 
     def tick(self, features: np.ndarray | None = None) -> np.ndarray:
         """Emit the estimate of the current tick. ``features`` overrides the live tracker (offline parity)."""
