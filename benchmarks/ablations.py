@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tipcast.benchmark.evaluate import evaluate
+from tipcast.benchmark.evaluate import iter_cells
 from tipcast.benchmark.grid import train_config
 from tipcast.benchmark.profiles import ALL_ABLATIONS, PROPOSED, Ablation, Profile
 from tipcast.estimators.extrapolation import DampedVelocity
@@ -80,7 +80,8 @@ def main() -> None:
     p = load_checkpoint(first / BEST)["prior"]
     prior = DampedVelocity(gain=p["gain"], tau=p["tau"])
     prior.name = "prior"
-    res = evaluate(prior, split, CONDS, traces=a.traces, eval_set=a.eval_set, progress=False)
+    cells = iter_cells(prior, split, CONDS, traces=a.traces, eval_set=a.eval_set, progress=False)
+    res = [c.metrics for c in cells]
     rows["prior"] = {"label": "damped-velocity prior alone (no training)", "val_score": 1.0,
                      "mm": {r["condition"]: r["rmse_lost_mm"] for r in res}, "seeds": 0}
     for name, dirs in runs.items():
@@ -89,9 +90,8 @@ def main() -> None:
             ck = load_checkpoint(run / BEST)
             scores.append(ck["best_score"])
             est = NeuralEstimator.from_checkpoint(run, name=name)
-            per_seed.append({r["condition"]: r["rmse_lost_mm"]
-                             for r in evaluate(est, split, CONDS, traces=a.traces, eval_set=a.eval_set,
-                                               progress=False)})
+            cells = iter_cells(est, split, CONDS, traces=a.traces, eval_set=a.eval_set, progress=False)
+            per_seed.append({c.metrics["condition"]: c.metrics["rmse_lost_mm"] for c in cells})
         rows[name] = {"label": known[name].label, "val_score": float(np.mean(scores)), "seeds": len(dirs),
                       "mm": {c: float(np.mean([s[c] for s in per_seed])) for c in CONDS},
                       "mm_per_seed": per_seed}

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tipcast.benchmark.evaluate import evaluate
+from tipcast.benchmark.evaluate import iter_cells
 from tipcast.estimators import make_estimator
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.estimators.neural import NeuralEstimator
@@ -83,12 +83,14 @@ def main() -> None:
         prior = DampedVelocity(gain=p["gain"], tau=p["tau"])
         prior.name = "prior (damped-velocity, g/τ fit c1..b3)"
         classical.append(prior)
-    results = evaluate(classical, split, conds, traces=a.traces, eval_set=a.eval_set, progress=False)
+    results = [c.metrics for c in iter_cells(classical, split, conds, traces=a.traces, eval_set=a.eval_set,
+                                             progress=False)]
     neural = []
     for model, seed, run in runs:
         ck = load_checkpoint(run / BEST)
         est = NeuralEstimator.from_checkpoint(run, name=model)
-        for r in evaluate(est, split, conds, traces=a.traces, eval_set=a.eval_set, progress=False):
+        for cell in iter_cells(est, split, conds, traces=a.traces, eval_set=a.eval_set, progress=False):
+            r = cell.metrics
             r.update(seed=seed, run=str(run), best_step=ck["best_step"], steps=ck["step"],
                      train_minutes=ck["elapsed_s"] / 60)
             neural.append(r)

@@ -74,7 +74,7 @@ def test_numbers_equal_evaluate(done, folds):
     split = folds["protocol"]
     table = _table(out, "rmse_lost_by_condition")
     text = report.read_text()
-    expected = evaluate(
+    cells = evaluate(
         [lambda n=n: make_estimator(n) for n in cfg.profile.classical],
         split,
         list(CONDITIONS),
@@ -83,7 +83,8 @@ def test_numbers_equal_evaluate(done, folds):
     )
     for ck_name in ("informer.base.s0.protocol", "lstm.base.s0.protocol"):
         est = NeuralEstimator.from_checkpoint(out / "checkpoints" / ck_name)
-        expected += evaluate(est, split, list(CONDITIONS), traces=1, progress=False)
+        cells += evaluate(est, split, list(CONDITIONS), traces=1, progress=False)
+    expected = [c.metrics for c in cells]
     assert len(expected) == 5 * 2
     for r in expected:
         got = table[r["estimator"]][r["condition"]]
@@ -117,6 +118,19 @@ def _mtimes(out):
     }
 
 
+def _count_cells(monkeypatch) -> list[str]:
+    """Every ``grid.run_cell`` call from now on, by cell id (the grid looks it up in its module)."""
+    calls: list[str] = []
+    real = grid.run_cell
+
+    def counting(cfg, key, est, split):
+        calls.append(key.id)
+        return real(cfg, key, est, split)
+
+    monkeypatch.setattr(grid, "run_cell", counting)
+    return calls
+
+
 def test_rerun_recomputes_nothing(done, folds, monkeypatch):
     cfg, out, _, _ = done
     before = _mtimes(out)
@@ -125,12 +139,16 @@ def test_rerun_recomputes_nothing(done, folds, monkeypatch):
         raise AssertionError("a finished training was started again")
 
     monkeypatch.setattr("tipcast.training.trainer.train", no_training)
+    calls = _count_cells(monkeypatch)
     run = run_grid(cfg, out, progress=False, folds=folds)
-    assert run.computed == [] and run.trained == []
+    assert run.computed == [] and run.trained == [] and calls == []
     assert _mtimes(out) == before
+    # the figure condition's cells keep their trace beside them
+    fig = CellCache(out / "cells").fig_path(grid.CellKey("hold-last", grid.BASE, None, "b2", "protocol"))
+    assert fig.is_file() and fig in before
 
 
-def test_killed_run_resumes_only_missing_cells(tmp_path, folds):
+def test_killed_run_resumes_only_missing_cells(tmp_path, folds, monkeypatch):
     cfg = BenchmarkConfig(micro_profile(neural=("lstm",), ablations=()))
     cells = plan(cfg, ["protocol"])
     seen = []
@@ -151,8 +169,9 @@ def test_killed_run_resumes_only_missing_cells(tmp_path, folds):
     cache.path(missing[1]).write_text('{"key": {"estimator": "velo')
     assert not cache.done(missing[0]) and not cache.done(missing[1])
 
+    calls = _count_cells(monkeypatch)
     run = run_grid(cfg, tmp_path, progress=False, folds=folds)
-    assert run.computed == [k.id for k in missing]
+    assert run.computed == [k.id for k in missing] == calls  # each missing cell computed once, no other
     assert {p: p.stat().st_mtime_ns for p in first} == first  # finished cells untouched
     assert all(cache.done(k) for k in cells)
 

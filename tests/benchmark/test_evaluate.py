@@ -1,4 +1,5 @@
-"""evaluate(): saved predictions reproduce the JSON, any task folder works, and the protocol's reference."""
+"""evaluate(): cells hold their estimates and hand-checkable numbers, saved predictions reproduce the JSON,
+any task folder works, and the protocol's reference."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from tipcast.benchmark.evaluate import evaluate, metrics_from_predictions
+from tipcast.benchmark.evaluate import evaluate, metrics_from_predictions, save_predictions
 from tipcast.cli.main import app
 from tipcast.estimators import make_estimator
 from tipcast.kinematics import load_task, split_by_user, synthetic_task
@@ -28,6 +29,41 @@ def _same(a: object, b: object) -> bool:
     return a == b
 
 
+def _hold_last_by_hand(truth: np.ndarray, received: np.ndarray) -> np.ndarray:
+    """Hold-last written as a loop, independently of the estimator's vectorised code (NaN before a packet)."""
+    out = np.full_like(truth, np.nan)
+    last = None
+    for t in range(len(received)):
+        if received[t]:
+            last = truth[t]
+        if last is not None:
+            out[t] = last
+    return out
+
+
+def test_cells_hold_their_estimates_and_a_hand_computed_rmse():
+    """The metrics of a cell are recomputed here with plain numpy from its own streams: RMSE (mm) over the
+    lost steps after the first packet, both arms, all axes; loss rate and lost steps by counting."""
+    split = split_by_user(synthetic_task(seed=1, trials_per_user=1))
+    [cell] = evaluate(make_estimator("hold-last"), split, ["c4"], traces=2, progress=False)
+    assert [(s.trial.name, s.seed) for s in cell.streams] == [(t.name, k) for t in split.test for k in (0, 1)]
+    sq, n_lost, n_steps, n_dropped = 0.0, 0, 0, 0
+    for s, est in zip(cell.streams, cell.estimates, strict=True):
+        by_hand = _hold_last_by_hand(s.truth, s.received)
+        scored = ~np.isnan(by_hand[:, 0])
+        np.testing.assert_array_equal(est[scored], by_hand[scored])
+        lost = scored & ~s.received
+        sq += float(((1e3 * (by_hand[lost] - s.truth[lost])) ** 2).sum())
+        n_lost += int(lost.sum())
+        n_dropped += int((~s.received).sum())
+        n_steps += len(s.received)
+    m = cell.metrics
+    assert n_lost > 100 and m["lost_steps"] == n_lost
+    assert m["rmse_lost_mm"] == pytest.approx(math.sqrt(sq / (6 * n_lost)), rel=1e-12)
+    assert m["loss_rate"] == pytest.approx(n_dropped / n_steps, rel=1e-12)
+    assert m["trials"] == [t.name for t in split.test] and m["traces"] == 2
+
+
 def test_saved_predictions_reproduce_the_json(tmp_path):
     preds, out = tmp_path / "preds", tmp_path / "out.json"
     res = runner.invoke(app, ["evaluate", "--estimators", "hold-last,damped-velocity", "--conditions",
@@ -44,14 +80,34 @@ def test_saved_predictions_reproduce_the_json(tmp_path):
     n_test = len(results[0]["trials"])
     assert len(files) == 4 * n_test * 2 and all(f.endswith(".npz") for f in files)  # no tmp files left
     assert "hold-last__c3__Synthetic_E001__trace1.npz" in files
-    with np.load(preds / files[0]) as z:
+    with np.load(preds / "hold-last__c3__Synthetic_E001__trace1.npz") as z:
         T = len(z["received"])
         assert z["truth"].shape == z["estimate"].shape == (T, 6) and z["received"].dtype == bool
+        assert (str(z["estimator"]), str(z["condition"]), int(z["trace"])) == ("hold-last", "c3", 1)
+        # the file holds hold-last's estimate of that very stream (checked against the loop above)
+        by_hand = _hold_last_by_hand(z["truth"], z["received"])
+        scored = ~np.isnan(by_hand[:, 0])
+        assert scored.sum() > T // 2
+        np.testing.assert_array_equal(z["estimate"][scored], by_hand[scored])
+    # the files alone give back the JSON's numbers (the file format loses nothing the metrics need)
     recomputed = metrics_from_predictions(preds)
     for r in results:
         again = recomputed[(r["estimator"], r["condition"])]
         for key, value in again.items():
             assert _same(r[key], value), f"{r['estimator']} {r['condition']} {key}: {r[key]} != {value}"
+
+
+def test_save_predictions_is_a_separate_step(tmp_path):
+    split = split_by_user(synthetic_task(seed=2, trials_per_user=1))
+    cells = evaluate([make_estimator("hold-last"), make_estimator("velocity")], split, ["c2"], traces=1,
+                     progress=False)
+    assert not any(tmp_path.iterdir())  # evaluating writes nothing
+    paths = save_predictions(tmp_path / "p", cells)
+    assert sorted(p.name for p in paths) == sorted(
+        f"{e}__c2__{t.name}__trace0.npz" for e in ("hold-last", "velocity") for t in split.test)
+    for c in cells:
+        again = metrics_from_predictions(tmp_path / "p")[(c.metrics["estimator"], "c2")]
+        assert again["rmse_lost_mm"] == c.metrics["rmse_lost_mm"]
 
 
 def test_another_task_folder_works_unchanged(tmp_path):
@@ -79,8 +135,8 @@ def test_another_task_folder_works_unchanged(tmp_path):
     split = split_by_user(load_task(root, "Suturing"))
     fitted = make_estimator("hold-last").fit([])
     fitted.mean_position_ = np.concatenate([t.frames[:, SCHEMA.psm_position] for t in split.train]).mean(0)
-    again = evaluate(fitted, split, ["c2"], traces=1, fit=False, progress=False)
-    assert again[0]["rmse_lost_mm"] == pytest.approx(hold["rmse_lost_mm"], rel=1e-12)
+    [again] = evaluate(fitted, split, ["c2"], traces=1, fit=False, progress=False)
+    assert again.metrics["rmse_lost_mm"] == pytest.approx(hold["rmse_lost_mm"], rel=1e-12)
 
 
 def test_bad_arguments_are_clear_errors():
@@ -106,8 +162,8 @@ REFERENCE = {
 def test_protocol_reproduces_the_reference(jigsaws_root):
     split = split_by_user(load_task(jigsaws_root, "Knot_Tying"))
     assert {t.user for t in split.test} == {"E", "I"}
-    results = evaluate([make_estimator(n) for n in REFERENCE], split, ["c1", "c3", "b2"], traces=5,
-                       progress=False)
+    results = [c.metrics for c in evaluate([make_estimator(n) for n in REFERENCE], split, ["c1", "c3", "b2"],
+                                           traces=5, progress=False)]
     for r in results:
         ref = REFERENCE[r["estimator"]][r["condition"]]
         band = 0.2 if r["condition"].startswith("b") else 0.1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -29,9 +30,48 @@ def test_train_config_merges_budget_and_ablation_one_level_deep():
 def test_every_ablation_is_a_valid_training_config():
     from tipcast.objectives import ObjectiveConfig
 
+    base = train_config(FULL, "informer", 0).to_dict()
     for ab in ALL_ABLATIONS:
         cfg = train_config(FULL, "informer", 0, ab)  # unknown keys raise here, not hours into a run
-        ObjectiveConfig(**cfg.objective)
+        d = cfg.to_dict()
+        changed = {k for k in d if d[k] != base[k]}
+        assert changed == set(ab.overrides), (ab.name, changed)  # one switch away from the base Informer
+        for k, v in ab.overrides.items():
+            if isinstance(v, dict):  # merged one level deep: the override's keys set, the others kept
+                assert d[k] == {**base[k], **v}, ab.name
+            else:
+                assert d[k] == v, ab.name
+        objective = ObjectiveConfig(**cfg.objective)
+        for k, v in ab.overrides.get("objective", {}).items():
+            assert getattr(objective, k) == v, (ab.name, k)
+
+
+def test_a_cell_equals_evaluate_on_the_same_estimator():
+    """``run_cell`` (no I/O) gives evaluate's metrics, D = 0 equal to them, and the figure trace's arrays."""
+    from tipcast.benchmark.evaluate import evaluate
+    from tipcast.estimators import make_estimator
+    from tipcast.network import transmit
+    from tipcast.protocol.streams import fit_streams
+
+    cfg = BenchmarkConfig(micro_profile(figure_condition="b2"))
+    split = micro_folds()["protocol"]
+    est = make_estimator("velocity").fit(fit_streams(split.train))
+    key = CellKey("velocity", grid.BASE, None, "b2", "protocol")
+    cell = grid.run_cell(cfg, key, est, split)
+    [expected] = evaluate(est, split, ["b2"], traces=1, fit=False, progress=False)
+    assert json.dumps(cell["metrics"]) == json.dumps(expected.metrics)  # every key, NaN bins included
+    assert set(cell["playout"]) == {"0", "2"} and cell["elapsed_s"] > 0
+    for k in ("rmse_lost_mm", "rmse_all_mm", "z_mse", "lost_steps"):
+        assert cell["playout"]["0"][k] == expected.metrics[k]
+    assert cell["playout"]["2"]["lost_steps"] == expected.metrics["lost_steps"]
+    assert cell["playout"]["2"]["rmse_lost_mm"] != expected.metrics["rmse_lost_mm"]  # the lag changes it
+    stream = transmit(split.test[0], "b2", 0)
+    fig = cell["figure"]
+    assert str(fig["trial"]) == split.test[0].name
+    np.testing.assert_array_equal(fig["received"], stream.received)
+    np.testing.assert_array_equal(fig["estimate"], est.estimate(stream))
+    other = grid.run_cell(cfg, CellKey("velocity", grid.BASE, None, "c3", "protocol"), est, split)
+    assert "figure" not in other  # only the figure condition carries arrays
 
 
 def test_unfinished_training_is_resumed(tmp_path, monkeypatch):

@@ -12,26 +12,28 @@ Test streams: each test trial through each condition with seeds 0..K-1; every es
 streams, and each (estimator, condition) cell pools all scored steps of all trials × traces
 (``compute_metrics``).
 
-``save_predictions=DIR`` writes one ``.npz`` per (estimator, condition, trial, trace):
+Everything stays in memory: ``iter_cells`` yields one ``Cell`` per (estimator, condition) — its metrics and
+the streams and estimates they were computed from — and ``evaluate`` is the list of them. Writing is a
+separate step: ``save_predictions(DIR, cells)`` writes one ``.npz`` per (estimator, condition, trial, trace):
 ``DIR/<estimator>__<condition>__<trial>__trace<seed>.npz`` holding ``truth`` (T×6, metres), ``estimate``
 (T×6), ``received`` (T, bool) and, so that the metrics can be recomputed from the files alone, ``estimator``,
 ``condition``, ``trial``, ``trace``, ``train_mean`` and ``train_std``. ``metrics_from_predictions(DIR)``
-recomputes every cell (tests check it equals the returned results).
+recomputes every cell (tests check it equals the cells' metrics).
 """
 
 from __future__ import annotations
 
-import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from tipcast.benchmark.tables import fmt, markdown
 from tipcast.estimators.base import Estimator
-from tipcast.io import save_npz, write_json
-from tipcast.kinematics.schema import TARGET_NAMES
+from tipcast.io import save_npz
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
 from tipcast.network.stream import ReceivedStream
@@ -52,18 +54,32 @@ def _instantiate(spec: EstimatorSpec) -> Estimator:
     return est
 
 
-def evaluate(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, conditions: Sequence[str],
-             traces: int = 5, save_predictions: Path | str | None = None, *, fit: bool = True,
-             fit_conditions: Sequence[str] | None = None, eval_set: str = "test",
-             progress: bool = True) -> list[dict]:
-    """Fit each estimator once on the training users' streams, then score it on every condition.
+@dataclass(frozen=True)
+class Cell:
+    """One (estimator, condition) result: its metrics and what they were computed from.
+
+    ``metrics``: the ``compute_metrics`` keys plus ``estimator``, ``condition``, ``split``, ``traces``,
+    ``trials``, ``loss_rate_analytic`` (presets) and ``params`` (JSON-ready). ``streams[i]`` is the stream
+    ``estimates[i]`` (T×6, metres) was estimated on; ``train_mean`` / ``train_std`` standardise the z-metrics.
+    """
+
+    metrics: dict
+    streams: list[ReceivedStream]
+    estimates: list[np.ndarray]
+    train_mean: np.ndarray
+    train_std: np.ndarray
+
+
+def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, conditions: Sequence[str],
+               traces: int = 5, *, fit: bool = True, fit_conditions: Sequence[str] | None = None,
+               eval_set: str = "test", progress: bool = True) -> Iterator[Cell]:
+    """Fit each estimator once on the training users' streams, then yield its ``Cell`` of every condition.
 
     ``estimators``: one ``Estimator`` (or a zero-argument factory) or a list of them. ``fit=False`` scores
     already-fitted estimators as they are (e.g. a neural model loaded from a checkpoint); their training
     mean (output before the first packet, never scored) is left as it is. ``eval_set``: "test" (the
-    protocol) or "val".
-    Returns one dict per (estimator, condition): the ``compute_metrics`` keys plus ``estimator``,
-    ``condition``, ``split``, ``traces``, ``trials``, ``loss_rate_analytic`` (presets) and ``params``.
+    protocol) or "val". A generator, so that a caller that only keeps the metrics holds one cell's
+    estimates at a time.
     """
     if traces < 1:
         raise ValueError(f"traces must be >= 1, got {traces}")
@@ -74,13 +90,10 @@ def evaluate(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, 
     fit_conditions = list(FIT_CONDITIONS if fit_conditions is None else fit_conditions)
     eval_trials = getattr(split, eval_set)
     train_mean, train_std = training_stats(split.train)
-    out_dir = None if save_predictions is None else Path(save_predictions)
 
     bar = tqdm(total=len(specs) * len(conditions), desc="evaluate", unit="cell", disable=not progress)
     train_streams: list[ReceivedStream] | None = None
     test_streams: dict[str, list[ReceivedStream]] = {}
-    seeds = range(traces)
-    results = []
     for spec in specs:
         est = _instantiate(spec)
         if fit:
@@ -92,32 +105,55 @@ def evaluate(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, 
         for condition in conditions:
             bar.set_postfix_str(f"{est.name} {condition}")
             if condition not in test_streams:
-                test_streams[condition] = make_streams(eval_trials, condition, seeds)
+                test_streams[condition] = make_streams(eval_trials, condition, range(traces))
             streams = test_streams[condition]
             estimates = [est.estimate(s) for s in streams]
             metrics = compute_metrics([s.truth for s in streams], estimates, [s.received for s in streams],
                                       train_mean, train_std)
             preset = CONDITIONS.get(condition)
-            results.append({
-                "estimator": est.name,
-                "condition": condition,
-                "split": eval_set,
-                **metrics,
-                "loss_rate_analytic": None if preset is None else float(preset.loss_rate),
-                "traces": traces,
-                "trials": [t.name for t in eval_trials],
-                "params": est.fitted_params(),
-            })
-            if out_dir is not None:
-                for s, e in zip(streams, estimates, strict=True):
-                    name = f"{_slug(est.name)}__{_slug(condition)}__{_slug(s.trial.name)}__trace{s.seed}.npz"
-                    save_npz(out_dir / name, truth=s.truth, estimate=e, received=s.received,
-                                  estimator=np.str_(est.name), condition=np.str_(condition),
-                                  trial=np.str_(s.trial.name), trace=np.int64(s.seed),
-                                  train_mean=train_mean, train_std=train_std)
+            yield Cell(
+                metrics={
+                    "estimator": est.name,
+                    "condition": condition,
+                    "split": eval_set,
+                    **metrics,
+                    "loss_rate_analytic": None if preset is None else float(preset.loss_rate),
+                    "traces": traces,
+                    "trials": [t.name for t in eval_trials],
+                    "params": est.fitted_params(),
+                },
+                streams=streams, estimates=estimates, train_mean=train_mean, train_std=train_std,
+            )
             bar.update(1)
     bar.close()
-    return results
+
+
+def evaluate(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, conditions: Sequence[str],
+             traces: int = 5, *, fit: bool = True, fit_conditions: Sequence[str] | None = None,
+             eval_set: str = "test", progress: bool = True) -> list[Cell]:
+    """Every ``Cell`` of ``iter_cells`` (same arguments), in (estimator, condition) order."""
+    return list(iter_cells(estimators, split, conditions, traces, fit=fit, fit_conditions=fit_conditions,
+                           eval_set=eval_set, progress=progress))
+
+
+def prediction_name(estimator: str, condition: str, trial: str, trace: int) -> str:
+    """The ``.npz`` file name of one saved prediction."""
+    return f"{_slug(estimator)}__{_slug(condition)}__{_slug(trial)}__trace{trace}.npz"
+
+
+def save_predictions(directory: Path | str, cells: Iterable[Cell]) -> list[Path]:
+    """Write every stream's estimate of ``cells`` as one ``.npz`` (atomically); returns the paths."""
+    out = Path(directory)
+    paths = []
+    for cell in cells:
+        est, cond = cell.metrics["estimator"], cell.metrics["condition"]
+        for s, e in zip(cell.streams, cell.estimates, strict=True):
+            paths.append(save_npz(out / prediction_name(est, cond, s.trial.name, s.seed),
+                                  truth=s.truth, estimate=e, received=s.received,
+                                  estimator=np.str_(est), condition=np.str_(cond),
+                                  trial=np.str_(s.trial.name), trace=np.int64(s.seed),
+                                  train_mean=cell.train_mean, train_std=cell.train_std))
+    return paths
 
 
 def metrics_from_predictions(directory: Path | str) -> dict[tuple[str, str], dict]:
@@ -138,62 +174,48 @@ def metrics_from_predictions(directory: Path | str) -> dict[tuple[str, str], dic
     return out
 
 
-# --- tables (for the CLI and BENCHMARKS.md) ---------------------------------------------------------------
-
-def _fmt(x: float | None, digits: int = 2) -> str:
-    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
-
-
-def _grid(results: Sequence[dict], value: Callable[[dict], str]) -> tuple[list[str], list[str], dict]:
-    estimators = list(dict.fromkeys(r["estimator"] for r in results))
-    conditions = list(dict.fromkeys(r["condition"] for r in results))
-    cell = {(r["estimator"], r["condition"]): value(r) for r in results}
-    return estimators, conditions, cell
-
+# --- tables (for the CLI and BENCHMARKS.md): ``results`` are the cells' ``metrics`` dicts ------------------
 
 def markdown_table(results: Sequence[dict], key: str = "rmse_lost_mm", digits: int = 2) -> str:
     """Estimators × conditions table of one scalar metric, as a Markdown table."""
-    estimators, conditions, cell = _grid(results, lambda r: _fmt(r[key], digits))
-    lines = ["| estimator | " + " | ".join(conditions) + " |", "|---" * (len(conditions) + 1) + "|"]
-    for e in estimators:
-        lines.append(f"| {e} | " + " | ".join(cell.get((e, c), "") for c in conditions) + " |")
-    return "\n".join(lines)
+    estimators = list(dict.fromkeys(r["estimator"] for r in results))
+    conditions = list(dict.fromkeys(r["condition"] for r in results))
+    cell = {(r["estimator"], r["condition"]): fmt(r[key], digits) for r in results}
+    rows = [[e, *(cell.get((e, c), "") for c in conditions)] for e in estimators]
+    return markdown(["estimator", *conditions], rows)
 
 
 def loss_rate_table(results: Sequence[dict]) -> str:
     """Measured vs analytic loss rate per condition (the traces are the same for every estimator)."""
-    first = {}
+    first: dict[str, dict] = {}
     for r in results:
         first.setdefault(r["condition"], r)
-    lines = ["| condition | measured loss % | analytic loss % | lost steps |", "|---|---|---|---|"]
+    rows = []
     for c, r in first.items():
         analytic = None if r["loss_rate_analytic"] is None else 100 * r["loss_rate_analytic"]
-        lines.append(f"| {c} | {_fmt(100 * r['loss_rate'], 1)} | {_fmt(analytic, 1)} | {r['lost_steps']} |")
-    return "\n".join(lines)
+        rows.append([c, fmt(100 * r["loss_rate"], 1), fmt(analytic, 1), str(r["lost_steps"])])
+    return markdown(["condition", "measured loss %", "analytic loss %", "lost steps"], rows)
 
 
 def summary_table(results: Sequence[dict]) -> str:
     """Other metrics per (estimator, condition): all-step RMSE, z metrics (lost steps), mean R² and
     accuracy over the 6 targets (lost steps)."""
-    lines = ["| estimator | condition | rmse_all_mm | z_mse | z_mae | z_rmse | mean R² (lost) | "
-             "mean accuracy % (lost) |", "|---|---|---|---|---|---|---|---|"]
+    rows = []
     for r in results:
         r2 = float(np.mean(list(r["r2_axis"].values())))
         acc = float(np.mean(list(r["accuracy_axis"].values())))
-        lines.append(f"| {r['estimator']} | {r['condition']} | {_fmt(r['rmse_all_mm'])} "
-                     f"| {_fmt(r['z_mse'], 4)} | {_fmt(r['z_mae'], 4)} | {_fmt(r['z_rmse'], 4)} "
-                     f"| {_fmt(r2, 3)} | {_fmt(acc, 1)} |")
-    return "\n".join(lines)
+        rows.append([r["estimator"], r["condition"], fmt(r["rmse_all_mm"], 2), fmt(r["z_mse"], 4),
+                     fmt(r["z_mae"], 4), fmt(r["z_rmse"], 4), fmt(r2, 3), fmt(acc, 1)])
+    return markdown(["estimator", "condition", "rmse_all_mm", "z_mse", "z_mae", "z_rmse", "mean R² (lost)",
+                     "mean accuracy % (lost)"], rows)
 
 
 def gap_table(results: Sequence[dict]) -> str:
     """RMSE mm on lost steps by frames since the last received packet, one row per (estimator, condition)."""
     labels = [b[0] for b in GAP_BINS]
-    lines = ["| estimator | condition | " + " | ".join(labels) + " |", "|---" * (len(labels) + 2) + "|"]
-    for r in results:
-        vals = [_fmt(r["rmse_by_gap"][b]["rmse_mm"]) for b in labels]
-        lines.append(f"| {r['estimator']} | {r['condition']} | " + " | ".join(vals) + " |")
-    return "\n".join(lines)
+    rows = [[r["estimator"], r["condition"], *(fmt(r["rmse_by_gap"][b]["rmse_mm"], 2) for b in labels)]
+            for r in results]
+    return markdown(["estimator", "condition", *labels], rows)
 
 
 def report_markdown(results: Sequence[dict], gaps: bool = True) -> str:
@@ -208,6 +230,6 @@ def report_markdown(results: Sequence[dict], gaps: bool = True) -> str:
 
 
 __all__ = [
-    "TARGET_NAMES", "evaluate", "gap_table", "loss_rate_table", "markdown_table", "metrics_from_predictions",
-    "report_markdown", "summary_table", "write_json",
+    "Cell", "evaluate", "gap_table", "iter_cells", "loss_rate_table", "markdown_table",
+    "metrics_from_predictions", "prediction_name", "report_markdown", "save_predictions", "summary_table",
 ]

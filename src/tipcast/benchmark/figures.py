@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 
 from tipcast.io import save_figure
 from tipcast.kinematics.splits import Split  # noqa: E402
+from tipcast.network.stream import runs  # noqa: E402
 from tipcast.protocol.metrics import GAP_BINS  # noqa: E402
 
 if TYPE_CHECKING:
@@ -53,11 +54,10 @@ def _style(row: Row) -> dict:
 
 def _shade_lost(ax, received: np.ndarray, t0: int = 0, label: str | None = "lost") -> None:
     """Shade every run of lost ticks of ``received`` (tick index t0 + i)."""
-    lost = ~np.asarray(received, bool)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], lost.astype(int), [0]])))
-    for i, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
+    starts, lengths = runs(~np.asarray(received, bool))
+    for i, (a, n) in enumerate(zip(starts, lengths, strict=True)):
         ax.axvspan(
-            t0 + a - 0.5, t0 + b - 0.5, color="tab:red", alpha=0.15, lw=0, label=label if i == 0 else None
+            t0 + a - 0.5, t0 + a + n - 0.5, color="tab:red", alpha=0.15, lw=0, label=label if i == 0 else None
         )
 
 

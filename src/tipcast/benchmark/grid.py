@@ -9,10 +9,13 @@ Layout of a benchmark directory ``DIR``:
   ``train_result.json`` is written (atomically) only after the trainer returns, so its presence means
   "trained"; without it the trainer is called again with ``resume=True`` and continues from ``last.pt``.
 - ``DIR/cells/<estimator>.<variant>.s<seed>.<condition>.<fold>.json``: one finished cell (written atomically:
-  tmp file + ``os.replace``, so a half-written cell never has the final name). A cell holds the exact dict
-  ``tipcast.benchmark.evaluate.evaluate`` returns for that estimator and condition, plus the fixed-lag
+  tmp file + ``os.replace``, so a half-written cell never has the final name). A cell holds the metrics
+  ``tipcast.benchmark.evaluate.evaluate`` computes for that estimator and condition, plus the fixed-lag
   (playout delay) metrics of the same estimates. The bursty figure condition also keeps one trace's
   predictions in ``<cell id>.fig.npz`` (written before the cell, so a finished cell always has it).
+
+Computing a cell (``run_cell``) and storing it (``CellCache.write``) are separate: ``run_cell`` is a function
+of (config, key, fitted estimator, fold) that returns the cell dict, with the estimates in memory.
 
 Numbers: each cell calls ``evaluate(estimator, split, [condition], traces=K, fit=False)`` on an estimator
 fitted exactly as ``evaluate`` fits it (training users, ``FIT_CONDITIONS``, trace seed ``FIT_SEED``), so a
@@ -22,7 +25,6 @@ cell equals what ``tipcast evaluate`` prints for the same estimator / checkpoint
 from __future__ import annotations
 
 import json
-import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -38,11 +40,10 @@ from tipcast.benchmark.profiles import PROPOSED, Ablation, Profile
 from tipcast.estimators.base import Estimator
 from tipcast.io import save_npz, write_json
 from tipcast.kinematics.splits import Split
-from tipcast.kinematics.trial import Trial
 from tipcast.protocol.folds import data_fingerprint
 from tipcast.protocol.folds import load_folds as protocol_folds
 from tipcast.protocol.metrics import compute_metrics
-from tipcast.protocol.streams import fit_streams, training_stats
+from tipcast.protocol.streams import fit_streams
 
 BASE = "base"  # variant name of the un-ablated models
 #: ablation variant: the base Informer's own damped-velocity prior (g, τ from its checkpoint), no network
@@ -174,6 +175,11 @@ class CellCache:
         return self.load(key) is not None
 
     def write(self, key: CellKey, cell: dict) -> None:
+        """Store a ``run_cell`` dict: its ``figure`` arrays (if any) first, so a finished cell has them."""
+        cell = dict(cell)
+        figure = cell.pop("figure", None)
+        if figure is not None:
+            save_npz(self.fig_path(key), **figure)
         write_json({"key": asdict(key), **cell}, self.path(key))
 
 
@@ -284,47 +290,38 @@ def _with_mean_accuracy(m: dict) -> dict:
     return {**m, "accuracy_mean": float(np.mean(list(m["accuracy_axis"].values())))}
 
 
-def _load_predictions(directory: Path) -> list[dict]:
-    items = []
-    for path in sorted(directory.glob("*.npz")):
-        with np.load(path, allow_pickle=False) as z:
-            items.append({k: z[k] for k in z.files})
-    return items
+def run_cell(cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split) -> dict:
+    """The cell dict of ``key``: ``evaluate``'s metrics and their fixed-lag (playout) variants. No I/O.
 
-
-def run_cell(out: Path, cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split) -> dict:
-    """Score one (estimator, condition) cell with ``evaluate`` and its fixed-lag variants."""
+    A function of (config, key, the key's fitted estimator, its fold) alone, so that a scheduler can run it
+    anywhere; ``CellCache.write`` stores what it returns. The figure condition's cell also carries
+    ``figure``: the first test trial's trace-0 arrays, for Fig. 4 (kept beside the cell, not in its JSON).
+    """
     t0 = time.perf_counter()
-    (out / "tmp").mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out / "tmp") as tmp:
-        [metrics] = evaluate(
-            est,
-            split,
-            [key.condition],
-            traces=cfg.profile.traces,
-            save_predictions=tmp,
-            fit=False,
-            progress=False,
-        )
-        preds = _load_predictions(Path(tmp))
-    trials: dict[str, Trial] = {t.name: t for t in split.test}
-    mean, std = training_stats(split.train)
-    truths = [p["truth"] for p in preds]
-    received = [p["received"] for p in preds]
+    [cell] = evaluate(est, split, [key.condition], traces=cfg.profile.traces, fit=False, progress=False)
+    truths = [s.truth for s in cell.streams]
+    received = [s.received for s in cell.streams]
     playout = {}
     for D in cfg.profile.playout_delays:
-        lagged = [fixed_lag(p["estimate"], trials[str(p["trial"])].frames, p["received"], D) for p in preds]
-        playout[str(D)] = _with_mean_accuracy(compute_metrics(truths, lagged, received, mean, std))
-    if key.condition == cfg.profile.figure_condition:
-        first = next(p for p in preds if str(p["trial"]) == split.test[0].name and int(p["trace"]) == 0)
-        save_npz(
-            CellCache(out / "cells").fig_path(key),
-            truth=first["truth"],
-            estimate=first["estimate"],
-            received=first["received"],
-            trial=first["trial"],
+        pairs = zip(cell.streams, cell.estimates, strict=True)
+        lagged = [fixed_lag(e, s.trial.frames, s.received, D) for s, e in pairs]
+        playout[str(D)] = _with_mean_accuracy(
+            compute_metrics(truths, lagged, received, cell.train_mean, cell.train_std)
         )
-    return {"metrics": metrics, "playout": playout, "elapsed_s": time.perf_counter() - t0}
+    out: dict[str, Any] = {"metrics": cell.metrics, "playout": playout}
+    if key.condition == cfg.profile.figure_condition:
+        i = next(
+            i for i, s in enumerate(cell.streams) if s.trial.name == split.test[0].name and s.seed == 0
+        )
+        s = cell.streams[i]
+        out["figure"] = {
+            "truth": s.truth,
+            "estimate": cell.estimates[i],
+            "received": s.received,
+            "trial": np.str_(s.trial.name),
+        }
+    out["elapsed_s"] = time.perf_counter() - t0
+    return out
 
 
 def run_grid(
@@ -363,7 +360,7 @@ def run_grid(
             run.trained.append(model_id)
         for key in keys:
             bar.set_postfix_str(key.id)
-            cache.write(key, run_cell(out, cfg, key, est, split))
+            cache.write(key, run_cell(cfg, key, est, split))
             run.computed.append(key.id)
             bar.update(1)
             if on_cell is not None:

@@ -1,4 +1,5 @@
-"""Pooling cells into the report's numbers, and a small table type that writes Markdown, CSV and JSON.
+"""Pooling cells into the report's numbers, the one Markdown table renderer, and a small table type that
+writes Markdown, CSV and JSON.
 
 Pooling is exact, not a mean of cell numbers: a cell stores RMSE / z-MSE / z-MAE over its lost steps and
 the step counts, so the pooled RMSE over several conditions (or folds) is sqrt(Σ n_c·rmse_c² / Σ n_c), i.e.
@@ -12,13 +13,14 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tipcast.io import write_json
+from tipcast.io import write_json, write_text
 from tipcast.protocol.metrics import GAP_BINS
 
 
@@ -71,6 +73,16 @@ def fmt_pm(mean: float, std: float | None, digits: int = 3) -> str:
     return fmt(mean, digits) + ("" if std is None else f" ± {fmt(std, digits)}")
 
 
+def markdown(columns: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    """A Markdown table of already-formatted cells: a header row, a ``|---|`` rule, one line per row.
+
+    The one renderer: ``tipcast evaluate``'s tables and the report's ``Table`` both go through it.
+    """
+    lines = [f"| {' | '.join(columns)} |", "|" + "---|" * len(columns)]
+    lines += [f"| {' | '.join(r)} |" for r in rows]
+    return "\n".join(lines)
+
+
 @dataclass
 class Table:
     """A titled table: Markdown for the report, CSV and JSON (raw values) for anyone re-using the numbers."""
@@ -83,9 +95,7 @@ class Table:
     note: str = ""
 
     def markdown(self) -> str:
-        lines = [f"| {' | '.join(self.columns)} |", "|" + "---|" * len(self.columns)]
-        lines += [f"| {' | '.join(r)} |" for r in self.rows]
-        return "\n".join(lines)
+        return markdown(self.columns, self.rows)
 
     def csv_text(self) -> str:
         buf = io.StringIO()
@@ -96,14 +106,10 @@ class Table:
             w.writerow({k: ("" if v is None else v) for k, v in r.items()})
         return buf.getvalue()
 
-    def write(self, directory) -> None:
-        from pathlib import Path
-
+    def write(self, directory: Path | str) -> None:
+        """``DIR/<name>.json`` (title, note, raw rows) and ``DIR/<name>.csv`` (raw rows), atomically."""
         directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
         write_json(
             {"title": self.title, "note": self.note, "rows": self.raw}, directory / f"{self.name}.json"
         )
-        tmp = directory / f".{self.name}.csv.tmp"
-        tmp.write_text(self.csv_text())
-        tmp.replace(directory / f"{self.name}.csv")
+        write_text(self.csv_text(), directory / f"{self.name}.csv")

@@ -36,9 +36,10 @@ def evaluate_command(
         help="a `tipcast train` run directory (or .pt): also score its neural model (repeatable)")] = None,
 ) -> None:
     """Fit each estimator on the training users, score it on the test users under each condition."""
-    from tipcast.benchmark.evaluate import evaluate, report_markdown
+    from tipcast.benchmark.evaluate import iter_cells, report_markdown
+    from tipcast.benchmark.evaluate import save_predictions as save_cell_predictions
     from tipcast.estimators import make_estimator
-    from tipcast.io import write_json
+    from tipcast.io import write_json, write_text
     from tipcast.kinematics import load_or_synthesize, split_by_user
     from tipcast.protocol.streams import FIT_CONDITIONS
 
@@ -53,7 +54,11 @@ def evaluate_command(
         from tipcast.estimators.neural import NeuralEstimator
 
         specs += [NeuralEstimator.from_checkpoint(c) for c in checkpoint]
-    results = evaluate(specs, split, conds, traces=traces, save_predictions=save_predictions)
+    results = []
+    for cell in iter_cells(specs, split, conds, traces=traces):  # one cell's estimates in memory at a time
+        if save_predictions is not None:
+            save_cell_predictions(save_predictions, [cell])
+        results.append(cell.metrics)
 
     doc = {
         "command": "tipcast " + " ".join(sys.argv[1:]),
@@ -70,6 +75,5 @@ def evaluate_command(
         write_json(doc, json_path)
     if out is not None:
         write_json(doc, out / "results.json")
-        (out / "results.md.tmp").write_text(f"`{doc['command']}` (data: {doc['data']})\n\n{report}\n")
-        (out / "results.md.tmp").replace(out / "results.md")
+        write_text(f"`{doc['command']}` (data: {doc['data']})\n\n{report}\n", out / "results.md")
         typer.echo(f"wrote {out / 'results.json'} and {out / 'results.md'}")

@@ -8,6 +8,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from tipcast.network.channel import PACKET_INTERVAL_S
+from tipcast.network.stream import runs
 
 #: RFC 3611's recommended gap threshold: a gap needs at least Gmin consecutive received packets.
 GMIN = 16
@@ -16,13 +17,7 @@ GMIN = 16
 def run_lengths(lost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lengths of the runs of lost packets, lengths of the runs of received packets), in trace order."""
     x = np.asarray(lost, dtype=bool)
-    if len(x) == 0:
-        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-    edges = np.flatnonzero(np.diff(x.astype(np.int8))) + 1
-    starts = np.concatenate([[0], edges])
-    lengths = np.diff(np.concatenate([starts, [len(x)]]))
-    run_lost = x[starts]
-    return lengths[run_lost], lengths[~run_lost]
+    return runs(x)[1], runs(~x)[1]
 
 
 def trace_statistics(lost: np.ndarray) -> dict[str, float]:

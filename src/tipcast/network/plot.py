@@ -8,16 +8,9 @@ import numpy as np
 
 from tipcast.io import save_figure
 from tipcast.kinematics.schema import SCHEMA
-from tipcast.network.stream import ReceivedStream
+from tipcast.network.stream import ReceivedStream, runs
 
 AXES = ("x", "y", "z")
-
-
-def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, stop) index intervals where ``mask`` is True."""
-    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
-    d = np.diff(padded)
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
 def plot_loss_figure(stream: ReceivedStream, path: Path | str, steps: int = 1000, title: str = "") -> Path:
@@ -38,7 +31,7 @@ def plot_loss_figure(stream: ReceivedStream, path: Path | str, steps: int = 1000
     cols = SCHEMA.psm_position  # [left xyz, right xyz]
     original = stream.trial.frames[:n, cols][:, :3] * 1000.0
     corrupted = stream.observed[:n, cols][:, :3] * 1000.0
-    spans = _intervals(lost)
+    starts, lengths = runs(lost)
 
     fig, axes = plt.subplots(4, 1, figsize=(11, 8.5), sharex=True,
                              gridspec_kw={"height_ratios": [0.6, 1, 1, 1]})
@@ -61,8 +54,8 @@ def plot_loss_figure(stream: ReceivedStream, path: Path | str, steps: int = 1000
         ax.set_ylabel(f"PSM left {axis} (mm)")
         ax.grid(alpha=0.3)
     for ax in axes:
-        for a, b in spans:
-            ax.axvspan(a - 0.5, b - 0.5, color="0.5", alpha=0.25, lw=0)
+        for a, n_lost in zip(starts, lengths, strict=True):
+            ax.axvspan(a - 0.5, a + n_lost - 0.5, color="0.5", alpha=0.25, lw=0)
     axes[1].legend(loc="lower right", fontsize=8, ncol=2, framealpha=0.95, markerscale=3)
     axes[-1].set_xlabel("time step (30 Hz)")
     axes[-1].set_xlim(0, max(n - 1, 1))

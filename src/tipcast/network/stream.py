@@ -74,6 +74,18 @@ def frames_since_received(received: np.ndarray) -> np.ndarray:
     return np.where(last >= 0, np.arange(len(received)) - last, -1)
 
 
+def runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, lengths) of the runs of True in ``mask``, in order; ``runs(~received)`` gives the outages.
+
+    The one run finder: the trace statistics (``network.metrics.run_lengths``) and the figures' shading of
+    lost intervals both call it.
+    """
+    x = np.asarray(mask, dtype=bool)
+    edges = np.diff(np.concatenate([[False], x, [False]]).astype(np.int8))
+    starts = np.flatnonzero(edges == 1)
+    return starts, np.flatnonzero(edges == -1) - starts
+
+
 def damped_basis(k: np.ndarray | float, tau: np.ndarray | float) -> np.ndarray:
     """τ · (1 − e^(−k/τ)) frames: how far a damped velocity carries after k lost frames (broadcasts).
 
