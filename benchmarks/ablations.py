@@ -24,9 +24,10 @@ import torch
 from tipcast.benchmark.evaluate import iter_cells
 from tipcast.benchmark.grid import train_config
 from tipcast.benchmark.profiles import ALL_ABLATIONS, PROPOSED, Ablation, Profile
+from tipcast.benchmark.tables import markdown
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.io import write_json
+from tipcast.io import write_json, write_text
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.neural.checkpoint import BEST, load_checkpoint
 from tipcast.training import train
@@ -96,20 +97,19 @@ def main() -> None:
                       "mm": {c: float(np.mean([s[c] for s in per_seed])) for c in CONDS},
                       "mm_per_seed": per_seed}
     base = rows.get("base")
-    lines = [f"Informer ablations: RMSE (mm) on lost steps, {a.eval_set} users, K={a.traces}, {a.task}, "
-             f"mean over seeds {seeds}; val = validation score on user C (1 = prior, lower is better)",
-             "| variant | what | val | " + " | ".join(CONDS) + " | mean Δ vs base |",
-             "|---|---|---|" + "---|" * len(CONDS) + "---|"]
+    lines = []
     for name, r in rows.items():
         delta = (f"{100 * np.mean([r['mm'][c] / base['mm'][c] - 1 for c in CONDS]):+.1f} %"
                  if base is not None else "")
-        lines.append(f"| {name} | {r['label']} | {r['val_score']:.4f} | "
-                     + " | ".join(f"{r['mm'][c]:.3f}" for c in CONDS) + f" | {delta} |")
-    table = "\n".join(lines)
+        mm = [f"{r['mm'][c]:.3f}" for c in CONDS]
+        lines.append([name, r["label"], f"{r['val_score']:.4f}", *mm, delta])
+    table = (f"Informer ablations: RMSE (mm) on lost steps, {a.eval_set} users, K={a.traces}, {a.task}, "
+             f"mean over seeds {seeds}; val = validation score on user C (1 = prior, lower is better)\n"
+             + markdown(["variant", "what", "val", *CONDS, "mean Δ vs base"], lines))
     print(table)
     write_json({"eval_set": a.eval_set, "task": a.task, "traces": a.traces, "seeds": seeds, "rows": rows},
                a.out / f"ablations_{a.eval_set}.json")
-    (a.out / f"ablations_{a.eval_set}.md").write_text(table + "\n")
+    write_text(table + "\n", a.out / f"ablations_{a.eval_set}.md")
     print(json.dumps({"wrote": str(a.out / f"ablations_{a.eval_set}.json")}))
 
 

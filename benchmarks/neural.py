@@ -23,10 +23,11 @@ import numpy as np
 import torch
 
 from tipcast.benchmark.evaluate import iter_cells
+from tipcast.benchmark.tables import markdown
 from tipcast.estimators import make_estimator
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.io import write_json
+from tipcast.io import write_json, write_text
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.neural.checkpoint import BEST, load_checkpoint
 from tipcast.training import TrainConfig, train
@@ -97,33 +98,30 @@ def main() -> None:
 
     cell = {(r["estimator"], r["condition"]): r["rmse_lost_mm"] for r in results}
     best = {c: min((cell[(n, c)], n) for n in dict.fromkeys(r["estimator"] for r in results)) for c in conds}
-    lines = [f"RMSE (mm) on lost steps, {a.eval_set} users, K={a.traces} traces, {a.task}",
-             "| estimator | " + " | ".join(conds) + " |", "|---|" + "---|" * len(conds)]
-    for n in dict.fromkeys(r["estimator"] for r in results):
-        lines.append(f"| {n} | " + " | ".join(f"{cell[(n, c)]:.3f}" for c in conds) + " |")
-    lines.append("| **best classical** | "
-                 + " | ".join(f"{best[c][0]:.3f} ({best[c][1]})" for c in conds) + " |")
+    names = list(dict.fromkeys(r["estimator"] for r in results))
+    rows = [[n, *(f"{cell[(n, c)]:.3f}" for c in conds)] for n in names]
+    rows.append(["**best classical**", *(f"{best[c][0]:.3f} ({best[c][1]})" for c in conds)])
     summary = {}
     for model in dict.fromkeys(m for m, _, _ in runs):
         vals = {c: [r["rmse_lost_mm"] for r in neural if r["estimator"] == model and r["condition"] == c]
                 for c in conds}
         nseed = len(vals[conds[0]])
-        lines.append(f"| {model} (mean ± sd, {nseed} seeds) | "
-                     + " | ".join(f"{np.mean(vals[c]):.3f} ± {np.std(vals[c]):.3f}" for c in conds) + " |")
+        rows.append([f"{model} (mean ± sd, {nseed} seeds)",
+                     *(f"{np.mean(vals[c]):.3f} ± {np.std(vals[c]):.3f}" for c in conds)])
         summary[model] = {c: {"mean_mm": float(np.mean(vals[c])), "sd_mm": float(np.std(vals[c])),
                               "ratio_to_best_classical": float(np.mean(vals[c]) / best[c][0])} for c in conds}
-    lines += ["", "Ratio to the best classical estimator of each condition (goal <= 0.80):",
-              "| model | " + " | ".join(conds) + " |", "|---|" + "---|" * len(conds)]
-    for model, s in summary.items():
-        lines.append(f"| {model} | "
-                     + " | ".join(f"{s[c]['ratio_to_best_classical']:.3f}" for c in conds) + " |")
-    table = "\n".join(lines)
+    ratios = [[model, *(f"{s[c]['ratio_to_best_classical']:.3f}" for c in conds)]
+              for model, s in summary.items()]
+    table = "\n".join([f"RMSE (mm) on lost steps, {a.eval_set} users, K={a.traces} traces, {a.task}",
+                       markdown(["estimator", *conds], rows), "",
+                       "Ratio to the best classical estimator of each condition (goal <= 0.80):",
+                       markdown(["model", *conds], ratios)])
     print(table)
     write_json({"eval_set": a.eval_set, "task": a.task, "traces": a.traces, "classical": results,
                 "neural": neural, "summary": summary,
                 "best_classical": {c: {"mm": v, "estimator": n} for c, (v, n) in best.items()}},
                a.out / f"neural_{a.eval_set}.json")
-    (a.out / f"neural_{a.eval_set}.md").write_text(table + "\n")
+    write_text(table + "\n", a.out / f"neural_{a.eval_set}.md")
     print(json.dumps({"wrote": str(a.out / f"neural_{a.eval_set}.json")}))
 
 

@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -17,13 +16,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from tipcast.benchmark.results import Results, Row, condition_sets  # noqa: E402
 from tipcast.io import save_figure
 from tipcast.kinematics.splits import Split  # noqa: E402
 from tipcast.network.stream import runs  # noqa: E402
 from tipcast.protocol.metrics import GAP_BINS  # noqa: E402
-
-if TYPE_CHECKING:
-    from tipcast.benchmark.report import Results, Row
 
 AXES = ("x", "y", "z")
 DPI = 130
@@ -167,8 +164,6 @@ def fig_error_vs_gap(res: Results, path: Path, reference: str = "damped-velocity
 
 
 def fig_playout(res: Results, path: Path) -> Path:
-    from tipcast.benchmark.report import condition_sets
-
     ds = list(res.p.playout_delays)
     sets = condition_sets(res)
     fig, axes = plt.subplots(1, len(sets), figsize=(6.5 * len(sets), 5), squeeze=False)

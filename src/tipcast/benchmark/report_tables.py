@@ -1,0 +1,302 @@
+"""The report's tables, computed from the finished cells: what numbers the report shows (not how it reads).
+
+Each ``table_*`` function turns ``Results`` into one ``Table`` (formatted rows for Markdown, raw values for
+CSV/JSON); ``compute_tables`` makes every table of a report. Rendering them into ``report.md`` is
+``tipcast.benchmark.report``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tipcast.benchmark.grid import BASE
+from tipcast.benchmark.profiles import PROPOSED
+from tipcast.benchmark.results import Results, condition_sets
+from tipcast.benchmark.tables import Table, fmt, fmt_pm, mean_std, pool
+from tipcast.kinematics.schema import TARGET_NAMES
+from tipcast.protocol.metrics import GAP_BINS
+
+AXIS_LABELS = ("L x", "L y", "L z", "R x", "R y", "R z")
+
+
+def table_one(res: Results, conditions: Sequence[str], name: str, which: str) -> Table:
+    t = Table(
+        name,
+        f"Table I analogue — {which}: estimators × metrics on lost steps, pooled over "
+        f"{', '.join(conditions)}",
+        ["estimator", "seeds", "z-MSE", "z-MAE", "z-RMSE", "RMSE lost (mm)", "RMSE all (mm)"],
+    )
+    for row in res.rows:
+        cells = []
+        raw: dict[str, Any] = {"estimator": row.label}
+        n = 0
+        for key, digits in (
+            ("z_mse", 4),
+            ("z_mae", 4),
+            ("z_rmse", 4),
+            ("rmse_lost_mm", 3),
+            ("rmse_all_mm", 3),
+        ):
+            m, s, n = res.stat(row, conditions, key)
+            cells.append(fmt_pm(m, s, digits))
+            raw[key], raw[f"{key}_std"] = m, s
+        raw["seeds"] = n
+        seeds = "— (deterministic)" if not row.neural else str(n)
+        t.rows.append([row.label, seeds, *cells])
+        t.raw.append(raw)
+    return t
+
+
+def table_per_condition(res: Results) -> Table:
+    conds = list(res.p.conditions)
+    t = Table(
+        "rmse_lost_by_condition",
+        "Primary metric per condition: RMSE (mm) on lost steps, mean ± std over seeds",
+        ["estimator", *conds],
+    )
+    best_classical: dict[str, float] = {}
+    for c in conds:
+        vals = [res.stat(r, [c], "rmse_lost_mm")[0] for r in res.rows if not r.neural]
+        vals = [v for v in vals if not math.isnan(v)]
+        best_classical[c] = min(vals) if vals else float("nan")
+    for row in res.rows:
+        raw: dict[str, Any] = {"estimator": row.label}
+        cells = []
+        for c in conds:
+            m, s, _ = res.stat(row, [c], "rmse_lost_mm")
+            cells.append(fmt_pm(m, s))
+            raw[c], raw[f"{c}_std"] = m, s
+        t.rows.append([row.label, *cells])
+        t.raw.append(raw)
+    prop = res.proposed()
+    if prop is not None:
+        ratios = {c: res.stat(prop, [c], "rmse_lost_mm")[0] / best_classical[c] for c in conds}
+        t.rows.append([f"**{PROPOSED} / best classical**", *[fmt(ratios[c], 2) for c in conds]])
+        t.raw.append({"estimator": f"{PROPOSED}/best_classical", **ratios})
+    return t
+
+
+def table_two(res: Results) -> Table:
+    prop, base = res.proposed(), res.best_baseline()
+    cols = [
+        "condition",
+        "estimator",
+        "loss %",
+        "RMSE lost (mm)",
+        "RMSE all (mm)",
+        "z-RMSE",
+        *[f"acc {a} %" for a in AXIS_LABELS],
+    ]
+    t = Table(
+        "table2_conditions",
+        "Table II analogue — conditions × metrics on lost steps, "
+        f"{PROPOSED} and the best baseline ({base.label if base else '—'}) side by side",
+        cols,
+    )
+    for c in res.p.conditions:
+        for row in [r for r in (prop, base) if r is not None]:
+            seeds = [s for s in res.seeds(row) if res.complete(row, s, [c])]
+            ms = [res.metrics(row, s, [c]) for s in seeds]
+            if not ms:
+                continue
+            # one fold: the cell itself; several (LOUO): accuracy is per fold, shown as the mean over folds
+            per_seed = [
+                {
+                    "loss": np.mean([m["loss_rate"] for m in x]),
+                    "acc": {a: np.mean([m["accuracy_axis"][a] for m in x]) for a in TARGET_NAMES},
+                    **pool(x),
+                }
+                for x in ms
+            ]
+
+            def agg(f, per_seed=per_seed):
+                return mean_std([f(p) for p in per_seed])
+
+            loss = agg(lambda p: 100 * p["loss"])
+            vals = [
+                agg(lambda p: p["rmse_lost_mm"]),
+                agg(lambda p: p["rmse_all_mm"]),
+                agg(lambda p: p["z_rmse"]),
+            ]
+            accs = [agg(lambda p, a=a: p["acc"][a]) for a in TARGET_NAMES]
+            t.rows.append(
+                [c, row.label, fmt(loss[0], 1), *[fmt_pm(*v) for v in vals], *[fmt(a[0], 1) for a in accs]]
+            )
+            t.raw.append(
+                {
+                    "condition": c,
+                    "estimator": row.label,
+                    "loss_pct": loss[0],
+                    "rmse_lost_mm": vals[0][0],
+                    "rmse_lost_mm_std": vals[0][1],
+                    "rmse_all_mm": vals[1][0],
+                    "z_rmse": vals[2][0],
+                    **{f"accuracy_{a}": v[0] for a, v in zip(TARGET_NAMES, accs, strict=True)},
+                    "seeds": len(per_seed),
+                }
+            )
+    return t
+
+
+def table_gap(res: Results) -> Table:
+    labels = [b[0] for b in GAP_BINS]
+    t = Table(
+        "rmse_by_gap",
+        "RMSE (mm) on lost steps by frames since the last received packet, pooled over "
+        "every condition, mean over seeds",
+        ["estimator", *labels],
+    )
+    for row in res.rows:
+        pooled = res.pooled(row, res.p.conditions)
+        vals = {b: mean_std([p["rmse_by_gap"][b]["rmse_mm"] for p in pooled])[0] for b in labels}
+        steps = {f"steps_{b}": (pooled[0]["rmse_by_gap"][b]["steps"] if pooled else 0) for b in labels}
+        t.rows.append([row.label, *[fmt(vals[b], 2) for b in labels]])
+        t.raw.append({"estimator": row.label, **vals, **steps})
+    return t
+
+
+def table_playout(res: Results) -> tuple[Table, Table]:
+    ds = list(res.p.playout_delays)
+    rm = Table(
+        "playout_rmse",
+        "RMSE (mm) on lost steps vs playout delay D (frames; the estimate of tick t "
+        "may use packets ≤ t + D), pooled per condition set, mean over seeds",
+        ["estimator", "conditions", *[f"D = {d}" for d in ds]],
+    )
+    acc = Table(
+        "playout_accuracy",
+        "Mean per-axis accuracy (%) on lost steps vs playout delay D (frames), "
+        "mean over the conditions of the set and over seeds",
+        ["estimator", "conditions", *[f"D = {d}" for d in ds]],
+    )
+    for name, conds in condition_sets(res):
+        for row in res.rows:
+            r_vals = {d: res.stat(row, conds, "rmse_lost_mm", playout=d)[0] for d in ds}
+            a_vals = {}
+            for d in ds:
+                per = [
+                    np.mean([m["accuracy_mean"] for m in res.metrics(row, s, conds, playout=d)])
+                    for s in res.seeds(row)
+                    if res.complete(row, s, conds)
+                ]
+                a_vals[d] = mean_std(per)[0]
+            rm.rows.append([row.label, name, *[fmt(r_vals[d]) for d in ds]])
+            rm.raw.append({"estimator": row.label, "conditions": name, **{f"D{d}": r_vals[d] for d in ds}})
+            acc.rows.append([row.label, name, *[fmt(a_vals[d], 1) for d in ds]])
+            acc.raw.append({"estimator": row.label, "conditions": name, **{f"D{d}": a_vals[d] for d in ds}})
+    return rm, acc
+
+
+def table_ablation(res: Results) -> Table:
+    sets = [("all", list(res.p.conditions)), ("c1–c6", res.study), ("b1–b3", res.burst)]
+    sets = [(n, c) for n, c in sets if c]
+    cols = ["variant", "change", "seeds", *[f"RMSE lost (mm), {n}" for n, _ in sets], "Δ vs Informer (all)"]
+    t = Table(
+        "ablation",
+        f"Ablation of {PROPOSED}: each row changes one switch of the base Informer (trainer defaults); every "
+        f"neural row over the same training seeds 0..{res.p.n_ablation_seeds - 1}",
+        cols,
+    )
+    base = res.proposed()
+    prior = next((r for r in res.rows if r.estimator == "damped-velocity"), None)  # fitted as a baseline
+    base_label = "base Informer (λ1 = 0, network features on, position MSE, no projection, linear stage on)"
+    rows = [(base, base_label)] if base else []
+    rows += [(r, r.label) for r in res.ablation_rows]
+    if prior is not None:
+        rows.append((prior, "damped-velocity baseline (g, τ fitted on c1–c6 as a classical estimator)"))
+    seeds = list(range(res.p.n_ablation_seeds))  # the base Informer over the variants' seeds only
+    ref = res.stat(base, res.p.conditions, "rmse_lost_mm", seeds=seeds)[0] if base else float("nan")
+    for row, change in rows:
+        vals = [res.stat(row, c, "rmse_lost_mm", seeds=seeds) for _, c in sets]
+        delta = 100 * (vals[0][0] / ref - 1) if ref and not math.isnan(ref) else float("nan")
+        n = vals[0][2]
+        name = row.variant if row.variant != BASE else row.estimator
+        t.rows.append(
+            [
+                name,
+                change,
+                "—" if not row.neural else str(n),
+                *[fmt_pm(m, s) for m, s, _ in vals],
+                "reference" if row is base else (fmt(delta, 1) + " %"),
+            ]
+        )
+        t.raw.append(
+            {
+                "variant": name,
+                "change": change,
+                "seeds": n,
+                **{f"rmse_lost_mm_{n_}": v[0] for (n_, _), v in zip(sets, vals, strict=True)},
+                "delta_pct": None if row is base else delta,
+            }
+        )
+    return t
+
+
+def table_timings(out: Path, res: Results) -> tuple[Table, dict[str, float]]:
+    t = Table(
+        "timings",
+        "Wall-clock per stage (seconds, as computed; cached cells keep their original time)",
+        ["stage", "what", "seconds"],
+    )
+    totals: dict[str, float] = {}
+    for ck in sorted((out / "checkpoints").glob("*/train_result.json")):
+        d = json.loads(ck.read_text())
+        label = f"train {ck.parent.name} ({d['steps']} steps, best at {d['best_step']})"
+        t.rows.append(["training", label, fmt(d["elapsed_s"], 1)])
+        t.raw.append({"stage": "training", "what": label, "seconds": d["elapsed_s"], "steps": d["steps"]})
+        totals["training"] = totals.get("training", 0.0) + d["elapsed_s"]
+    per_est: dict[str, float] = {}
+    for k, c in res.cells.items():
+        name = k.estimator if k.variant == BASE else f"{k.estimator}:{k.variant}"
+        per_est[name] = per_est.get(name, 0.0) + c["elapsed_s"]
+    for name, s in per_est.items():
+        t.rows.append(["evaluation", f"{name} (scoring all its cells)", fmt(s, 1)])
+        t.raw.append({"stage": "evaluation", "what": name, "seconds": s})
+    totals["evaluation"] = sum(per_est.values())
+    log = out / "runs.json"
+    for i, r in enumerate(json.loads(log.read_text()) if log.is_file() else []):
+        what = (
+            f"invocation {i + 1} ({r['started']}): data {fmt(r['data_s'], 1)} s, grid "
+            f"{fmt(r['grid_s'], 1)} s, {r['cells_computed']} cell(s) computed, "
+            f"{len(r['models_trained'])} model(s) trained"
+        )
+        t.rows.append(["whole run", what, fmt(r.get("total_s") or (r["data_s"] + (r["grid_s"] or 0.0)), 1)])
+        t.raw.append({"stage": "whole run", "what": what, "seconds": r.get("total_s")})
+    return t, totals
+
+
+@dataclass
+class ReportTables:
+    """Every table of one report, in the order the report shows them; ``totals``: seconds per stage."""
+
+    table_one: list[Table]  # one per condition set (study, burst-stress)
+    per_condition: Table
+    table_two: Table
+    gap: Table
+    playout_rmse: Table
+    playout_accuracy: Table
+    ablation: Table
+    timings: Table
+    totals: dict[str, float] = field(default_factory=dict)
+
+    def all(self) -> list[Table]:
+        return [*self.table_one, self.per_condition, self.table_two, self.gap, self.playout_rmse,
+                self.playout_accuracy, self.ablation, self.timings]
+
+
+def compute_tables(res: Results, out: Path) -> ReportTables:
+    """Every table of the report of ``res`` (``out``: the benchmark directory, for the training timings)."""
+    t1 = [table_one(res, res.study, "table1_study_conditions", "study conditions")] if res.study else []
+    if res.burst:
+        t1.append(table_one(res, res.burst, "table1_burst_conditions", "burst-stress conditions"))
+    play_rmse, play_acc = table_playout(res)
+    timings, totals = table_timings(out, res)
+    return ReportTables(t1, table_per_condition(res), table_two(res), table_gap(res), play_rmse, play_acc,
+                        table_ablation(res), timings, totals)
