@@ -157,7 +157,7 @@ def save_predictions(directory: Path | str, cells: Iterable[Cell]) -> list[Path]
 
 
 def metrics_from_predictions(directory: Path | str) -> dict[tuple[str, str], dict]:
-    """Recompute every (estimator, condition) cell from the ``.npz`` files ``evaluate`` saved."""
+    """Every (estimator, condition) cell's metrics, recomputed from the files ``save_predictions`` wrote."""
     groups: dict[tuple[str, str], list[dict]] = {}
     files = sorted(Path(directory).glob("*.npz"))
     if not files:
