@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -17,12 +16,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from tipcast.benchmark.results import Results, Row, condition_sets  # noqa: E402
 from tipcast.io import save_figure
 from tipcast.kinematics.splits import Split  # noqa: E402
+from tipcast.network.stream import runs  # noqa: E402
 from tipcast.protocol.metrics import GAP_BINS  # noqa: E402
-
-if TYPE_CHECKING:
-    from tipcast.benchmark.report import Results, Row
 
 AXES = ("x", "y", "z")
 DPI = 130
@@ -53,11 +51,10 @@ def _style(row: Row) -> dict:
 
 def _shade_lost(ax, received: np.ndarray, t0: int = 0, label: str | None = "lost") -> None:
     """Shade every run of lost ticks of ``received`` (tick index t0 + i)."""
-    lost = ~np.asarray(received, bool)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], lost.astype(int), [0]])))
-    for i, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
+    starts, lengths = runs(~np.asarray(received, bool))
+    for i, (a, n) in enumerate(zip(starts, lengths, strict=True)):
         ax.axvspan(
-            t0 + a - 0.5, t0 + b - 0.5, color="tab:red", alpha=0.15, lw=0, label=label if i == 0 else None
+            t0 + a - 0.5, t0 + a + n - 0.5, color="tab:red", alpha=0.15, lw=0, label=label if i == 0 else None
         )
 
 
@@ -167,8 +164,6 @@ def fig_error_vs_gap(res: Results, path: Path, reference: str = "damped-velocity
 
 
 def fig_playout(res: Results, path: Path) -> Path:
-    from tipcast.benchmark.report import condition_sets
-
     ds = list(res.p.playout_delays)
     sets = condition_sets(res)
     fig, axes = plt.subplots(1, len(sets), figsize=(6.5 * len(sets), 5), squeeze=False)
