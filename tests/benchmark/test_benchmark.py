@@ -8,10 +8,11 @@ import re
 import pytest
 import torch
 
-from tipcast.benchmark import grid
+from tipcast.benchmark import grid, schedule
 from tipcast.benchmark.evaluate import evaluate
-from tipcast.benchmark.grid import BenchmarkConfig, BenchmarkConfigError, CellCache, plan, run_grid
+from tipcast.benchmark.grid import BenchmarkConfig, BenchmarkConfigError, CellCache, plan
 from tipcast.benchmark.run import run_benchmark
+from tipcast.benchmark.schedule import run_grid
 from tipcast.estimators import make_estimator
 from tipcast.estimators.neural import NeuralEstimator
 
@@ -119,15 +120,15 @@ def _mtimes(out):
 
 
 def _count_cells(monkeypatch) -> list[str]:
-    """Every ``grid.run_cell`` call from now on, by cell id (the grid looks it up in its module)."""
+    """Every ``run_cell`` call from now on, by cell id (the cell task looks it up in its module)."""
     calls: list[str] = []
-    real = grid.run_cell
+    real = schedule.run_cell
 
     def counting(cfg, key, est, split):
         calls.append(key.id)
         return real(cfg, key, est, split)
 
-    monkeypatch.setattr(grid, "run_cell", counting)
+    monkeypatch.setattr(schedule, "run_cell", counting)
     return calls
 
 

@@ -55,7 +55,7 @@ class TaskFailedError(RuntimeError):
     """A task raised; the message names it and carries the first line of its error."""
 
 
-def _worker_name() -> str:
+def current_worker() -> str:
     try:
         from distributed import get_worker  # only importable where dask is installed; always true here
 
@@ -64,11 +64,11 @@ def _worker_name() -> str:
         return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def _call(fn: Callable[..., dict[str, Any]], args: tuple, *_deps: Any) -> dict[str, Any]:
+def _call(fn: Callable[..., dict[str, Any]], args: tuple, context: Any, *_deps: Any) -> dict[str, Any]:
     """Run one task on whichever process executes it; ``_deps`` only order it after its dependencies."""
     t0, wall = time.perf_counter(), time.time()
-    result = fn(*args)
-    return {"result": result or {}, "worker": _worker_name(), "started": wall,
+    result = fn(*args) if context is None else fn(*args, context=context)
+    return {"result": result or {}, "worker": current_worker(), "started": wall,
             "elapsed_s": time.perf_counter() - t0}
 
 
@@ -87,8 +87,12 @@ def _check_plan(tasks: Sequence[Task]) -> None:
 
 def run_tasks(tasks: Sequence[Task], workers: int = 1, scheduler: str | None = None, progress: bool = True,
               on_done: Callable[[TaskRecord], None] | None = None, retries: int = 1,
-              fail_fast: bool = True) -> list[TaskRecord]:
+              fail_fast: bool = True, context: Any = None, cached: int = 0) -> list[TaskRecord]:
     """Run ``tasks`` (listed dependencies first); return one record per task, in plan order.
+
+    ``context``: one object every task function receives as ``context=`` (e.g. the loaded data), sent to
+    each worker once instead of with every task; ``None``: the functions are called with their args only.
+    ``cached``: cells already finished before this run (the progress bar starts there).
 
     ``workers=1`` and no ``scheduler``: in this process, in plan order, no cluster. ``workers=N``: a
     ``LocalCluster`` of N single-threaded worker processes. ``scheduler="tcp://HOST:PORT"``: an existing
@@ -98,12 +102,12 @@ def run_tasks(tasks: Sequence[Task], workers: int = 1, scheduler: str | None = N
     tasks = list(tasks)
     _check_plan(tasks)
     records = {t.id: TaskRecord(t.id, t.kind) for t in tasks}
-    bar = _Progress(tasks, progress)
+    bar = _Progress(tasks, progress, cached)
     try:
         if scheduler is None and workers <= 1:
-            _run_inline(tasks, records, bar, on_done, fail_fast)
+            _run_inline(tasks, records, bar, on_done, fail_fast, context)
         else:
-            _run_dask(tasks, records, bar, on_done, workers, scheduler, retries, fail_fast)
+            _run_dask(tasks, records, bar, on_done, workers, scheduler, retries, fail_fast, context)
     finally:
         bar.close()
     return [records[t.id] for t in tasks]
@@ -127,7 +131,7 @@ def _fail(rec: TaskRecord, err: BaseException, bar: _Progress, fail_fast: bool) 
 
 
 def _run_inline(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Progress,
-                on_done: Callable[[TaskRecord], None] | None, fail_fast: bool) -> None:
+                on_done: Callable[[TaskRecord], None] | None, fail_fast: bool, context: Any) -> None:
     for t in tasks:
         rec = records[t.id]
         if any(records[d].status != "done" for d in t.deps):
@@ -135,7 +139,7 @@ def _run_inline(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Pro
             continue
         bar.running(t)
         try:
-            out = _call(t.fn, t.args)
+            out = _call(t.fn, t.args, context)
         except Exception as e:  # noqa: BLE001 - recorded per task; re-raised by _fail under fail_fast
             _fail(rec, e, bar, fail_fast)
             continue
@@ -144,7 +148,7 @@ def _run_inline(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Pro
 
 def _run_dask(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Progress,
               on_done: Callable[[TaskRecord], None] | None, workers: int, scheduler: str | None,
-              retries: int, fail_fast: bool) -> None:
+              retries: int, fail_fast: bool, context: Any) -> None:
     from distributed import Client, LocalCluster, as_completed  # heavy: only when a cluster is asked for
 
     cluster = None
@@ -155,9 +159,11 @@ def _run_dask(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Progr
     client = Client(cluster if cluster is not None else scheduler)
     try:
         futures, by_key = {}, {}
+        ctx = None if context is None else client.scatter(context, broadcast=True)
         for t in tasks:
             deps = [futures[d] for d in t.deps]
-            f = client.submit(_call, t.fn, t.args, *deps, key=f"tipcast-{t.id}", pure=False, retries=retries)
+            f = client.submit(_call, t.fn, t.args, ctx, *deps, key=f"tipcast-{t.id}", pure=False,
+                              retries=retries)
             futures[t.id], by_key[f.key] = f, t.id
         bar.set_cluster(client)
         for f in as_completed(list(futures.values())):
@@ -177,10 +183,11 @@ def _run_dask(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Progr
 class _Progress:
     """A bar over cells (trainings shown as they run): done / running / failed."""
 
-    def __init__(self, tasks: Sequence[Task], enabled: bool) -> None:
+    def __init__(self, tasks: Sequence[Task], enabled: bool, cached: int = 0) -> None:
         n_cells = sum(t.kind == "cell" for t in tasks)
         self.n_train = sum(t.kind == "train" for t in tasks)
-        self.bar = tqdm(total=n_cells, desc="benchmark", unit="cell", disable=not enabled, dynamic_ncols=True)
+        self.bar = tqdm(total=cached + n_cells, initial=cached, desc="benchmark", unit="cell",
+                        disable=not enabled, dynamic_ncols=True)
         self.trained = self.failures = 0
         self.client = None
         self.current = ""

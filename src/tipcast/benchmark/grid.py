@@ -26,13 +26,12 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from tipcast.benchmark.evaluate import evaluate
 from tipcast.benchmark.playout import fixed_lag
@@ -40,7 +39,6 @@ from tipcast.benchmark.profiles import PROPOSED, Ablation, Profile
 from tipcast.estimators.base import Estimator
 from tipcast.io import save_npz, write_json
 from tipcast.kinematics.splits import Split
-from tipcast.protocol.folds import data_fingerprint
 from tipcast.protocol.folds import load_folds as protocol_folds
 from tipcast.protocol.metrics import compute_metrics
 from tipcast.protocol.streams import fit_streams
@@ -214,17 +212,6 @@ def _diff(a: Any, b: Any, where: str = "") -> list[str]:
 # --- running -----------------------------------------------------------------------------------------------
 
 
-@dataclass
-class GridRun:
-    """What one ``run_grid`` call did (the cells themselves are on disk)."""
-
-    out: Path
-    cells: list[CellKey]
-    computed: list[str] = field(default_factory=list)  # cell ids computed by this call
-    trained: list[str] = field(default_factory=list)  # model ids trained (or resumed) by this call
-    elapsed_s: float = 0.0
-
-
 def _ablation(profile: Profile, name: str) -> Ablation | None:
     if name in (BASE, PRIOR):
         return None
@@ -322,64 +309,6 @@ def run_cell(cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split) -
         }
     out["elapsed_s"] = time.perf_counter() - t0
     return out
-
-
-def run_grid(
-    cfg: BenchmarkConfig,
-    out: Path | str,
-    progress: bool = True,
-    on_cell: Callable[[CellKey], None] | None = None,
-    folds: dict[str, Split] | None = None,
-) -> GridRun:
-    """Compute every missing cell of ``cfg`` in ``out`` (finished cells and trainings are skipped).
-
-    ``on_cell(key)`` is called after each newly computed cell is on disk (tests raise in it: a kill).
-    """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    folds = load_folds(cfg) if folds is None else folds
-    check_config(out, cfg, data_fingerprint(folds))
-    cache = CellCache(out / "cells")
-    cells = plan(cfg, list(folds))
-    todo = [k for k in cells if not cache.done(k)]
-    run = GridRun(out=out, cells=cells)
-    bar = tqdm(
-        total=len(cells),
-        initial=len(cells) - len(todo),
-        desc="benchmark",
-        unit="cell",
-        disable=not progress,
-        dynamic_ncols=True,
-    )
-    for model_id, keys in _by_model(todo):
-        split = folds[keys[0].fold]
-        bar.set_postfix_str(f"fit/train {model_id}")
-        est, trained = build_estimator(out, cfg, keys[0], split, progress)
-        if trained:
-            run.trained.append(model_id)
-        for key in keys:
-            bar.set_postfix_str(key.id)
-            cache.write(key, run_cell(cfg, key, est, split))
-            run.computed.append(key.id)
-            bar.update(1)
-            if on_cell is not None:
-                on_cell(key)
-    bar.close()
-    run.elapsed_s = time.perf_counter() - t0
-    return run
-
-
-def _by_model(keys: Sequence[CellKey]) -> Iterator[tuple[str, list[CellKey]]]:
-    """Consecutive runs of cells of one model (one fit / training serves them all)."""
-    group: list[CellKey] = []
-    for k in keys:
-        if group and k.model_id != group[0].model_id:
-            yield group[0].model_id, group
-            group = []
-        group.append(k)
-    if group:
-        yield group[0].model_id, group
 
 
 def load_cells(out: Path | str, cells: Sequence[CellKey]) -> dict[CellKey, dict]:

@@ -98,21 +98,24 @@ class Profile:
         return asdict(self)
 
 
-#: ``make run``: ~25 s of training per neural model (1 seed), 1 trace, validation on 4 conditions, two
-#: ablations. Measured: ~8 min on the 2 shared cores (see the report's timings).
+#: ``make run``: 200 training steps per neural model (1 seed; ~25 s each on a core), 1 trace, validation on 4
+#: conditions, two ablations. Budgets are steps, so the same command gives the same models on a loaded
+#: machine; the minutes are only a safety cap (recorded as ``stopped_by: "time"`` when it bites).
 QUICK = Profile(
     name="quick",
     traces=1,
     seeds=1,
-    train={"max_minutes": 0.4, "max_steps": 400, "eval_every": 50, "warmup_steps": 20, "patience": 4,
+    train={"max_minutes": 10.0, "max_steps": 200, "eval_every": 50, "warmup_steps": 20, "patience": 4,
            "val_traces": 1, "val_conditions": ["c1", "c3", "c6", "b2"], "num_threads": 1, "linear_traces": 1},
     ablations=tuple(a for a in ALL_ABLATIONS if a.name in ("pos-aware", "no-netfeat")),
 )
 
-#: the protocol as written: K = 5, 3 seeds, the trainer's default budget, every ablation. The ablation
-#: variants are trained with 1 seed (seed 0, compared with the base Informer's seed 0): 8 variants × 3 seeds
-#: × the 15-minute budget would add ~6 hours on 2 cores.
-FULL = Profile(name="full", traces=5, seeds=3, ablation_seeds=1, train={"num_threads": 1})
+#: the protocol as written: K = 5, 3 seeds, the trainer's default step budget (``TrainConfig.max_steps``),
+#: every ablation. The ablation variants are trained with 1 seed (seed 0, compared with the base Informer's
+#: seed 0). One thread per training, so ``--workers N`` trains N models at once on N cores; the wall-clock
+#: cap is a safety net, far above what the step budget takes.
+FULL = Profile(name="full", traces=5, seeds=3, ablation_seeds=1,
+               train={"num_threads": 1, "max_minutes": 120.0})
 
 PROFILES: dict[str, Profile] = {p.name: p for p in (QUICK, FULL)}
 

@@ -7,9 +7,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from tipcast.benchmark.grid import BenchmarkConfig, CellKey, GridRun, load_folds, run_grid
+from tipcast.benchmark.grid import BenchmarkConfig, CellKey, load_folds
 from tipcast.benchmark.report import write_report
-from tipcast.io import write_json
+from tipcast.benchmark.schedule import GridRun, run_grid
+from tipcast.io import run_lock, write_json
 from tipcast.kinematics.splits import Split
 
 
@@ -43,20 +44,30 @@ def run_benchmark(
     on_cell: Callable[[CellKey], None] | None = None,
     folds: dict[str, Split] | None = None,
     report_only: bool = False,
+    workers: int = 1,
+    scheduler: str | None = None,
 ) -> tuple[GridRun | None, Path]:
     """Compute the missing cells of ``cfg`` in ``out`` (unless ``report_only``) and write ``out/report.md``.
 
+    A computing run holds ``out/.lock`` (``tipcast.io.run_lock``): a second run on the same folder is refused
+    with the first one's pid. ``workers``/``scheduler``: where the tasks run (``tipcast.benchmark.engine``).
     Each invocation's wall-clock per stage (data, grid, report) is appended to ``out/runs.json``.
     """
     out = Path(out)
+    if report_only:  # a re-rendering is not a run: it takes no lock and runs.json lists only computing runs
+        return None, write_report(cfg, out, load_folds(cfg) if folds is None else folds, command=command)
+    with run_lock(out):
+        return _run(cfg, out, progress, command, on_cell, folds, workers, scheduler)
+
+
+def _run(cfg: BenchmarkConfig, out: Path, progress: bool, command: str,
+         on_cell: Callable[[CellKey], None] | None, folds: dict[str, Split] | None, workers: int,
+         scheduler: str | None) -> tuple[GridRun, Path]:
     t0 = time.perf_counter()
     folds = load_folds(cfg) if folds is None else folds
     t_data = time.perf_counter() - t0
-    run = None
-    if not report_only:
-        run = run_grid(cfg, out, progress=progress, on_cell=on_cell, folds=folds)
-    if report_only:  # a re-rendering is not a run: runs.json lists the invocations that computed
-        return None, write_report(cfg, out, folds, command=command)
+    run = run_grid(cfg, out, progress=progress, on_cell=on_cell, folds=folds, workers=workers,
+                   scheduler=scheduler)
     log = out / "runs.json"
     runs = json.loads(log.read_text()) if log.is_file() else []
     started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(time.time() - (time.perf_counter() - t0)))
@@ -66,10 +77,11 @@ def run_benchmark(
             "command": command,
             "code": code_version(),
             "data_s": t_data,
-            "grid_s": None if run is None else run.elapsed_s,
+            "grid_s": run.elapsed_s,
             "report_s": None,
-            "cells_computed": 0 if run is None else len(run.computed),
-            "models_trained": [] if run is None else run.trained,
+            "cells_computed": len(run.computed),
+            "models_trained": run.trained,
+            "workers": scheduler or workers,
         }
     )
     out.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,7 @@ Thin layer over ``tipcast.benchmark.run.run_benchmark`` (grid, cache and report 
 from __future__ import annotations
 
 import dataclasses
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -45,6 +46,14 @@ def benchmark_command(
     report_only: Annotated[
         bool, typer.Option("--report-only", help="only render the report from the finished cells")
     ] = False,
+    workers: Annotated[
+        int | None, typer.Option(min=1, help="worker processes of a local Dask cluster, one thread each "
+                                 "(default: the machine's cores); 1 runs in this process, no cluster")
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="tcp://HOST:PORT of a running Dask scheduler (workers started with "
+                                 "`dask worker`); --data must be the path as the workers see it")
+    ] = None,
 ) -> None:
     """Trains and evaluates every estimator (classical and deep, Informer included) on all conditions."""
     import torch
@@ -68,11 +77,13 @@ def benchmark_command(
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
     from tipcast.benchmark.run import run_benchmark
+    from tipcast.io import LockHeldError
 
     command = "tipcast " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     try:
-        run, path = run_benchmark(cfg, out, command=command, report_only=report_only)
-    except BenchmarkConfigError as e:
+        run, path = run_benchmark(cfg, out, command=command, report_only=report_only,
+                                  workers=workers or os.cpu_count() or 1, scheduler=scheduler)
+    except (BenchmarkConfigError, LockHeldError) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from e
     if run is not None:

@@ -1,0 +1,178 @@
+"""The benchmark grid as tasks: one per training, one per cell, run by ``tipcast.benchmark.engine``.
+
+A training task trains one model (``grid.ensure_trained``: resumes a killed training, skips a finished one);
+a cell task fits or loads its estimator and scores one (estimator, condition) with ``grid.run_cell``, then
+writes the cell atomically. A cell depends on the training of its model (and the base model's, for the
+"prior alone" variant), so the engine schedules trainings first wherever the cells run. Every task is a
+function of (config, output folder, key) and the data alone, so ``--workers 1``, ``--workers N`` and a
+resumed run compute the same cells and checkpoints.
+
+Worker processes keep the loaded folds and the fitted estimators of the models they have scored in a
+small per-process cache: nine cells of one model on one worker fit it once.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tipcast.benchmark.engine import Task, TaskRecord, run_tasks
+from tipcast.benchmark.grid import (
+    BASE,
+    PRIOR,
+    BenchmarkConfig,
+    CellCache,
+    CellKey,
+    build_estimator,
+    check_config,
+    ensure_trained,
+    load_folds,
+    plan,
+    run_cell,
+)
+from tipcast.estimators.base import Estimator
+from tipcast.io import write_json
+from tipcast.kinematics.splits import Split
+from tipcast.protocol.folds import data_fingerprint
+
+
+@dataclass
+class GridRun:
+    """What one ``run_grid`` call did (the cells themselves are on disk)."""
+
+    out: Path
+    cells: list[CellKey]
+    computed: list[str] = field(default_factory=list)  # cell ids computed by this call
+    trained: list[str] = field(default_factory=list)  # model ids trained (or resumed) by this call
+    elapsed_s: float = 0.0
+    records: list[TaskRecord] = field(default_factory=list)
+
+
+# --- the task functions (run on the workers) ---------------------------------------------------------------
+
+
+#: per worker process: the folds of the configs it has run, and the estimator of the model it scores now
+_FOLDS: dict[str, dict[str, Split]] = {}
+_ESTIMATOR: dict[tuple[str, str, str], Estimator] = {}
+
+
+def _split(cfg: BenchmarkConfig, fold: str, context: dict | None) -> Split:
+    if context is not None:
+        return context["folds"][fold]
+    fid = json.dumps(cfg.to_dict(), sort_keys=True)
+    if fid not in _FOLDS:
+        _FOLDS.clear()
+        _FOLDS[fid] = load_folds(cfg)
+    return _FOLDS[fid][fold]
+
+
+def train_task(cfg: BenchmarkConfig, out: str, key: dict, progress: bool = False,
+               context: dict | None = None) -> dict[str, Any]:
+    """Train (or resume) the model of ``key``; a finished training is left as it is."""
+    k = CellKey(**key)
+    _, trained = ensure_trained(Path(out), cfg, k, _split(cfg, k.fold, context), progress)
+    return {"trained": trained}
+
+
+def cell_task(cfg: BenchmarkConfig, out: str, key: dict, context: dict | None = None) -> dict[str, Any]:
+    """Score one cell and write it (``CellCache``: the figure arrays first, then the cell JSON)."""
+    k = CellKey(**key)
+    split = _split(cfg, k.fold, context)
+    cache_key = (out, json.dumps(cfg.to_dict(), sort_keys=True), k.model_id)
+    est = _ESTIMATOR.get(cache_key)
+    if est is None:
+        est, _ = build_estimator(Path(out), cfg, k, split, False)
+        _ESTIMATOR.clear()  # one model at a time per process: a fitted Kalman bank or network is not small
+        _ESTIMATOR[cache_key] = est
+    cell = run_cell(cfg, k, est, split)
+    CellCache(Path(out) / "cells").write(k, cell)
+    return {"elapsed_s": cell["elapsed_s"]}
+
+
+# --- the plan as tasks -------------------------------------------------------------------------------------
+
+
+def _training_keys(key: CellKey) -> list[CellKey]:
+    """The trained models a cell needs: its own, or for "prior alone" the base model it takes g, τ from."""
+    if not key.neural:
+        return []
+    if key.variant == PRIOR:
+        return [CellKey(key.estimator, BASE, key.seed, key.condition, key.fold)]
+    return [key]
+
+
+def grid_tasks(cfg: BenchmarkConfig, out: Path, todo: list[CellKey], progress: bool = False) -> list[Task]:
+    """Trainings (not yet finished) first, in plan order, then every cell still to compute."""
+    trainings: dict[str, Task] = {}
+    cells = []
+    for key in todo:
+        deps = []
+        for tk in _training_keys(key):
+            tid = f"train:{tk.model_id}"
+            finished = (out / "checkpoints" / tk.model_id / "train_result.json").is_file()
+            if tid not in trainings and not finished:
+                trainings[tid] = Task(tid, train_task, (cfg, str(out), asdict(tk), progress), kind="train")
+            if tid in trainings:
+                deps.append(tid)
+        cells.append(Task(f"cell:{key.id}", cell_task, (cfg, str(out), asdict(key)), deps=tuple(deps)))
+    return list(trainings.values()) + cells
+
+
+def run_grid(
+    cfg: BenchmarkConfig,
+    out: Path | str,
+    progress: bool = True,
+    on_cell: Callable[[CellKey], None] | None = None,
+    folds: dict[str, Split] | None = None,
+    workers: int = 1,
+    scheduler: str | None = None,
+) -> GridRun:
+    """Compute every missing cell of ``cfg`` in ``out`` (finished cells and trainings are skipped).
+
+    ``folds``: data already loaded (sent to the workers once); ``None``: every process loads ``cfg.data``
+    itself (a remote cluster's workers read the data at that path, as mounted on them).
+    ``on_cell(key)`` is called after each newly computed cell is on disk (tests raise in it: a kill).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    loaded = load_folds(cfg) if folds is None else folds
+    check_config(out, cfg, data_fingerprint(loaded))
+    cache = CellCache(out / "cells")
+    cells = plan(cfg, list(loaded))
+    todo = [k for k in cells if not cache.done(k)]
+    run = GridRun(out=out, cells=cells)
+    by_id = {f"cell:{k.id}": k for k in todo}
+
+    def done(rec: TaskRecord) -> None:
+        if rec.kind == "train" and rec.result.get("trained"):
+            run.trained.append(rec.id.removeprefix("train:"))
+        elif rec.kind == "cell":
+            run.computed.append(by_id[rec.id].id)
+            if on_cell is not None:
+                on_cell(by_id[rec.id])
+
+    # in-process the loaded folds are passed as they are; a remote cluster loads the data itself
+    context = {"folds": loaded} if scheduler is None else None
+    inline = scheduler is None and workers <= 1  # the trainer's own bar only when it runs here
+    tasks = grid_tasks(cfg, out, todo, progress and inline)
+    run.records = run_tasks(tasks, workers=workers, scheduler=scheduler, progress=progress, on_done=done,
+                            context=context, cached=len(cells) - len(todo))
+    _log_records(out, run.records)
+    run.elapsed_s = time.perf_counter() - t0
+    return run
+
+
+def _log_records(out: Path, records: list[TaskRecord]) -> None:
+    """``out/tasks.json``: the latest record of every task that ran (worker, start, duration), for the
+    report's per-worker timing table."""
+    path = out / "tasks.json"
+    have = json.loads(path.read_text()) if path.is_file() else {}
+    for r in records:
+        if r.status == "done":
+            have[r.id] = r.to_dict()
+    write_json(have, path)
