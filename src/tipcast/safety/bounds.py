@@ -1,0 +1,213 @@
+"""A calibrated error bound on every estimate: per tick, per arm, a radius r(t) (metres) with
+P(‖truth − estimate‖ ≤ r) ≥ 1 − α on the lost ticks.
+
+Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = frames since the last packet
+(the protocol's bins, ``tipcast.protocol.metrics.GAP_BINS``) and normalised by a difficulty score σ:
+
+    score = ‖p̂ − p‖ / σ^β,     r(t) = q_bin(k) · σ^β · e^θ_bin(k)
+
+- σ: the EWMA (λ = 0.1) of the damped-velocity reference's 1-step shadow error
+  (``tipcast.safety.shadow.ShadowReference``), frozen at the last packet: how badly *this* surgeon's
+  motion, right now, departs from the forecast. Causal (only packets ≤ t) and free. Chosen on user C
+  (calibrated on seeds 100-102, scored on 103-104): β = 0.4 gave 0.88-0.99× the oracle's radius there;
+  β = 1 gave 1.04-1.65×, and the EWMA of the h-step shadow error for k-step forecasts (σ_min(k, H),
+  H = 5..30) 1.1-2.9×; k alone over-covers on the easier test users.
+- q_bin: the conformal quantile ⌈(n+1)(1−α)⌉-th smallest score of the bin, on calibration streams of
+  validation user C only (fresh traces of all nine conditions) — ``calibrate``.
+- θ: the online adaptive update (adaptive conformal inference, Gibbs & Candès 2021, on a log-scale
+  multiplier per bin and arm rather than on α, so the lookup stays one number): at each received tick the
+  reference's forecasts from the anchors h = 1..H_fb ticks back are lost ticks at k = h that the bound would
+  have covered or missed (with the σ it had at that anchor); θ_bin ← θ_bin + γ·(miss rate − α). The
+  long-run miss rate of those checks → α whatever the user, task or network. ``gamma=0`` switches it off.
+  The checks are the *reference's* errors: exact for damped velocity; for another estimator they carry
+  its difficulty, not its own errors (the lead can feed its ``peek_lost`` shadows instead).
+
+Received ticks: the packet is the truth, so r = ‖p̂ − packet‖ (0 for the classical estimators, which
+output the packet). Before the first packet r = ∞ (nothing known; not scored).
+
+Everything is O(H) numpy on (H, 2) arrays per tick and the state is plain data (``to_dict``/``from_dict``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from tipcast.estimators.base import Estimator
+from tipcast.kinematics.schema import SCHEMA
+from tipcast.network.stream import ReceivedStream, frames_since_received
+from tipcast.protocol.metrics import GAP_BINS
+from tipcast.safety.shadow import ShadowReference, arm_norms
+
+#: upper edge (inclusive) of each Mondrian bin of k; the last bin is open
+BIN_EDGES = np.array([hi for _, _, hi in GAP_BINS[:-1]])
+
+
+def k_bin(k: np.ndarray | int) -> np.ndarray:
+    """Index of the GAP_BINS bin of k >= 1 (vectorised)."""
+    return np.searchsorted(BIN_EDGES, np.asarray(k), side="left")
+
+
+def conformal_quantile(scores: np.ndarray, alpha: float) -> float:
+    """The split-conformal quantile: the ⌈(n+1)(1−α)⌉-th smallest score (∞ when n is too small)."""
+    n = len(scores)
+    rank = math.ceil((n + 1) * (1.0 - alpha))
+    if rank > n:
+        return math.inf
+    return float(np.partition(scores, rank - 1)[rank - 1])
+
+
+class ConformalBound:
+    """Online radius per arm: ``reset`` per stream, then ``step(frame, estimate)`` every tick (causal).
+
+    ``quantiles`` (one per GAP_BINS bin) and ``sigma_default`` (2,) come from ``calibrate``;
+    ``sigma_default`` stands in for σ until the stream's first 1-step shadow.
+    """
+
+    def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.1, power: float = 0.4,
+                 gamma: float = 0.03, feedback_horizon: int = 40, quantiles: Sequence[float] | None = None,
+                 sigma_default: np.ndarray | Sequence | None = None) -> None:
+        if not 0.0 < alpha < 1.0:
+            raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
+        if gamma < 0 or feedback_horizon < 1:
+            raise ValueError(f"ConformalBound: need gamma >= 0 and feedback_horizon >= 1, got {gamma}, "
+                             f"{feedback_horizon}")
+        self.alpha, self.gamma, self.power = float(alpha), float(gamma), float(power)
+        self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
+        self.quantiles = None if quantiles is None else np.asarray(quantiles, float)
+        self.sigma_default = np.full(2, 1e-3) if sigma_default is None else np.asarray(sigma_default, float)
+        # one-hot (bin, horizon): which Mondrian bin the shadow of each horizon h = 1..H_fb checks
+        h_bins = k_bin(np.arange(1, feedback_horizon + 1))
+        self._bin_of_h = (np.arange(len(GAP_BINS))[:, None] == h_bins[None, :]).astype(float)
+        self.reset()
+
+    @property
+    def calibrated(self) -> bool:
+        return self.quantiles is not None
+
+    def reset(self) -> None:
+        self.reference.reset()
+        self.theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
+        self._k = -1  # frames since the last packet; -1 before the first one
+
+    def difficulty(self) -> np.ndarray:
+        """σ (2,): the 1-step shadow EWMA so far (the calibration's median before the first shadow)."""
+        s = self.reference.sigma[0]
+        return np.where(np.isnan(s), self.sigma_default, s)
+
+    def _radius(self, k: int, sigma: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        assert self.quantiles is not None
+        b = int(k_bin(k))
+        return self.quantiles[b] * sigma**self.power * np.exp(theta[b])
+
+    def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> np.ndarray:
+        """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t."""
+        if frame is not None:
+            adapt = self.gamma > 0 and self.calibrated
+            if adapt:  # σ as it was after each anchor: what a real outage from there would have used
+                sigma = self.reference.anchor_sigma
+            self.reference.step(frame)
+            if adapt and self.reference.shadow_ok.any():
+                self._adapt(sigma)
+            self._k = 0
+            return arm_norms(estimate - frame[SCHEMA.psm_position])
+        self.reference.step(None)
+        if self._k < 0:
+            return np.full(2, np.inf)
+        self._k += 1
+        if not self.calibrated:
+            return np.full(2, np.nan)
+        return self._radius(self._k, self.difficulty(), self.theta)
+
+    def _adapt(self, sigma: np.ndarray) -> None:
+        """ACI per bin: each shadow forecast from h = 1..H_fb ticks back is a lost tick at k = h that the
+        bound would have covered or missed; θ_bin ← θ_bin + γ · (miss rate of the bin's shadows − α)."""
+        ref = self.reference
+        ok = ref.shadow_ok
+        H = len(ok)
+        sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
+        assert self.quantiles is not None
+        q = self.quantiles[k_bin(np.arange(1, H + 1))]
+        r = q[:, None] * sig**self.power * np.exp(self.theta[k_bin(np.arange(1, H + 1))])
+        miss = (ref.shadow_errors > r) & ok[:, None]
+        counts = self._bin_of_h @ ok.astype(float)  # (bins,)
+        misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
+        seen = counts > 0
+        self.theta[seen] += self.gamma * (misses[seen] / counts[seen, None] - self.alpha)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The calibration (not the per-stream state) as JSON-able plain data."""
+        ref = self.reference
+        return {"kind": "mondrian-normalised-conformal", "alpha": self.alpha, "gamma": self.gamma,
+                "power": self.power,
+                "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
+                "feedback_horizon": ref.horizon,
+                "bins": [label for label, _, _ in GAP_BINS],
+                "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
+                "sigma_default": self.sigma_default.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ConformalBound:
+        if d.get("bins") != [label for label, _, _ in GAP_BINS]:
+            raise ValueError(f"ConformalBound.from_dict: bins {d.get('bins')} differ from GAP_BINS")
+        return cls(d["gain"], d["tau"], alpha=d["alpha"], lam=d["lam"],
+                   feedback_horizon=d["feedback_horizon"],
+                   power=d["power"], gamma=d["gamma"], quantiles=d["quantiles"],
+                   sigma_default=d["sigma_default"])
+
+
+def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
+    """(T, 2) radii of a whole stream, one causal ``step`` per tick."""
+    bound.reset()
+    frames, received = stream.trial.frames, stream.received
+    return np.stack([bound.step(frames[t] if received[t] else None, estimates[t])
+                     for t in range(len(stream))])
+
+
+def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
+                       estimator: Estimator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per (lost tick, arm) of the calibration streams: k, error ‖p̂ − p‖ and σ (NaN where unscored yet),
+    plus the (n_streams, 2) σ at each stream's end (for ``sigma_default``)."""
+    ks, errs, sigmas, finals = [], [], [], []
+    for s in streams:
+        est = estimator.estimate(s)
+        k = frames_since_received(s.received)
+        ref = bound.reference
+        ref.reset()
+        sig = np.full((len(s), 2), np.nan)
+        frames = s.trial.frames
+        for t in range(len(s)):
+            ref.step(frames[t] if s.received[t] else None)
+            if k[t] >= 1:
+                sig[t] = ref.sigma[0]
+        lost = k >= 1
+        ks.append(np.repeat(k[lost], 2))
+        errs.append(arm_norms(est - s.truth)[lost].ravel())
+        sigmas.append(sig[lost].ravel())
+        finals.append(ref.sigma[0].copy())
+    return np.concatenate(ks), np.concatenate(errs), np.concatenate(sigmas), np.stack(finals)
+
+
+def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
+              estimator: Estimator) -> ConformalBound:
+    """Fit ``bound.quantiles`` (per k-bin) and ``sigma_default`` on calibration streams (user C only)."""
+    k, err, sigma, finals = calibration_scores(bound, streams, estimator)
+    if len(k) == 0:
+        raise ValueError("calibrate: the calibration streams have no lost tick after a packet")
+    with np.errstate(all="ignore"):
+        default = np.nanmedian(finals, axis=0)  # (2,); NaN only if no stream had two packets in a row
+    bound.sigma_default = np.where(np.isnan(default), 1e-3, default)
+    arm = np.tile([0, 1], len(k) // 2)
+    sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
+    scores = err / np.maximum(sigma, 1e-9) ** bound.power
+    bins = k_bin(k)
+    bound.quantiles = np.array([conformal_quantile(scores[bins == b], bound.alpha)
+                                for b in range(len(GAP_BINS))])
+    # a bin with too few calibration points to bound at this α borrows the next shorter bin's quantile
+    for b in range(1, len(GAP_BINS)):
+        if not np.isfinite(bound.quantiles[b]):
+            bound.quantiles[b] = bound.quantiles[b - 1]
+    return bound

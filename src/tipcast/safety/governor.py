@@ -1,0 +1,199 @@
+"""The safety governor: between estimator and robot, it turns (estimate, radius, received?) into the command.
+
+Per arm (3-D), per tick, with s = min(ε_sync, v_max·Δt) the largest step and A = a_max·Δt² the largest
+change of step (acceleration):
+
+- *tracking* (packet in) and *predicting* (lost, r ≤ r_max): move towards the estimate;
+- *holding* (lost, r > r_max, or a non-finite estimate): brake at A to rest and hold;
+- *rejoining* (packet in, but the command is still away from it after an outage): converge to the received
+  position on a braking profile (never faster than lets it stop at the target), within the same limits.
+
+Safe by construction, whatever arrives: the command c and its last step u always satisfy the invariant
+"c is in the box, ‖u‖ ≤ s, and braking at A from (c, u) stays in the box". Under it the braking step
+d₀ = u·(1 − A/‖u‖)⁺ is always admissible (its own braking path is the tail of u's). Each tick tries the
+desired step d*; if inadmissible, it bisects the segment d₀ → d* for the admissible point nearest d*, so
+the step taken is always admissible — never a limit broken, only tracking lost. The limits are shrunk by
+1 nm / 1 ppb inside the governor so floating-point rounding cannot cross them.
+
+Written by hand (no library does a braking-aware step/acceleration/box governor in O(1) per tick); pure
+Python floats on 3-vectors, because a dozen numpy calls on length-3 arrays cost more than the maths.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tipcast.kinematics.schema import DT
+from tipcast.kinematics.trial import Trial
+
+WAITING, TRACKING, PREDICTING, HOLDING, REJOINING = range(5)
+#: state names by code (``Governor.step`` returns codes per arm)
+STATES = ("waiting", "tracking", "predicting", "holding", "rejoining")
+_SHRINK = 1e-9  # relative margin on step/acceleration and absolute (m) on the box, against rounding
+_BISECT = 14  # bisection steps: the step taken is within 2^-14 of the segment of the best admissible one
+
+
+def _arm_steps(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-tick step and acceleration norms (m, m/s²) of one trial's (T, 6) positions: (T-1, 2), (T-2, 2)."""
+    d = np.diff(pos, axis=0).reshape(-1, 2, 3)
+    a = np.diff(pos, n=2, axis=0).reshape(-1, 2, 3) / DT**2
+    return np.linalg.norm(d, axis=-1), np.linalg.norm(a, axis=-1)
+
+
+@dataclass
+class Limits:
+    """Per-arm limits (left, right): step ε_sync (m per tick), v_max (m/s), a_max (m/s²), box (6,) (m)."""
+
+    step: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.step, self.speed, self.accel = (np.asarray(x, float).reshape(2) for x in
+                                             (self.step, self.speed, self.accel))
+        self.lo, self.hi = np.asarray(self.lo, float).reshape(6), np.asarray(self.hi, float).reshape(6)
+        if not (np.all(self.step > 0) and np.all(self.speed > 0) and np.all(self.accel > 0)
+                and np.all(self.hi > self.lo)):
+            raise ValueError(f"Limits: step, speed, accel must be > 0 and hi > lo, got {self.to_dict()}")
+
+    @classmethod
+    def from_trials(cls, trials: Sequence[Trial], q: float = 0.999, margin: float = 0.01) -> Limits:
+        """The training users' own motion: q-quantile of per-tick step, speed and acceleration per arm,
+        and the box of all their positions ± ``margin`` metres."""
+        steps, accels = zip(*(_arm_steps(t.psm_position) for t in trials), strict=True)
+        step = np.quantile(np.concatenate(steps), q, axis=0)
+        pos = np.concatenate([t.psm_position for t in trials])
+        return cls(step=step, speed=step / DT, accel=np.quantile(np.concatenate(accels), q, axis=0),
+                   lo=pos.min(axis=0) - margin, hi=pos.max(axis=0) + margin)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k).tolist() for k in ("step", "speed", "accel", "lo", "hi")}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Limits:
+        return cls(**{k: d[k] for k in ("step", "speed", "accel", "lo", "hi")})
+
+
+def count_violations(command: np.ndarray, limits: Limits) -> int:
+    """Ticks of a (T, 6) command stream that break the box, the step, the speed or the acceleration limit."""
+    c = np.asarray(command, float)
+    bad = np.any((c < limits.lo) | (c > limits.hi), axis=1)
+    if len(c) > 1:
+        steps, accels = _arm_steps(c)
+        bad[1:] |= np.any((steps > limits.step) | (steps > limits.speed * DT), axis=1)
+        if len(c) > 2:
+            bad[2:] |= np.any(accels > limits.accel, axis=1)
+    return int(bad.sum())
+
+
+def _norm(x: Sequence[float]) -> float:
+    return math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+
+
+class _Arm:
+    """One arm's command state and admissibility test (plain floats)."""
+
+    def __init__(self, s: float, A: float, lo: Sequence[float], hi: Sequence[float]) -> None:
+        self.s, self.A = s * (1 - _SHRINK), A * (1 - _SHRINK)
+        self.lo = [x + _SHRINK for x in lo]
+        self.hi = [x - _SHRINK for x in hi]
+        self.c: list[float] | None = None
+        self.u = [0.0, 0.0, 0.0]
+
+    def stop_distance(self, v: float) -> float:
+        """Distance covered after a step of length v while braking at A per tick to rest."""
+        m = math.floor(v / self.A)
+        return m * v - self.A * m * (m + 1) / 2
+
+    def admissible(self, d: Sequence[float]) -> bool:
+        c, u = self.c, self.u
+        nd = _norm(d)
+        if nd > self.s or _norm([d[0] - u[0], d[1] - u[1], d[2] - u[2]]) > self.A:
+            return False
+        f = 1.0 + (self.stop_distance(nd) / nd if nd > 0 else 0.0)
+        for i in range(3):
+            end, nxt = c[i] + d[i] * f, c[i] + d[i]
+            if not (self.lo[i] <= end <= self.hi[i] and self.lo[i] <= nxt <= self.hi[i]):
+                return False
+        return True
+
+    def brake(self) -> list[float]:
+        nu = _norm(self.u)
+        f = 0.0 if nu <= self.A else 1.0 - self.A / nu
+        return [x * f for x in self.u]
+
+    def desired(self, target: Sequence[float]) -> list[float]:
+        """The step towards ``target`` (inside the box), capped to a speed that can still stop there."""
+        tgt = [min(max(x, lo), hi) for x, lo, hi in zip(target, self.lo, self.hi, strict=True)]
+        e = [tgt[i] - self.c[i] for i in range(3)]
+        ne = _norm(e)
+        if ne <= self.s:
+            return e
+        v_cap = self.A * (math.sqrt(0.25 + 2.0 * ne / self.A) - 0.5)  # v/2 + v²/2A = distance
+        f = min(1.0, v_cap / ne)
+        return [x * f for x in e]
+
+    def move(self, d_star: list[float]) -> None:
+        d0 = self.brake()
+        if d_star is not d0 and not self.admissible(d_star):
+            lo, hi = 0.0, 1.0
+            for _ in range(_BISECT):
+                mid = 0.5 * (lo + hi)
+                if self.admissible([d0[i] + mid * (d_star[i] - d0[i]) for i in range(3)]):
+                    lo = mid
+                else:
+                    hi = mid
+            d_star = [d0[i] + lo * (d_star[i] - d0[i]) for i in range(3)]
+        self.c = [self.c[i] + d_star[i] for i in range(3)]
+        self.u = d_star
+
+
+class Governor:
+    """Command per tick from (estimate (6,), radius (2,) metres, received?); ``reset`` per stream.
+
+    ``r_max`` (metres): above it a lost tick holds. Before the first packet there is nothing to command:
+    the estimate passes through with state *waiting* (the robot is not yet driven; not scored).
+    """
+
+    def __init__(self, limits: Limits, r_max: float = 0.025) -> None:
+        self.limits, self.r_max = limits, float(r_max)
+        self.reset()
+
+    def reset(self) -> None:
+        lim = self.limits
+        s = np.minimum(lim.step, lim.speed * DT)
+        A = lim.accel * DT**2
+        self._arms = [_Arm(float(s[a]), float(A[a]), lim.lo[3 * a:3 * a + 3].tolist(),
+                           lim.hi[3 * a:3 * a + 3].tolist()) for a in range(2)]
+
+    def step(self, estimate: np.ndarray, radius: np.ndarray, received: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Consume one tick; return the (6,) command and the (2,) state codes (``STATES``)."""
+        est = np.asarray(estimate, float).tolist()
+        rad = np.asarray(radius, float).tolist()
+        cmd, states = [0.0] * 6, [WAITING, WAITING]
+        for a, arm in enumerate(self._arms):
+            x = est[3 * a:3 * a + 3]
+            finite = all(math.isfinite(v) for v in x)
+            if arm.c is None:
+                if received and finite:  # the first packet: start at rest there (clipped into the box)
+                    arm.c = [min(max(v, lo), hi) for v, lo, hi in zip(x, arm.lo, arm.hi, strict=True)]
+                    states[a] = TRACKING
+                cmd[3 * a:3 * a + 3] = arm.c if arm.c is not None else x
+                continue
+            if not finite or (not received and not rad[a] <= self.r_max):  # NaN radius holds too
+                arm.move(arm.brake())
+                states[a] = HOLDING
+            else:
+                d_star = arm.desired(x)
+                arm.move(d_star)
+                off = _norm([arm.c[i] - min(max(x[i], arm.lo[i]), arm.hi[i]) for i in range(3)])
+                states[a] = (PREDICTING if not received else TRACKING if off <= 1e-9 else REJOINING)
+            cmd[3 * a:3 * a + 3] = arm.c
+        return np.array(cmd), np.array(states, dtype=np.int8)

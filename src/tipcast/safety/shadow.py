@@ -1,0 +1,124 @@
+"""Shadow forecasts: what an estimator *would* have output at a received tick had that packet been lost.
+
+At a received tick t the receiver learns the truth p_t, so every forecast it could have used for t —
+the one from the previous anchor, and more generally the ones from the anchors 1..H ticks back — can be
+scored for free, causally (nothing after t is touched). Those "shadow errors" grow with the surgeon, the
+task and the network, which is what a calibrated bound needs to know at run time.
+
+- ``ShadowReference``: the damped-velocity law (``tipcast.network.stream.damped_basis``) forecast from each
+  of the last H received anchors: an estimator-agnostic difficulty score at O(H) per tick (H numpy rows).
+- ``peek_lost``: the estimator's *own* lost-tick estimate without consuming the tick. The classical
+  estimators have it as a formula on their state; anything else falls back to stepping a deep copy.
+  The smallest API to add to ``Estimator`` for this is ``peek_lost() -> np.ndarray`` (listed for the lead);
+  until then this module provides it beside the estimators, reading their state.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from tipcast.estimators.base import Estimator
+from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.kinematics.schema import DT, SCHEMA
+from tipcast.network.stream import damped_basis
+
+
+def peek_lost(est: Estimator) -> np.ndarray:
+    """The (6,) estimate ``est.step(None)`` would return now, without changing ``est``.
+
+    A formula on the state for hold-last, linear and the velocity family (O(1)); any other estimator is
+    stepped on a deep copy (correct, but as costly as its state — the lead should add ``peek_lost`` to
+    ``Estimator`` so a neural estimator can answer from its cached forecast instead).
+    """
+    p = getattr(est, "_p", None)
+    if isinstance(est, HoldLast):
+        return (est.mean_position_ if p is None else p).copy()
+    if isinstance(est, LinearExtrapolation):
+        return est.mean_position_.copy() if p is None else p + est._slope * (est._k + 1)
+    if isinstance(est, _VelocityBase):
+        if p is None:
+            return est.mean_position_.copy()
+        return p + (est.gain_ * DT * float(est._basis(np.array(est._k + 1)))) * est._v
+    return copy.deepcopy(est).step(None)
+
+
+def arm_norms(x: np.ndarray) -> np.ndarray:
+    """Per-arm 3-D norms of (..., 6) values: (..., 2)."""
+    return np.sqrt((x.reshape(*x.shape[:-1], 2, 3) ** 2).sum(axis=-1))
+
+
+class ShadowReference:
+    """EWMAs σ_h (per arm, metres) of the damped-velocity shadow error at horizons h = 1..H.
+
+    At every received tick t and every h with packet t−h received, the forecast
+    p_{t−h} + g·v_{t−h}·Δt·τ(1 − e^(−h/τ)) is scored against p_t and folded into σ_h with weight λ.
+    σ_h is NaN until horizon h has been scored once. Lost ticks only age the anchors.
+    """
+
+    def __init__(self, gain: float, tau: float, horizon: int = 30, lam: float = 0.1) -> None:
+        if horizon < 1 or not 0.0 < lam <= 1.0:
+            raise ValueError(f"ShadowReference: need horizon >= 1 and 0 < lam <= 1, got {horizon}, {lam}")
+        self.gain, self.tau, self.horizon, self.lam = float(gain), float(tau), int(horizon), float(lam)
+        # c_h = g·Δt·b(h) for h = 1..H: the forecast from an anchor h ticks old is P + c_h·V
+        self._coef = self.gain * DT * damped_basis(np.arange(1, self.horizon + 1), self.tau)
+        self.reset()
+
+    def reset(self) -> None:
+        H = self.horizon
+        # row j holds the anchor received j+1 ticks before the coming tick (a shift register by age)
+        self._P = np.zeros((H, 6))
+        self._V = np.zeros((H, 6))
+        self._ok = np.zeros(H, dtype=bool)
+        self._S = np.full((H, 2), np.nan)  # σ_1 as it was right after each anchor (what a burst would use)
+        self.sigma = np.full((H, 2), np.nan)
+        # the newest anchor whatever its age (a burst may outlast H), and ticks since it
+        self._lp: np.ndarray | None = None
+        self._lv = np.zeros(6)
+        self._lk = 0
+        # at a received tick: the shadow error of the newest earlier anchor, and its age (0: none)
+        self.last_shadow_error = np.full(2, np.nan)
+        self.last_shadow_age = 0
+        # at a received tick: the shadow errors (H, 2) of the anchors 1..H ticks back, and which exist
+        self.shadow_errors = np.zeros((H, 2))
+        self.shadow_ok = np.zeros(H, dtype=bool)
+
+    def forecast_last(self, k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The reference forecast k ticks after an anchor (p, v)."""
+        return p + (self.gain * DT * float(damped_basis(k, self.tau))) * v
+
+    def step(self, frame: np.ndarray | None) -> None:
+        """Consume tick t (frame = packet t or None): score the shadows at a received tick, age anchors."""
+        self.shadow_ok[:] = False
+        if frame is not None:
+            p = frame[SCHEMA.psm_position]
+            if self._ok.any():
+                e = arm_norms(self._P + self._coef[:, None] * self._V - p)  # (H, 2)
+                ok = self._ok
+                s = self.sigma[ok]
+                self.sigma[ok] = np.where(np.isnan(s), e[ok], s + self.lam * (e[ok] - s))
+                self.shadow_errors, self.shadow_ok = e, ok.copy()
+            if self._lp is not None:
+                age = self._lk + 1
+                self.last_shadow_error = arm_norms(self.forecast_last(age, self._lp, self._lv) - p)
+                self.last_shadow_age = age
+            self._lp, self._lv, self._lk = p, frame[SCHEMA.psm_velocity], 0
+        else:
+            self.last_shadow_age = 0
+            self._lk += 1
+        self._P[1:] = self._P[:-1]
+        self._V[1:] = self._V[:-1]
+        self._ok[1:] = self._ok[:-1]
+        self._S[1:] = self._S[:-1]
+        self._S[0] = self.sigma[0]
+        if frame is None:
+            self._ok[0] = False
+        else:
+            self._P[0], self._V[0], self._ok[0] = frame[SCHEMA.psm_position], frame[SCHEMA.psm_velocity], True
+
+    @property
+    def anchor_sigma(self) -> np.ndarray:
+        """(H, 2): σ_1 right after each anchor, row h−1 for the anchor h ticks before the coming tick:
+        the σ a burst from that anchor would have used. Read it *before* ``step`` of the tick it is for."""
+        return self._S.copy()

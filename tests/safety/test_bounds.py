@@ -1,0 +1,121 @@
+"""The conformal bound: crepes agrees on the quantiles, causality, plain-data state, coverage, peek_lost."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from tipcast.estimators import make_estimator
+from tipcast.safety.bounds import ConformalBound, bound_stream, calibrate, calibration_scores, k_bin
+from tipcast.safety.evaluate import SafetyTrace, interval_metrics
+from tipcast.safety.shadow import peek_lost
+
+from .helpers import streams
+
+crepes = pytest.importorskip("crepes")
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rng = np.random.default_rng(0)
+    train, cal, test = streams(rng, 3), streams(rng, 6), streams(rng, 6)
+    dv = make_estimator("damped-velocity").fit(train)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0), cal, dv)
+    return dv, bound, cal, test
+
+
+def test_mondrian_quantiles_equal_crepes(fitted):
+    """Our per-bin normalised split-conformal radius equals crepes' ConformalRegressor (Mondrian, sigmas)."""
+    dv, bound, cal, _ = fitted
+    k, err, sigma, _ = calibration_scores(bound, cal, dv)
+    arm = np.tile([0, 1], len(k) // 2)
+    sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma) ** bound.power
+    bins = k_bin(k)
+    cr = crepes.ConformalRegressor().fit(residuals=err, sigmas=sigma, bins=bins)
+    probe_bins = np.unique(bins)
+    hi = cr.predict_int(np.zeros(len(probe_bins)), sigmas=np.ones(len(probe_bins)), bins=probe_bins,
+                        confidence=0.95)[:, 1]
+    ours = bound.quantiles[probe_bins]
+    finite = np.isfinite(hi)  # crepes says ∞ where a bin is too small; ours borrows the shorter bin's
+    assert finite.sum() >= 3
+    np.testing.assert_allclose(ours[finite], hi[finite], rtol=1e-12)
+
+
+def test_radius_is_causal(fitted):
+    """Changing the frames after t (values and losses) never changes a radius at or before t."""
+    dv, bound, _, test = fitted
+    b = ConformalBound.from_dict({**bound.to_dict(), "gamma": 0.05})  # the online update on
+    s = test[0]
+    est = dv.estimate(s)
+    r = bound_stream(b, s, est)
+    cut = len(s) // 2
+    frames = s.trial.frames.copy()
+    frames[cut + 1:] += np.random.default_rng(1).normal(0, 0.05, size=frames[cut + 1:].shape)
+    received = s.received.copy()
+    received[cut + 1:] = ~received[cut + 1:]
+    s2 = type(s)(trial=type(s.trial)(name=s.trial.name, task=s.trial.task, user=s.trial.user, frames=frames),
+                 received=received, features=s.features)
+    r2 = bound_stream(b, s2, dv.estimate(s2))
+    np.testing.assert_array_equal(r[:cut + 1], r2[:cut + 1])
+    assert not np.array_equal(r[cut + 1:], r2[cut + 1:])
+
+
+def test_state_is_plain_data(fitted):
+    dv, bound, _, test = fitted
+    b = ConformalBound.from_dict(json.loads(json.dumps(bound.to_dict())))
+    s = test[1]
+    est = dv.estimate(s)
+    np.testing.assert_array_equal(bound_stream(bound, s, est), bound_stream(b, s, est))
+
+
+def test_radius_on_received_and_before_first_packet(fitted):
+    dv, bound, _, test = fitted
+    s = test[2]
+    r = bound_stream(bound, s, dv.estimate(s))
+    first = int(np.argmax(s.received))
+    assert np.all(np.isinf(r[:first]))
+    assert np.all(r[first:][s.received[first:]] == 0.0)  # damped velocity outputs the packet itself
+    lost = ~s.received
+    lost[:first] = False
+    assert np.all((r[lost] > 0) & np.isfinite(r[lost]))
+
+
+def test_coverage_near_nominal_and_online_update_restores_it():
+    """Calibrated on one motion scale: ~95 % on the same scale; on 3× faster motion the static bound
+    under-covers and the online update brings it back."""
+    rng = np.random.default_rng(2)
+    train, cal = streams(rng, 3), streams(rng, 12)
+    same, faster = streams(rng, 12), streams(rng, 12, scale=3.0)
+    dv = make_estimator("damped-velocity").fit(train)
+    static = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0), cal, dv)
+    adaptive = ConformalBound.from_dict({**static.to_dict(), "gamma": 0.05})
+
+    def coverage(bound, ss):
+        trs = []
+        for s in ss:
+            e = dv.estimate(s)
+            trs.append(SafetyTrace(e, bound_stream(bound, s, e), e, np.zeros((len(s), 2))))
+        return interval_metrics([s.truth for s in ss], trs, [s.received for s in ss])["coverage_lost"]
+
+    c_same, c_static = coverage(static, same), coverage(static, faster)
+    c_adaptive = coverage(adaptive, faster)
+    assert 0.92 <= c_same <= 0.985
+    assert c_static < 0.93
+    assert c_adaptive >= c_static + 0.02
+
+
+@pytest.mark.parametrize("name", ["hold-last", "linear", "velocity", "damped-velocity", "kalman-cv"])
+def test_peek_lost_is_the_next_lost_step_and_changes_nothing(name):
+    rng = np.random.default_rng(3)
+    (s,) = streams(rng, 1, T=120)
+    est = make_estimator(name).fit(streams(rng, 2, T=120))
+    est.reset()
+    for t in range(len(s)):
+        frame = s.trial.frames[t] if s.received[t] else None
+        before = copy.deepcopy(est)
+        peek = peek_lost(est)
+        np.testing.assert_allclose(peek, copy.deepcopy(est).step(None), rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(est.step(frame), before.step(frame))  # peeking changed nothing

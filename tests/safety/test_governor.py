@@ -1,0 +1,78 @@
+"""The governor: never a broken limit whatever arrives (hypothesis); rejoin converges; holding rests."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tipcast.safety.governor import HOLDING, REJOINING, TRACKING, Governor, Limits, count_violations
+
+LIMITS = Limits(step=[0.003, 0.004], speed=[0.08, 0.12], accel=[1.5, 1.8],
+                lo=[-0.02, 0.0, -0.06, 0.02, 0.0, -0.12], hi=[0.09, 0.08, 0.03, 0.16, 0.08, -0.01])
+
+coord = st.one_of(st.floats(-1e300, 1e300, allow_nan=False), st.floats(-0.2, 0.2), st.just(np.inf))
+tick = st.tuples(st.lists(coord, min_size=6, max_size=6),
+                 st.lists(st.one_of(st.floats(0, 1e300, allow_nan=False), st.just(np.nan)), min_size=2,
+                          max_size=2),
+                 st.booleans())
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(tick, min_size=1, max_size=120), st.floats(0.0, 0.1))
+def test_command_never_breaks_a_limit(ticks, r_max):
+    gov = Governor(LIMITS, r_max=r_max)
+    cmds, started = [], False
+    for est, rad, received in ticks:
+        cmd, state = gov.step(np.array(est), np.array(rad), received)
+        started = started or bool(np.all(state != 0))
+        if started:
+            cmds.append(cmd)
+            assert np.all(np.isfinite(cmd))
+    if cmds:
+        assert count_violations(np.array(cmds), LIMITS) == 0
+
+
+def test_rejoin_converges_to_a_far_packet_within_limits():
+    gov = Governor(LIMITS)
+    start = np.array([0.0, 0.04, 0.0, 0.05, 0.04, -0.05])
+    far = start + np.array([0.05, -0.03, 0.02, 0.06, 0.02, 0.03])  # ~6 cm away: many ticks at the limits
+    cmds, states = [gov.step(start, np.zeros(2), True)[0]], []
+    for _ in range(200):
+        c, s = gov.step(far, np.zeros(2), True)
+        cmds.append(c)
+        states.append(s)
+    assert count_violations(np.array(cmds), LIMITS) == 0
+    assert np.all(states[0] == REJOINING)
+    np.testing.assert_allclose(cmds[-1], far, atol=1e-12)
+    assert np.all(states[-1] == TRACKING)
+
+
+def test_holding_brakes_to_rest():
+    gov = Governor(LIMITS, r_max=0.01)
+    x = np.array([0.0, 0.04, 0.0, 0.05, 0.04, -0.05])
+    cmds = []
+    for t in range(40):  # moving at 2 mm / tick, received
+        cmds.append(gov.step(x + 0.002 * t, np.zeros(2), True)[0])
+    for _ in range(40):  # lost with a huge radius: hold
+        c, s = gov.step(x + 1.0, np.full(2, 0.05), False)
+        cmds.append(c)
+        assert np.all(s == HOLDING)
+    cmds = np.array(cmds)
+    assert count_violations(cmds, LIMITS) == 0
+    np.testing.assert_array_equal(cmds[-1], cmds[-2])  # at rest
+
+
+def test_limits_from_trials_and_plain_data():
+    rng = np.random.default_rng(0)
+    from .helpers import walk_trial
+
+    trials = [walk_trial(rng, 300, f"T_B00{i}") for i in range(3)]
+    lim = Limits.from_trials(trials)
+    pos = np.concatenate([t.psm_position for t in trials])
+    assert np.all(lim.lo < pos.min(axis=0)) and np.all(lim.hi > pos.max(axis=0))
+    steps = np.linalg.norm(np.diff(trials[0].psm_position, axis=0).reshape(-1, 2, 3), axis=-1)
+    assert np.all(lim.step <= steps.max(axis=0) * 1.5) and np.all(lim.step > np.median(steps, axis=0))
+    assert Limits.from_dict(lim.to_dict()).to_dict() == lim.to_dict()
+    # the truth itself breaks its own p99.9 limits now and then: the counter is not trivially zero
+    assert count_violations(np.concatenate([t.psm_position for t in trials]), lim) > 0
