@@ -31,6 +31,17 @@ torch.set_num_threads(1)
 root = sys.argv[1] if len(sys.argv) > 1 else "../shared/data/jigsaws"
 out_path = sys.argv[2] if len(sys.argv) > 2 else None
 CAL_SEEDS, TEST_SEEDS = range(100, 105), range(5)
+
+
+def seed_major(trials, cond, seeds):
+    """The test streams in the order a receiver running on would meet them: all trials of trace 0, then 1 ...
+    (the online update carries θ from stream to stream, so the same trial is never met twice in a row)."""
+    return [s for seed in seeds for s in make_streams(trials, cond, [seed])]
+
+
+def fresh(bound: ConformalBound) -> ConformalBound:
+    """The calibrated bound with the online update restarted (θ = 0): once per condition."""
+    return ConformalBound.from_dict(bound.to_dict())
 results: dict = {}
 
 
@@ -62,8 +73,9 @@ def knot_tying() -> None:
           "raw >5mm | cmd >5mm |")
     print("|" + "---|" * 16)
     for cond in CONDITIONS:
-        streams = make_streams(split.test, cond, TEST_SEEDS)
-        traces = [run_safety(s, dv, bound, Governor(limits)) for s in streams]
+        streams = seed_major(split.test, cond, TEST_SEEDS)
+        b = fresh(bound)
+        traces = [run_safety(s, dv, b, Governor(limits)) for s in streams]
         truths, recs = [s.truth for s in streams], [s.received for s in streams]
         m = interval_metrics(truths, traces, recs)
         g = governor_metrics(truths, traces, recs, limits)
@@ -77,8 +89,28 @@ def knot_tying() -> None:
               f"{g['cmd_rmse_all_mm']:.3f} | {g['cmd_max_step_mm']:.2f} | {g['truth_step_p999_mm']:.2f} | "
               f"{g['limit_violations']} | {100 * g['held_fraction']:.1f} % | "
               f"{100 * g['raw_lost_over_5mm']:.1f} % | {100 * g['lost_over_5mm']:.1f} % |", flush=True)
-    latency(split, dv, bound, limits)
+    latency(split, dv, fresh(bound), limits)
     r_max_tradeoff(split, dv, bound, limits)
+    accel_tradeoff(split, dv, bound)
+
+
+def accel_tradeoff(split, dv, bound) -> None:
+    """What the acceleration limit costs the command on the study's conditions (seeds 0-1)."""
+    print("\n| a_max quantile (seeds 0-1) | c1 | c3 | c6 (cmd / raw lost RMSE, max step mm) |\n"
+          "|---|---|---|---|")
+    results["accel_tradeoff"] = {}
+    for q in (0.999, 0.9999, 1.0):
+        limits = Limits.from_trials(split.train, accel_q=q)
+        cells = []
+        for cond in ("c1", "c3", "c6"):
+            streams = seed_major(split.test, cond, TEST_SEEDS[:2])
+            b = fresh(bound)
+            traces = [run_safety(s, dv, b, Governor(limits)) for s in streams]
+            g = governor_metrics([s.truth for s in streams], traces, [s.received for s in streams], limits)
+            results["accel_tradeoff"][f"{q}/{cond}"] = g
+            cells.append(f"{g['cmd_rmse_lost_mm'] / g['raw_rmse_lost_mm']:.3f}, {g['cmd_max_step_mm']:.2f}")
+        print(f"| {q} ({limits.accel[0]:.1f}, {limits.accel[1]:.1f} m/s²) | " + " | ".join(cells)
+              + " |", flush=True)
 
 
 def latency(split, dv, bound, limits) -> None:
@@ -107,13 +139,14 @@ def latency(split, dv, bound, limits) -> None:
 
 
 def r_max_tradeoff(split, dv, bound, limits) -> None:
-    streams = make_streams(split.test, "b2", TEST_SEEDS[:2])
+    streams = seed_major(split.test, "b2", TEST_SEEDS[:2])
     truths, recs = [s.truth for s in streams], [s.received for s in streams]
     print("\n| r_max (b2, seeds 0-1) | held | cmd lost RMSE | cmd all RMSE | cmd >5mm |\n"
           "|---|---|---|---|---|")
     results["r_max_b2"] = {}
     for r_max in (0.005, 0.01, 0.025, 0.05, np.inf):
-        traces = [run_safety(s, dv, bound, Governor(limits, r_max=r_max)) for s in streams]
+        b = fresh(bound)
+        traces = [run_safety(s, dv, b, Governor(limits, r_max=r_max)) for s in streams]
         g = governor_metrics(truths, traces, recs, limits)
         results["r_max_b2"][str(r_max)] = g
         print(f"| {1e3 * r_max:.0f} mm | {100 * g['held_fraction']:.1f} % | {g['cmd_rmse_lost_mm']:.3f} | "
@@ -127,11 +160,11 @@ def needle_passing() -> None:
     print("| cond | coverage (static) | coverage (adaptive) | radius mm | oracle mm | radius/oracle |\n"
           "|---|---|---|---|---|---|")
     for cond in CONDITIONS:
-        streams = make_streams(split.test, cond, TEST_SEEDS)
-        trs = []
+        streams = seed_major(split.test, cond, TEST_SEEDS)
+        trs, b = [], fresh(bound)
         for s in streams:
             e = dv.estimate(s)
-            trs.append(SafetyTrace(e, bound_stream(bound, s, e), e, np.zeros((len(s), 2))))
+            trs.append(SafetyTrace(e, bound_stream(b, s, e), e, np.zeros((len(s), 2))))
         m = interval_metrics([s.truth for s in streams], trs, [s.received for s in streams])
         st = static_coverage(dv, bound, streams)
         results["needle_passing"]["rows"][cond] = {**m, "coverage_lost_static": st["coverage_lost"]}

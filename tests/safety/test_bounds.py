@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from tipcast.estimators import make_estimator
+from tipcast.network.stream import frames_since_received
+from tipcast.protocol.metrics import GAP_BINS
 from tipcast.safety.bounds import ConformalBound, bound_stream, calibrate, calibration_scores, k_bin
 from tipcast.safety.evaluate import SafetyTrace, interval_metrics
 from tipcast.safety.shadow import peek_lost
@@ -27,6 +29,7 @@ def fitted():
     return dv, bound, cal, test
 
 
+@pytest.mark.filterwarnings("ignore:the no. of calibration examples is too small")
 def test_mondrian_quantiles_equal_crepes(fitted):
     """Our per-bin normalised split-conformal radius equals crepes' ConformalRegressor (Mondrian, sigmas)."""
     dv, bound, cal, _ = fitted
@@ -47,10 +50,10 @@ def test_mondrian_quantiles_equal_crepes(fitted):
 def test_radius_is_causal(fitted):
     """Changing the frames after t (values and losses) never changes a radius at or before t."""
     dv, bound, _, test = fitted
-    b = ConformalBound.from_dict({**bound.to_dict(), "gamma": 0.05})  # the online update on
+    online = {**bound.to_dict(), "gamma": 0.05, "carry": False}  # the online update on
     s = test[0]
     est = dv.estimate(s)
-    r = bound_stream(b, s, est)
+    r = bound_stream(ConformalBound.from_dict(online), s, est)
     cut = len(s) // 2
     frames = s.trial.frames.copy()
     frames[cut + 1:] += np.random.default_rng(1).normal(0, 0.05, size=frames[cut + 1:].shape)
@@ -58,7 +61,7 @@ def test_radius_is_causal(fitted):
     received[cut + 1:] = ~received[cut + 1:]
     s2 = type(s)(trial=type(s.trial)(name=s.trial.name, task=s.trial.task, user=s.trial.user, frames=frames),
                  received=received, features=s.features)
-    r2 = bound_stream(b, s2, dv.estimate(s2))
+    r2 = bound_stream(ConformalBound.from_dict(online), s2, dv.estimate(s2))
     np.testing.assert_array_equal(r[:cut + 1], r2[:cut + 1])
     assert not np.array_equal(r[cut + 1:], r2[cut + 1:])
 
@@ -91,7 +94,7 @@ def test_coverage_near_nominal_and_online_update_restores_it():
     same, faster = streams(rng, 12), streams(rng, 12, scale=3.0)
     dv = make_estimator("damped-velocity").fit(train)
     static = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0), cal, dv)
-    adaptive = ConformalBound.from_dict({**static.to_dict(), "gamma": 0.05})
+    adaptive = ConformalBound.from_dict({**static.to_dict(), "gamma": 0.05, "carry": False})
 
     def coverage(bound, ss):
         trs = []
@@ -119,3 +122,26 @@ def test_peek_lost_is_the_next_lost_step_and_changes_nothing(name):
         peek = peek_lost(est)
         np.testing.assert_allclose(peek, copy.deepcopy(est).step(None), rtol=0, atol=1e-12)
         np.testing.assert_array_equal(est.step(frame), before.step(frame))  # peeking changed nothing
+
+
+def test_oracle_radius_is_the_exact_per_bin_quantile():
+    """A bound equal to the oracle covers >= 95 % in every bin, and shaving it by 1 % drops below."""
+    rng = np.random.default_rng(4)
+    received = np.tile(np.array([True] + [False] * 6 + [True] * 3 + [False] * 2), 200)
+    T = len(received)
+    truth = rng.normal(0, 1e-3, size=(T, 6))
+    est = np.zeros((T, 6))
+    trace = SafetyTrace(est, np.zeros((T, 2)), est, np.zeros((T, 2)))
+    m = interval_metrics([truth], [trace], [received])
+    by = m["coverage_by_gap"]
+    assert set(by) == {"1", "2", "3", "4", "5", "6-7"}
+    k = frames_since_received(received)
+    radius = np.zeros((T, 2))
+    for label, lo, hi in GAP_BINS:
+        if label in by:
+            radius[(k >= lo) & (k <= hi)] = by[label]["oracle_mm"] * 1e-3
+    m2 = interval_metrics([truth], [SafetyTrace(est, radius, est, radius)], [received])
+    assert m2["coverage_lost"] >= 0.95
+    assert m2["radius_mean_mm"] == pytest.approx(m["oracle_radius_mm"])
+    m3 = interval_metrics([truth], [SafetyTrace(est, radius * 0.99, est, radius)], [received])
+    assert m3["coverage_lost"] < 0.95

@@ -19,6 +19,11 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   reference's forecasts from the anchors h = 1..H_fb ticks back are lost ticks at k = h that the bound would
   have covered or missed (with the σ it had at that anchor); θ_bin ← θ_bin + γ·(miss rate − α). The
   long-run miss rate of those checks → α whatever the user, task or network. ``gamma=0`` switches it off.
+  Defaults chosen on validation user C of the *other* task (calibrated on Knot_Tying's C, adapted on
+  Needle_Passing's C): γ = 0.01 and ``carry`` (θ survives ``reset``: a live receiver runs on from one
+  trial to the next), coverage 93.7-95.1 % on all nine conditions there; without carry θ restarts at 0
+  on every trial and converges too slowly where packets are scarce (c4-c6 over-cover, 96-98 %).
+  H_fb = 60 so the open bin 31+ is checked on outages longer than its lower edge.
   The checks are the *reference's* errors: exact for damped velocity; for another estimator they carry
   its difficulty, not its own errors (the lead can feed its ``peek_lost`` shadows instead).
 
@@ -68,14 +73,16 @@ class ConformalBound:
     """
 
     def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.1, power: float = 0.4,
-                 gamma: float = 0.03, feedback_horizon: int = 40, quantiles: Sequence[float] | None = None,
-                 sigma_default: np.ndarray | Sequence | None = None) -> None:
+                 gamma: float = 0.01, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
+                 sigma_default: np.ndarray | Sequence | None = None, carry: bool = True) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
             raise ValueError(f"ConformalBound: need gamma >= 0 and feedback_horizon >= 1, got {gamma}, "
                              f"{feedback_horizon}")
         self.alpha, self.gamma, self.power = float(alpha), float(gamma), float(power)
+        self.carry = bool(carry)
+        self.theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
         self.quantiles = None if quantiles is None else np.asarray(quantiles, float)
         self.sigma_default = np.full(2, 1e-3) if sigma_default is None else np.asarray(sigma_default, float)
@@ -89,8 +96,10 @@ class ConformalBound:
         return self.quantiles is not None
 
     def reset(self) -> None:
+        """Forget the stream; with ``carry`` the online update's θ is kept (a live receiver runs on)."""
         self.reference.reset()
-        self.theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
+        if not self.carry:
+            self.theta = np.zeros((len(GAP_BINS), 2))
         self._k = -1  # frames since the last packet; -1 before the first one
 
     def difficulty(self) -> np.ndarray:
@@ -142,7 +151,7 @@ class ConformalBound:
         """The calibration (not the per-stream state) as JSON-able plain data."""
         ref = self.reference
         return {"kind": "mondrian-normalised-conformal", "alpha": self.alpha, "gamma": self.gamma,
-                "power": self.power,
+                "power": self.power, "carry": self.carry,
                 "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
                 "feedback_horizon": ref.horizon,
                 "bins": [label for label, _, _ in GAP_BINS],
@@ -156,7 +165,7 @@ class ConformalBound:
         return cls(d["gain"], d["tau"], alpha=d["alpha"], lam=d["lam"],
                    feedback_horizon=d["feedback_horizon"],
                    power=d["power"], gamma=d["gamma"], quantiles=d["quantiles"],
-                   sigma_default=d["sigma_default"])
+                   sigma_default=d["sigma_default"], carry=d.get("carry", True))
 
 
 def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:

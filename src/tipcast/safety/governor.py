@@ -64,13 +64,15 @@ class Limits:
             raise ValueError(f"Limits: step, speed, accel must be > 0 and hi > lo, got {self.to_dict()}")
 
     @classmethod
-    def from_trials(cls, trials: Sequence[Trial], q: float = 0.999, margin: float = 0.01) -> Limits:
-        """The training users' own motion: q-quantile of per-tick step, speed and acceleration per arm,
-        and the box of all their positions ± ``margin`` metres."""
+    def from_trials(cls, trials: Sequence[Trial], q: float = 0.999, margin: float = 0.01,
+                    accel_q: float | None = None) -> Limits:
+        """The training users' own motion: q-quantile of per-tick step, speed and (``accel_q``, default q)
+        acceleration per arm, and the box of all their positions ± ``margin`` metres."""
         steps, accels = zip(*(_arm_steps(t.psm_position) for t in trials), strict=True)
         step = np.quantile(np.concatenate(steps), q, axis=0)
         pos = np.concatenate([t.psm_position for t in trials])
-        return cls(step=step, speed=step / DT, accel=np.quantile(np.concatenate(accels), q, axis=0),
+        accel = np.quantile(np.concatenate(accels), q if accel_q is None else accel_q, axis=0)
+        return cls(step=step, speed=step / DT, accel=accel,
                    lo=pos.min(axis=0) - margin, hi=pos.max(axis=0) + margin)
 
     def to_dict(self) -> dict[str, Any]:
