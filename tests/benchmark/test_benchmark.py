@@ -51,6 +51,7 @@ def test_report_has_every_section_and_figure(done):
         "Accuracy vs playout delay D",
         "Ablation of informer",
         "Wall-clock per stage",
+        "Work per worker",
         "no seed spread",
         "test E, I",
     ):

@@ -241,6 +241,7 @@ def ensure_trained(
             "steps": r.steps,
             "elapsed_s": r.elapsed_s,
             "steps_per_s": r.steps_per_s,
+            "stopped_by": r.stopped_by,
             "config": tcfg.to_dict(),
             "history": r.history,
         },

@@ -252,6 +252,8 @@ def write_report(
     L += section_playout(tables, paths)
     L += section_ablation(cfg, tables)
     L += _table(tables.timings)
+    if tables.workers.rows:
+        L += _table(tables.workers)
     L.append(f"Report rendered in {time.perf_counter() - t0:.1f} s.\n")
     L += section_missing(res)
     return write_text("\n".join(L) + "\n", out / "report.md")

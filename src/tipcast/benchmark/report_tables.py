@@ -246,11 +246,16 @@ def table_timings(out: Path, res: Results) -> tuple[Table, dict[str, float]]:
         ["stage", "what", "seconds"],
     )
     totals: dict[str, float] = {}
+    records = _task_records(out)
     for ck in sorted((out / "checkpoints").glob("*/train_result.json")):
         d = json.loads(ck.read_text())
-        label = f"train {ck.parent.name} ({d['steps']} steps, best at {d['best_step']})"
+        worker = records.get(f"train:{ck.parent.name}", {}).get("worker", "")
+        stop = f", stopped by {d['stopped_by']}" if d.get("stopped_by") not in (None, "steps") else ""
+        label = (f"train {ck.parent.name} ({d['steps']} steps, best at {d['best_step']}{stop}"
+                 f"{', on ' + worker if worker else ''})")
         t.rows.append(["training", label, fmt(d["elapsed_s"], 1)])
-        t.raw.append({"stage": "training", "what": label, "seconds": d["elapsed_s"], "steps": d["steps"]})
+        t.raw.append({"stage": "training", "what": label, "seconds": d["elapsed_s"], "steps": d["steps"],
+                      "worker": worker, "stopped_by": d.get("stopped_by")})
         totals["training"] = totals.get("training", 0.0) + d["elapsed_s"]
     per_est: dict[str, float] = {}
     for k, c in res.cells.items():
@@ -272,6 +277,27 @@ def table_timings(out: Path, res: Results) -> tuple[Table, dict[str, float]]:
     return t, totals
 
 
+def _task_records(out: Path) -> dict[str, dict]:
+    path = out / "tasks.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def table_workers(out: Path) -> Table:
+    """Per worker: trainings and cells it ran, and its busy seconds (``tasks.json``: latest run of each)."""
+    t = Table("workers", "Work per worker (latest run of each task; busy = time inside the tasks)",
+              ["worker", "trainings", "cells", "busy s"])
+    rows: dict[str, list] = {}
+    for r in _task_records(out).values():
+        row = rows.setdefault(r["worker"], [r["worker"], 0, 0, 0.0])
+        row[1 if r["kind"] == "train" else 2] += 1
+        row[3] += r["elapsed_s"]
+    for w in sorted(rows):
+        name, n_train, n_cells, busy = rows[w]
+        t.rows.append([name, str(n_train), str(n_cells), fmt(busy, 1)])
+        t.raw.append({"worker": name, "trainings": n_train, "cells": n_cells, "busy_s": busy})
+    return t
+
+
 @dataclass
 class ReportTables:
     """Every table of one report, in the order the report shows them; ``totals``: seconds per stage."""
@@ -284,11 +310,12 @@ class ReportTables:
     playout_accuracy: Table
     ablation: Table
     timings: Table
+    workers: Table
     totals: dict[str, float] = field(default_factory=dict)
 
     def all(self) -> list[Table]:
         return [*self.table_one, self.per_condition, self.table_two, self.gap, self.playout_rmse,
-                self.playout_accuracy, self.ablation, self.timings]
+                self.playout_accuracy, self.ablation, self.timings, self.workers]
 
 
 def compute_tables(res: Results, out: Path) -> ReportTables:
@@ -299,4 +326,4 @@ def compute_tables(res: Results, out: Path) -> ReportTables:
     play_rmse, play_acc = table_playout(res)
     timings, totals = table_timings(out, res)
     return ReportTables(t1, table_per_condition(res), table_two(res), table_gap(res), play_rmse, play_acc,
-                        table_ablation(res), timings, totals)
+                        table_ablation(res), timings, table_workers(out), totals)
