@@ -110,6 +110,10 @@ QUICK = Profile(
     ablations=tuple(a for a in ALL_ABLATIONS if a.name in ("pos-aware", "no-netfeat")),
 )
 
+#: between the two, for measuring the engine (``benchmarks/engine_check.py scaling``): every estimator,
+#: every condition, 2 traces, 300 training steps per neural model, no ablations.
+MEDIUM = Profile(name="medium", traces=2, seeds=1, train={**QUICK.train, "max_steps": 300}, ablations=())
+
 #: the protocol as written: K = 5, 3 seeds, the trainer's default step budget (``TrainConfig.max_steps``),
 #: every ablation. The ablation variants are trained with 1 seed (seed 0, compared with the base Informer's
 #: seed 0). One thread per training, so ``--workers N`` trains N models at once on N cores; the wall-clock
@@ -117,7 +121,7 @@ QUICK = Profile(
 FULL = Profile(name="full", traces=5, seeds=3, ablation_seeds=1,
                train={"num_threads": 1, "max_minutes": 120.0})
 
-PROFILES: dict[str, Profile] = {p.name: p for p in (QUICK, FULL)}
+PROFILES: dict[str, Profile] = {p.name: p for p in (QUICK, MEDIUM, FULL)}
 
 
 def get_profile(name: str) -> Profile:

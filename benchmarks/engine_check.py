@@ -1,0 +1,136 @@
+"""The benchmark engine on real processes: a separately started Dask cluster, scaling, and Dask's overhead.
+
+    .venv/bin/python benchmarks/engine_check.py cluster [--out runs/engine]  # dask scheduler + 2 dask workers
+    .venv/bin/python benchmarks/engine_check.py scaling [--out runs/engine]  # medium profile, 1 vs 2 workers
+
+``cluster``: starts ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (1 thread each), runs a
+small profile on built-in synthetic data against ``--scheduler tcp://127.0.0.1:PORT`` and in-process, and
+checks that every cell (less timing fields) and every checkpoint's weights are the same.
+``scaling``: the ``medium`` profile with ``--workers 1`` (in-process), ``--workers 1`` on a LocalCluster (the
+same serial work through Dask: the difference is Dask's overhead) and ``--workers 2``; prints wall-clock,
+speed-up, overhead per task relative to the mean task time, and whether the cells are identical.
+Traffic stays on 127.0.0.1; every process is stopped at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from tipcast.benchmark.grid import BenchmarkConfig
+from tipcast.benchmark.profiles import MEDIUM, QUICK
+from tipcast.benchmark.schedule import run_grid
+
+BIN = Path(sys.executable).parent
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _strip(x):
+    if isinstance(x, dict):
+        return {k: _strip(v) for k, v in x.items() if k not in ("elapsed_s", "steps_per_s")}
+    return [_strip(v) for v in x] if isinstance(x, list) else x
+
+
+def same_results(a: Path, b: Path) -> tuple[bool, int]:
+    """(cells and checkpoint weights identical, number of cells compared)."""
+    ca = {p.name: _strip(json.loads(p.read_text())) for p in sorted((a / "cells").glob("*.json"))}
+    cb = {p.name: _strip(json.loads(p.read_text())) for p in sorted((b / "cells").glob("*.json"))}
+    same = ca == cb
+    for p in sorted((a / "checkpoints").glob("*/*.pt")):
+        wa = torch.load(p, weights_only=True)["model_state"]
+        wb = torch.load(b / p.relative_to(a), weights_only=True)["model_state"]
+        same &= all(torch.equal(wa[k], wb[k]) for k in wa)
+    return same, len(ca)
+
+
+def _fresh(path: Path) -> Path:
+    shutil.rmtree(path, ignore_errors=True)
+    return path
+
+
+def cluster(out: Path) -> None:
+    prof = replace(QUICK, name="cluster-check", classical=("hold-last", "damped-velocity", "kalman-cv"),
+                   neural=("lstm", "informer"), conditions=("c3", "c6", "b2"), ablations=(),
+                   train={**QUICK.train, "max_steps": 60})
+    cfg = BenchmarkConfig(prof)
+    port = _free_port()
+    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], stderr=subprocess.DEVNULL)]
+    try:
+        time.sleep(3)
+        for _ in range(2):
+            procs.append(subprocess.Popen([str(BIN / "dask"), "worker", f"tcp://127.0.0.1:{port}",
+                                           "--nthreads", "1", "--no-dashboard"], stderr=subprocess.DEVNULL))
+        time.sleep(5)
+        t0 = time.perf_counter()
+        run = run_grid(cfg, _fresh(out / "cluster"), scheduler=f"tcp://127.0.0.1:{port}")
+        t_cluster = time.perf_counter() - t0
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
+    t0 = time.perf_counter()
+    run_grid(cfg, _fresh(out / "inline"), workers=1)
+    t_inline = time.perf_counter() - t0
+    same, n = same_results(out / "cluster", out / "inline")
+    workers = sorted({r.worker for r in run.records})
+    print(f"separate scheduler + 2 dask workers: {len(run.records)} tasks on {workers} in {t_cluster:.1f} s; "
+          f"in-process: {t_inline:.1f} s; {n} cells and every checkpoint identical: {same}")
+
+
+def scaling(out: Path) -> None:
+    cfg = BenchmarkConfig(MEDIUM)
+    times, records = {}, {}
+    for label, kw in (("in-process", {"workers": 1}), ("dask-1", {"workers": 1, "scheduler": None}),
+                      ("dask-2", {"workers": 2})):
+        folder = _fresh(out / label)
+        t0 = time.perf_counter()
+        if label == "dask-1":
+            # a LocalCluster of one worker: the same serial work as in-process, through Dask
+            from distributed import LocalCluster
+
+            with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as lc:
+                run = run_grid(cfg, folder, scheduler=lc.scheduler_address, progress=False)
+        else:
+            run = run_grid(cfg, folder, progress=False, **kw)
+        times[label], records[label] = time.perf_counter() - t0, run.records
+        print(f"{label}: {times[label]:.1f} s, {len(run.records)} tasks", flush=True)
+    n = len(records["in-process"])
+    busy = sum(r.elapsed_s for r in records["in-process"])
+    overhead = (times["dask-1"] - times["in-process"]) / n
+    same2, cells = same_results(out / "in-process", out / "dask-2")
+    same1, _ = same_results(out / "in-process", out / "dask-1")
+    print(f"medium profile: {n} tasks ({cells} cells), mean task {busy / n:.2f} s")
+    print(f"speed-up with --workers 2: {times['in-process'] / times['dask-2']:.2f}x "
+          f"({times['in-process']:.0f} s -> {times['dask-2']:.0f} s)")
+    print(f"Dask overhead per task: {overhead * 1e3:.0f} ms = {100 * overhead / (busy / n):.2f} % of the "
+          f"mean task time (LocalCluster of 1 worker vs in-process)")
+    print(f"identical cells and weights: 2 workers {same2}, 1 Dask worker {same1}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("cluster", "scaling"))
+    ap.add_argument("--out", type=Path, default=Path("runs/engine"))
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    (cluster if args.what == "cluster" else scaling)(args.out)
+
+
+if __name__ == "__main__":
+    main()
