@@ -145,7 +145,7 @@ def test_bad_arguments_are_clear_errors():
     with pytest.raises(TypeError, match="Estimator"):
         evaluate(lambda: 3, split, ["c1"], traces=1, progress=False)
     res = runner.invoke(app, ["evaluate", "--estimators", "hold-last,nope", "--conditions", "c1"])
-    assert res.exit_code != 0 and "nope" in str(res.exception)
+    assert res.exit_code == 2 and "nope" in res.stderr
 
 
 # Issue 2, "Must show": RMSE mm on lost steps of the independent reference (knot tying, test users E and I,

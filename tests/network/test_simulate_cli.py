@@ -48,7 +48,7 @@ def test_netem_with_delay_prints_jitter():
     (["--condition", "c9"], "--condition: unknown condition 'c9'"),
     (["--condition", ""], "--condition: unknown condition ''"),
     (["--matrix", "0", "0.3"], "--matrix: P_B must be in (0, 1]"),
-    (["--condition", "c1", "--steps", "0"], "--steps must be >= 1"),
+    (["--condition", "c1", "--steps", "0"], "'--steps': Input should be greater than or equal to 1"),
     (["--netem", ""], "--netem: netem string '' is empty"),  # was a TypeError
     (["--netem", "   "], "--netem: netem string '   ' is empty"),
     (["--netem", "c1"], "--netem: netem string 'c1': unknown keyword 'c1'"),  # a preset is not a netem string

@@ -2,15 +2,25 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import sys
 from pathlib import Path
 from typing import Annotated
 
+import torch
 import typer
+from tqdm import tqdm
 
-from tipcast.cli.main import app
+from tipcast.cli.app import app
+from tipcast.cli.options import condition as channel_condition
+from tipcast.cli.options import estimator_list, load_split, name_list
+from tipcast.estimators import make_estimator
+from tipcast.io import write_json
+from tipcast.protocol.streams import fit_streams
+from tipcast.runtime.export import BACKENDS, load_neural_estimator, with_backend
+from tipcast.runtime.latency import bench, default_informer, format_rows
 
 CLASSICAL = "hold-last,linear,velocity,damped-velocity,kalman-cv,kalman-ca"
 
@@ -19,8 +29,8 @@ CLASSICAL = "hold-last,linear,velocity,damped-velocity,kalman-cv,kalman-ca"
 def bench_latency_command(
     checkpoint: Annotated[Path | None, typer.Option(help="neural run dir / checkpoint; default: the default "
                                                     "Informer with untrained weights")] = None,
-    threads: Annotated[int, typer.Option(help="torch / ONNX Runtime intra-op threads")] = 1,
-    ticks: Annotated[int, typer.Option(help="timed ticks per estimator and backend")] = 10_000,
+    threads: Annotated[int, typer.Option(min=1, help="torch / ONNX Runtime intra-op threads")] = 1,
+    ticks: Annotated[int, typer.Option(min=1, help="timed ticks per estimator and backend")] = 10_000,
     condition: Annotated[str, typer.Option(help="loss condition of the timed stream")] = "c3",
     estimators: Annotated[str, typer.Option(help="classical estimators (comma-separated; '' for none)")]
     = CLASSICAL,
@@ -31,25 +41,16 @@ def bench_latency_command(
 ) -> None:
     """Per-tick p50 / p99 / max (µs) of the live receive path, batch 1: the estimate latency (tick ->
     estimate, the critical path) and the tick work (estimate + prepare, all compute of a tick)."""
-    import functools
-
-    import torch
-    from tqdm import tqdm
-
-    from tipcast.estimators import make_estimator
-    from tipcast.io import write_json
-    from tipcast.kinematics import load_or_synthesize, split_by_user
-    from tipcast.protocol.streams import fit_streams
-    from tipcast.runtime.export import load_neural_estimator, with_backend
-    from tipcast.runtime.latency import bench, default_informer, format_rows
-
+    names = estimator_list(estimators, allow_empty=True)
+    wanted = name_list(backends, BACKENDS, "--backends", "backend", allow_empty=True)
+    if not names and not wanted:
+        raise ValueError("nothing to time: --estimators and --backends are both empty")
+    channel_condition(condition)
     torch.set_num_threads(threads)
-    split = split_by_user(load_or_synthesize(data))
+    split = load_split(data, "Knot_Tying")
     train_streams = fit_streams(split.train)
-    named = []
-    for name in [n.strip() for n in estimators.split(",") if n.strip()]:
-        named.append((name, "numpy", functools.partial(lambda n: make_estimator(n).fit(train_streams), name)))
-    wanted = [b.strip() for b in backends.split(",") if b.strip()]
+    named = [(n, "numpy", functools.partial(lambda n: make_estimator(n).fit(train_streams), n))
+             for n in names]
     if wanted:
         if checkpoint is not None:
             base = load_neural_estimator(checkpoint, threads=threads).fit(train_streams)

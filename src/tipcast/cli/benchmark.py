@@ -11,9 +11,14 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
+import torch
 import typer
 
-from tipcast.cli.main import app
+from tipcast.benchmark.grid import BenchmarkConfig
+from tipcast.benchmark.profiles import PROFILES, get_profile
+from tipcast.benchmark.run import run_benchmark
+from tipcast.cli.app import app
+from tipcast.cli.options import one_of
 
 
 @app.command("benchmark")
@@ -37,7 +42,7 @@ def benchmark_command(
         str, typer.Option(help="quick (make run, <= 10 min) or full (the protocol)")
     ] = "quick",
     seeds: Annotated[
-        int | None, typer.Option(help="training seeds per neural model (overrides the profile)")
+        int | None, typer.Option(min=1, help="training seeds per neural model (overrides the profile)")
     ] = None,
     louo: Annotated[
         bool, typer.Option("--louo", help="the 8 leave-one-user-out folds instead of the protocol split")
@@ -47,34 +52,22 @@ def benchmark_command(
     ] = False,
 ) -> None:
     """Trains and evaluates every estimator (classical and deep, Informer included) on all conditions."""
-    import torch
-
-    from tipcast.benchmark.grid import BenchmarkConfig, BenchmarkConfigError
-    from tipcast.benchmark.profiles import get_profile
-
     torch.set_num_threads(1)  # the machine is shared; the trainer sets its own count from the profile
-    try:
-        prof = get_profile(profile)
-        if seeds is not None:
-            prof = dataclasses.replace(prof, seeds=seeds)
-        cfg = BenchmarkConfig(
-            profile=prof,
-            data=None if data is None else str(data),
-            task=task,
-            train_task=train_task,
-            test_task=test_task,
-            louo=louo,
-        )
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from e
-    from tipcast.benchmark.run import run_benchmark
-
+    # a bad option (profile, tasks) is a ValueError naming it, and a --out holding another config's
+    # benchmark a BenchmarkConfigError: one line, exit code 2 (cli.errors)
+    prof = get_profile(one_of(profile, PROFILES, "--profile", "profile"))
+    if seeds is not None:
+        prof = dataclasses.replace(prof, seeds=seeds)
+    cfg = BenchmarkConfig(
+        profile=prof,
+        data=None if data is None else str(data),
+        task=task,
+        train_task=train_task,
+        test_task=test_task,
+        louo=louo,
+    )
     command = "tipcast " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    try:
-        run, path = run_benchmark(cfg, out, command=command, report_only=report_only)
-    except BenchmarkConfigError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    run, path = run_benchmark(cfg, out, command=command, report_only=report_only)
     if run is not None:
         typer.echo(
             f"{len(run.computed)} cell(s) computed, {len(run.cells) - len(run.computed)} cached; "

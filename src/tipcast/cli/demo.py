@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import Annotated
 
 import typer
 
-from tipcast.cli.main import app
-
-if TYPE_CHECKING:  # the runtime import stays inside the command, so `tipcast --help` stays fast
-    from tipcast.runtime.loopback import DemoConfig
+from tipcast.cli.app import app
+from tipcast.cli.options import condition, estimator_name, one_of, positive
+from tipcast.cli.options import netem as netem_channel
+from tipcast.io import write_json
+from tipcast.runtime.demo import DemoConfig, format_summary, loopback_session, plot_summary
+from tipcast.runtime.export import BACKENDS
+from tipcast.runtime.packet import load_key
 
 _HELP = """Stream a trial over UDP through a lossy channel and estimate it live on a 30 Hz clock.
 
@@ -38,15 +40,9 @@ accepts each sequence number once.
 def _config(seconds: float, port: int, key: Path | None, insecure: bool, garbage_rate: float
             ) -> DemoConfig:
     """The run's ``DemoConfig`` from the flags; a bad flag is a usage error naming it."""
-    from tipcast.runtime.demo import DemoConfig
-    from tipcast.runtime.packet import load_key
-
     if insecure and key is not None:
-        raise typer.BadParameter("give --key or --insecure, not both")
-    if seconds <= 0:
-        raise typer.BadParameter(f"must be > 0, got {seconds}", param_hint="--seconds")
-    if not 0 <= port <= 65535:
-        raise typer.BadParameter(f"must be in 0..65535, got {port}", param_hint="--port")
+        raise ValueError("give --key or --insecure, not both")
+    positive(seconds, "--seconds")
     try:
         key_bytes = None if key is None else load_key(key)
     except ValueError as exc:
@@ -63,7 +59,7 @@ def demo_command(
                                               "synthetic")] = None,
     task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
     trial: Annotated[str | None, typer.Option(help="trial name; default: the first test-user trial")] = None,
-    condition: Annotated[str, typer.Option(help="preset id c1..c6, b1..b3")] = "c3",
+    condition_id: Annotated[str, typer.Option("--condition", help="preset id c1..c6, b1..b3")] = "c3",
     netem: Annotated[str | None, typer.Option(help="tc-style channel instead of --condition, e.g. "
                                               "'loss state 5% 30% 10% 20% 1% delay 40ms 10ms'")] = None,
     estimator: Annotated[str | None, typer.Option(help="registry name (default damped-velocity)")] = None,
@@ -71,21 +67,27 @@ def demo_command(
                                                     "--estimator")] = None,
     backend: Annotated[str, typer.Option(help="for --checkpoint: eager, torchscript or onnx")] = "eager",
     seconds: Annotated[float, typer.Option(help="how much of the trial to stream (> 0)")] = 20.0,
-    port: Annotated[int, typer.Option(help="patient UDP port on 127.0.0.1 (0: any free port)")] = 0,
+    port: Annotated[int, typer.Option(min=0, max=65535, help="patient UDP port on 127.0.0.1 (0: any free "
+                                      "port)")] = 0,
     key: Annotated[Path | None, typer.Option(help="shared HMAC-SHA256 key file (>= 16 bytes); default: a "
                                              "fresh random key shared by the demo's processes")] = None,
     insecure: Annotated[bool, typer.Option("--insecure", help="accept UNAUTHENTICATED packets: any local "
                                            "process can then inject positions")] = False,
-    garbage_rate: Annotated[float, typer.Option(help="bad datagrams per second sent to the patient")] = 0.0,
+    garbage_rate: Annotated[float, typer.Option(min=0, help="bad datagrams per second sent to the "
+                                                "patient")] = 0.0,
     seed: Annotated[int, typer.Option(help="channel trace seed (the offline comparison uses the same)")] = 0,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the summary as JSON here")] = None,
     plot: Annotated[Path | None, typer.Option(help="write a truth-vs-estimate PNG here")] = None,
 ) -> None:
-    from tipcast.io import write_json
-    from tipcast.runtime.demo import format_summary, loopback_session, plot_summary
-
     if estimator is not None and checkpoint is not None:
-        raise typer.BadParameter("give --estimator or --checkpoint, not both")
+        raise ValueError("give --estimator or --checkpoint, not both")
+    if estimator is not None:
+        estimator_name(estimator, "--estimator")
+    one_of(backend, BACKENDS, "--backend", "backend")
+    if netem is not None:
+        netem_channel(netem)
+    else:
+        condition(condition_id)
     config = _config(seconds, port, key, insecure, garbage_rate)
 
     def on_listen(address: tuple[str, int], cfg: DemoConfig) -> None:
@@ -94,19 +96,11 @@ def demo_command(
             "HMAC-SHA256, key from " + str(key) if key is not None else "HMAC-SHA256, fresh random key")
         typer.echo(f"tipcast demo: patient listening on {address[0]}:{address[1]} ({auth})", err=True)
 
-    try:
-        summary = loopback_session(data=None if data is None else str(data), trial_name=trial,
-                                   condition=netem if netem is not None else condition, task=task,
-                                   estimator=estimator,
-                                   checkpoint=None if checkpoint is None else str(checkpoint),
-                                   backend=backend, config=config, trace_seed=seed, on_listen=on_listen)
-    except (ValueError, RuntimeError, OSError) as exc:
-        # One line, not a traceback: ValueError is a bad input (trial, condition, data), 2; the others a
-        # run that could not go on (a child died, the port is taken), 1. TIPCAST_DEBUG=1 shows the trace.
-        if os.environ.get("TIPCAST_DEBUG") == "1":
-            raise
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(code=2 if isinstance(exc, ValueError) else 1) from None
+    summary = loopback_session(data=None if data is None else str(data), trial_name=trial,
+                               condition=netem if netem is not None else condition_id, task=task,
+                               estimator=estimator,
+                               checkpoint=None if checkpoint is None else str(checkpoint),
+                               backend=backend, config=config, trace_seed=seed, on_listen=on_listen)
     typer.echo(format_summary(summary))
     if plot is not None:
         plot_summary(summary, str(plot))

@@ -9,14 +9,17 @@ from typing import Annotated
 
 import typer
 
-from tipcast.cli.main import app
+from tipcast.benchmark.evaluate import iter_cells, report_markdown
+from tipcast.benchmark.evaluate import save_predictions as save_cell_predictions
+from tipcast.cli.app import app
+from tipcast.cli.options import condition_list, estimator_list, load_split
+from tipcast.estimators import make_estimator
+from tipcast.estimators.neural import NeuralEstimator
+from tipcast.io import write_json, write_text
+from tipcast.protocol.streams import FIT_CONDITIONS
 
 ALL_ESTIMATORS = "hold-last,linear,velocity,damped-velocity,kalman-cv,kalman-ca"
 ALL_CONDITIONS = "c1,c2,c3,c4,c5,c6,b1,b2,b3"
-
-
-def _names(text: str) -> list[str]:
-    return [x.strip() for x in text.split(",") if x.strip()]
 
 
 @app.command("evaluate")
@@ -24,10 +27,11 @@ def evaluate_command(
     data: Annotated[Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: built-in "
                                               "synthetic data")] = None,
     task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
-    estimators: Annotated[str, typer.Option(help="comma-separated registry names")] = ALL_ESTIMATORS,
+    estimators: Annotated[str, typer.Option(help="comma-separated registry names ('' with --checkpoint: "
+                                            "only the neural models)")] = ALL_ESTIMATORS,
     conditions: Annotated[str, typer.Option(help="comma-separated preset ids or tc-style strings "
                                             "(separate tc strings with ';')")] = ALL_CONDITIONS,
-    traces: Annotated[int, typer.Option(help="loss traces per test trial (seeds 0..K-1), pooled")] = 5,
+    traces: Annotated[int, typer.Option(min=1, help="loss traces per test trial (seeds 0..K-1), pooled")] = 5,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the results as JSON here")] = None,
     save_predictions: Annotated[Path | None, typer.Option(help="write one .npz per (estimator, condition, "
                                                           "trial, trace) here")] = None,
@@ -36,24 +40,12 @@ def evaluate_command(
         help="a `tipcast train` run directory (or .pt): also score its neural model (repeatable)")] = None,
 ) -> None:
     """Fit each estimator on the training users, score it on the test users under each condition."""
-    from tipcast.benchmark.evaluate import iter_cells, report_markdown
-    from tipcast.benchmark.evaluate import save_predictions as save_cell_predictions
-    from tipcast.estimators import make_estimator
-    from tipcast.io import write_json, write_text
-    from tipcast.kinematics import load_or_synthesize, split_by_user
-    from tipcast.protocol.streams import FIT_CONDITIONS
-
-    names = _names(estimators)
-    conds = [c.strip() for c in conditions.split(";")] if ";" in conditions else _names(conditions)
-    trials = load_or_synthesize(data, task)
-    split = split_by_user(trials)
+    # every option is checked before any work: a typo fails at once, in one line
+    names = estimator_list(estimators, allow_empty=bool(checkpoint))
+    conds = condition_list(conditions)
+    split = load_split(data, task)
     specs = [functools.partial(make_estimator, n) for n in names]
-    for n in names:  # fail before any work on a typo
-        make_estimator(n)
-    if checkpoint:
-        from tipcast.estimators.neural import NeuralEstimator
-
-        specs += [NeuralEstimator.from_checkpoint(c) for c in checkpoint]
+    specs += [NeuralEstimator.from_checkpoint(c) for c in checkpoint or []]
     results = []
     for cell in iter_cells(specs, split, conds, traces=traces):  # one cell's estimates in memory at a time
         if save_predictions is not None:

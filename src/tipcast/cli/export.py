@@ -5,9 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
+import torch
 import typer
 
-from tipcast.cli.main import app
+from tipcast.cli.app import app
+from tipcast.cli.options import one_of
+from tipcast.runtime.export import FORMATS, export_checkpoint
 
 
 @app.command("export")
@@ -16,13 +19,10 @@ def export_command(
                                              "`tipcast train`")],
     format: Annotated[str, typer.Option("--format", help="onnx or torchscript")] = "onnx",  # noqa: A002
     out: Annotated[Path, typer.Option(help="file to write")] = Path("model.onnx"),
-    tolerance: Annotated[float, typer.Option(help="max |exported - PyTorch| allowed")] = 1e-5,
+    tolerance: Annotated[float, typer.Option(min=0, help="max |exported - PyTorch| allowed")] = 1e-5,
 ) -> None:
     """Export the model and report its parity with the PyTorch model on random inputs."""
-    import torch
-
-    from tipcast.runtime.export import export_checkpoint
-
+    one_of(format, FORMATS, "--format", "format")
     torch.set_num_threads(1)
     report = export_checkpoint(checkpoint, format, out)
     typer.echo(f"wrote {report['out']} ({report['bytes']} bytes, {report['format']}, "

@@ -1,28 +1,28 @@
-"""The ``tipcast`` command: a thin layer over the packages (no logic of its own).
+"""The ``tipcast`` command (console script ``tipcast.cli.main:app``; also ``python -m tipcast``).
 
-Each sub-command lives in its own module under ``tipcast.cli`` and is registered here.
+Importing the command modules registers each sub-command on ``tipcast.cli.app.app``.
 """
 
 from __future__ import annotations
 
-import typer
+from tipcast.cli import (  # noqa: F401  (imported for their @app.command side effect)
+    bench_latency,
+    benchmark,
+    demo,
+    evaluate,
+    export,
+    simulate,
+    train,
+    tune,
+)
+from tipcast.cli.app import app
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
-
-
-@app.callback()
-def _root() -> None:
-    # A callback keeps ``tipcast <command>`` a group even while only one command is registered
-    # (typer otherwise runs a lone command directly and rejects its name as an extra argument).
-    pass
-
-
-def _register() -> None:
-    # Imported here so that `tipcast --help` stays fast and one broken command does not hide the others' help.
-    from tipcast.cli import commands  # noqa: F401  (modules register themselves on ``app``)
+__all__ = ["app", "main"]
 
 
-_register()
+def main() -> None:
+    app(prog_name="tipcast")
+
 
 if __name__ == "__main__":
-    app()
+    main()

@@ -5,16 +5,18 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import Annotated
 
 import typer
 
-from tipcast.cli.main import app
+from tipcast.cli.app import app
+from tipcast.cli.options import condition as preset_condition
+from tipcast.cli.options import load_trials
+from tipcast.cli.options import netem as netem_channel
 from tipcast.io import write_text
-
-if TYPE_CHECKING:  # the command imports tipcast.network lazily, to keep `tipcast --help` fast
-    from tipcast.kinematics import Trial
-    from tipcast.network import ChannelConfig
+from tipcast.network import ChannelConfig, simulate_trace, transmit
+from tipcast.network.metrics import summarize_trace
+from tipcast.network.plot import plot_loss_figure
 
 NETEM_HELP = ("tc-netem string, e.g. 'loss state 5% 30% 10% 20% 1%' (bare numbers are percent, as in tc), "
               "'loss gemodel 5% 30% 80% 1%', 'loss random 10%', optionally 'delay 50ms 10ms [25%] "
@@ -66,43 +68,18 @@ def _print_summary(s: dict) -> None:
         typer.echo(f"WARNING: {s['warning']}", err=True)
 
 
-def _usage_error(message: str) -> typer.Exit:
-    """One line on stderr and exit code 2 (a user's mistake: no traceback, no usage box)."""
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(2)
-
-
 def _channel(condition: str | None, netem: str | None, matrix: tuple[float, float] | None) -> ChannelConfig:
     """The ChannelConfig of exactly one of --condition, --netem, --matrix, or a usage error."""
-    from tipcast.network import ChannelConfig, TcParseError, parse_tc, resolve_condition
-
     # `is not None`, not truthiness: --netem "" is a (bad) netem string, not a missing option.
     if sum(x is not None for x in (condition, netem, matrix)) != 1:
-        raise _usage_error("give exactly one of --condition, --netem, --matrix")
+        raise ValueError("give exactly one of --condition, --netem, --matrix")
     if netem is not None:
-        # parse_tc directly (not resolve_condition): every bad string, "" included, is a TcParseError,
-        # and a preset id is not taken for a netem string. The name is resolve_condition's (trace seeds).
-        try:
-            spec = parse_tc(netem)
-        except TcParseError as e:
-            raise _usage_error(f"--netem: {e}") from None
-        return ChannelConfig(loss=spec.loss, delay=spec.delay, deadline_s=spec.deadline_s, name=netem.strip())
-    option, text = "--condition", condition
+        # a netem string only: every bad string, "" included, is an error, and a preset id is not taken
+        # for a netem string. The name is resolve_condition's (trace seeds).
+        return netem_channel(netem)
     if matrix is not None:
-        option, text = "--matrix", f"matrix {matrix[0]} {matrix[1]}"
-    try:
-        return resolve_condition(str(text))
-    except ValueError as e:
-        raise _usage_error(f"{option}: {e}") from None
-
-
-def _load_plot_trial(data: Path | None, task: str) -> Trial:
-    from tipcast.kinematics import KinematicsError, load_or_synthesize
-
-    try:
-        return load_or_synthesize(data, task)[0]
-    except KinematicsError as e:
-        raise _usage_error(f"--data: {e}") from None
+        return preset_condition(f"matrix {matrix[0]} {matrix[1]}", "--matrix")
+    return preset_condition(str(condition))
 
 
 @app.command("simulate")
@@ -110,7 +87,7 @@ def simulate_command(
     condition: Annotated[str | None, typer.Option(help="preset id: c1..c6, b1..b3")] = None,
     netem: Annotated[str | None, typer.Option(help=NETEM_HELP)] = None,
     matrix: Annotated[tuple[float, float] | None, typer.Option(help=MATRIX_HELP)] = None,
-    steps: Annotated[int, typer.Option(help="packets to simulate (30 per second)")] = 10_000,
+    steps: Annotated[int, typer.Option(min=1, help="packets to simulate (30 per second)")] = 10_000,
     seed: Annotated[int, typer.Option(help="trace seed")] = 0,
     json_out: Annotated[bool, typer.Option("--json", help="print the statistics as JSON")] = False,
     trace_out: Annotated[Path | None, typer.Option(help="write one char per packet: '1' received, '0' lost")]
@@ -121,21 +98,14 @@ def simulate_command(
     task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
 ) -> None:
     """Simulate one channel trace and print its measured statistics next to the analytic ones."""
-    from tipcast.network import simulate_trace, transmit
-    from tipcast.network.metrics import summarize_trace
-
     cfg = _channel(condition, netem, matrix)
-    if steps < 1:
-        raise _usage_error(f"--steps must be >= 1, got {steps}")
+    trial = None if plot is None else load_trials(data, task)[0]  # fail on bad --data before any work
     trace = simulate_trace(cfg, steps, seed)
     summary = summarize_trace(cfg, trace)
 
     if trace_out is not None:
         write_text("".join("1" if r else "0" for r in trace.received.tolist()) + "\n", trace_out)
-    if plot is not None:
-        from tipcast.network.plot import plot_loss_figure
-
-        trial = _load_plot_trial(data, task)
+    if trial is not None:
         stream = transmit(trial, cfg, seed)
         plot_loss_figure(stream, plot, steps=1000, title=f"{trial.name} through '{cfg.key}' (seed {seed})")
         summary["plot"] = {"path": str(plot), "trial": trial.name}

@@ -7,7 +7,10 @@ from typing import Annotated
 
 import typer
 
-from tipcast.cli.main import app
+from tipcast.cli.app import app
+from tipcast.cli.options import load_split, model_name
+from tipcast.io import write_json
+from tipcast.training import TrainConfig, train
 
 
 @app.command("train")
@@ -28,18 +31,13 @@ def train_command(
     resume: Annotated[bool, typer.Option(help="continue from OUT/last.pt when it exists")] = True,
 ) -> None:
     """Train on users B, D, F, G, H; early stopping and model choice on user C; test users are not touched."""
-    from tipcast.io import write_json
-    from tipcast.kinematics import load_or_synthesize, split_by_user
-    from tipcast.training import TrainConfig, train
-
-    try:  # a bad config file or option is the user's mistake: one line naming it, exit code 2
-        cfg = TrainConfig.load(config) if config is not None else TrainConfig()
-        cfg = cfg.with_overrides(source="command-line options", model=model, seed=seed,
-                                 max_minutes=max_minutes, max_steps=max_steps, num_threads=threads)
-    except ValueError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
-    split = split_by_user(load_or_synthesize(data, task))
+    # a bad config file or option raises a ValueError naming it (one line, exit code 2: cli.errors),
+    # before the run directory is touched
+    model_name(model)
+    cfg = TrainConfig.load(config) if config is not None else TrainConfig()
+    cfg = cfg.with_overrides(source="command-line options", model=model, seed=seed,
+                             max_minutes=max_minutes, max_steps=max_steps, num_threads=threads)
+    split = load_split(data, task)
     out.mkdir(parents=True, exist_ok=True)
     write_json(cfg.to_dict(), out / "config.json")
     res = train(cfg, split.train, split.val, out, resume=resume)

@@ -7,7 +7,10 @@ from typing import Annotated
 
 import typer
 
-from tipcast.cli.main import app
+from tipcast.cli.app import app
+from tipcast.cli.options import load_split, model_name
+from tipcast.training.config import TrainConfig
+from tipcast.training.tune import tune
 
 
 @app.command("tune")
@@ -32,16 +35,11 @@ def tune_command(
 ) -> None:
     """Each trial trains on users B, D, F, G, H and is scored on user C only (test users untouched); the
     best trial's config is written as a file `tipcast train --config` takes."""
-    from tipcast.kinematics import load_or_synthesize, split_by_user
-    from tipcast.neural.registry import MODEL_NAMES
-    from tipcast.training.config import TrainConfig
-    from tipcast.training.tune import tune
-
-    if model not in MODEL_NAMES:
-        raise typer.BadParameter(f"unknown model {model!r}; expected one of {', '.join(MODEL_NAMES)}")
+    model_name(model)
     base = TrainConfig.load(config) if config is not None else TrainConfig()
-    base = base.with_overrides(model=model, max_steps=max_steps, eval_every=max(1, max_steps // 6))
-    split = split_by_user(load_or_synthesize(data, task))
+    base = base.with_overrides(source="command-line options", model=model, max_steps=max_steps,
+                               eval_every=max(1, max_steps // 6))
+    split = load_split(data, task)
     st = tune(model, split, out, trials, base=base, storage=storage, study_name=study, timeout_s=timeout,
               seed=seed)
     done = [t for t in st.trials if t.value is not None]
