@@ -11,18 +11,18 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 SRC = Path(__file__).resolve().parents[1] / "src" / "tipcast"
 
 #: rank of each package: a module may import its own package or one of strictly lower rank
 LAYERS = {
+    "__main__": 10,  # ``python -m tipcast``: runs the CLI
     "cli": 9,
     "benchmark": 8,
     "training": 7, "runtime": 7,
     "estimators": 6,
     "neural": 5,
-    "protocol": 4, "models": 4, "objectives": 4,
+    "objectives": 4.5,  # the objective reads the models' parameter schema (tipcast.models.params)
+    "protocol": 4, "models": 4,
     "network": 3,
     "kinematics": 2,
     "io": 1,
@@ -30,8 +30,8 @@ LAYERS = {
 MAX_LOCAL_IMPORTS = 10
 
 
-def _imports(path: Path) -> list[tuple[str, bool]]:
-    """(imported tipcast package, is it inside a function) for every tipcast import of a module."""
+def _imports(path: Path) -> list[tuple[str, bool, int]]:
+    """(imported tipcast package, is it inside a function, line) for every tipcast import of a module."""
     tree = ast.parse(path.read_text())
     local = {id(n) for f in ast.walk(tree) if isinstance(f, ast.FunctionDef | ast.AsyncFunctionDef)
              for n in ast.walk(f) if isinstance(n, ast.Import | ast.ImportFrom)}
@@ -42,7 +42,7 @@ def _imports(path: Path) -> list[tuple[str, bool]]:
         for name in names:
             parts = name.split(".")
             if parts[0] == "tipcast" and len(parts) > 1:
-                out.append((parts[1], id(node) in local))
+                out.append((parts[1], id(node) in local, node.lineno))
     return out
 
 
@@ -57,17 +57,30 @@ def test_every_import_points_down() -> None:
         if path.parent == SRC and path.name == "__init__.py":
             continue
         me = _package(path)
-        for pkg, _ in _imports(path):
+        for pkg, _, _ in _imports(path):
             if pkg != me and LAYERS[pkg] >= LAYERS[me]:
                 bad.append(f"{path.relative_to(SRC)} imports tipcast.{pkg}")
     assert not bad, "imports against the layer order:\n" + "\n".join(bad)
 
 
-@pytest.mark.xfail(strict=True, reason="in progress: cli/runtime/benchmark imports move to module level")
+def _explained(lines: list[str], lineno: int) -> bool:
+    """A comment on the import's line or in the block of imports and comments right above it."""
+    i = lineno - 1
+    if "#" in lines[i]:
+        return True
+    while i > 0 and lines[i - 1].strip().startswith(("#", "from ", "import ")):
+        i -= 1
+        if lines[i].strip().startswith("#"):
+            return True
+    return False
+
+
 def test_few_function_local_imports() -> None:
-    local = [f"{p.relative_to(SRC)} -> {pkg}" for p in sorted(SRC.rglob("*.py"))
-             for pkg, inside in _imports(p) if inside]
-    assert len(local) < MAX_LOCAL_IMPORTS, "\n".join(local)
+    local = [(p, pkg, line) for p in sorted(SRC.rglob("*.py")) for pkg, inside, line in _imports(p) if inside]
+    assert len(local) < MAX_LOCAL_IMPORTS, "\n".join(f"{p.relative_to(SRC)} -> {pkg}" for p, pkg, _ in local)
+    silent = [f"{p.relative_to(SRC)}:{line}" for p, _, line in local
+              if not _explained(p.read_text().splitlines(), line)]
+    assert not silent, "function-local imports without a comment saying what they avoid: " + ", ".join(silent)
 
 
 def test_rendering_a_report_does_not_load_torch() -> None:

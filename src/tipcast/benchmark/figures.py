@@ -16,9 +16,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from tipcast.benchmark.grid import CellCache, CellKey  # noqa: E402
 from tipcast.benchmark.results import Results, Row, condition_sets  # noqa: E402
 from tipcast.io import save_figure
 from tipcast.kinematics.splits import Split  # noqa: E402
+from tipcast.network import transmit  # noqa: E402
+from tipcast.network.plot import plot_loss_figure  # noqa: E402
 from tipcast.network.stream import runs  # noqa: E402
 from tipcast.protocol.metrics import GAP_BINS  # noqa: E402
 
@@ -64,9 +67,6 @@ def _save(fig, path: Path) -> Path:
 
 def fig2_loss_channel(split: Split, condition: str, path: Path, steps: int = 1000) -> Path:
     """The network engineer's Fig. 2 plot (``tipcast simulate --plot``) for the first test trial, trace 0."""
-    from tipcast.network import transmit
-    from tipcast.network.plot import plot_loss_figure
-
     trial = split.test[0]
     stream = transmit(trial, condition, 0)
     n = min(steps, len(stream))
@@ -187,8 +187,6 @@ def write_all(
     res: Results, split: Split, out: Path, prop: Row | None, base: Row | None
 ) -> dict[str, Path | None]:
     """Every figure the report links; a figure whose inputs are missing is skipped (None)."""
-    from tipcast.benchmark.grid import CellCache, CellKey
-
     fig_dir = out / "figures"
     paths: dict[str, Path | None] = {}
     cond = res.p.figure_condition

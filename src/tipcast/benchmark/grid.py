@@ -37,7 +37,7 @@ from tqdm.auto import tqdm
 from tipcast.benchmark.evaluate import evaluate
 from tipcast.benchmark.playout import fixed_lag
 from tipcast.benchmark.profiles import PROPOSED, Ablation, Profile
-from tipcast.estimators.base import Estimator
+from tipcast.estimators import DampedVelocity, Estimator, make_estimator
 from tipcast.io import save_npz, write_json
 from tipcast.kinematics.splits import Split
 from tipcast.protocol.folds import data_fingerprint
@@ -137,7 +137,7 @@ def plan(cfg: BenchmarkConfig, folds: Sequence[str]) -> list[CellKey]:
 
 def train_config(profile: Profile, model: str, seed: int, ablation: Ablation | None = None):
     """The ``TrainConfig`` of one trained model: trainer defaults < profile budget < ablation switch."""
-    from tipcast.training.config import TrainConfig
+    from tipcast.training.config import TrainConfig  # local: loads torch; rendering a report must not
 
     d = TrainConfig(model=model, seed=seed).to_dict()
     for overrides in (profile.train, {} if ablation is None else ablation.overrides):
@@ -235,6 +235,7 @@ def ensure_trained(
     out: Path, cfg: BenchmarkConfig, key: CellKey, split: Split, progress: bool
 ) -> tuple[Path, bool]:
     """Checkpoint dir of ``key``'s model; trains it (or resumes a killed training) unless finished."""
+    # local: loads torch (a report renders without it); also what tests monkeypatch to skip training
     from tipcast.training.trainer import train
 
     ck = out / "checkpoints" / key.model_id
@@ -267,14 +268,12 @@ def build_estimator(
 ) -> tuple[Estimator, bool]:
     """A fitted estimator for ``key`` (classical: fitted as ``evaluate`` fits; neural: its checkpoint)."""
     if not key.neural:
-        from tipcast.estimators import make_estimator
-
         return make_estimator(key.estimator).fit(fit_streams(split.train)), False
+    # local: both load torch, and grid is imported by the report, which must render without it
     from tipcast.estimators.neural import NeuralEstimator
+    from tipcast.neural.checkpoint import load_checkpoint
 
     if key.variant == PRIOR:
-        from tipcast.estimators import DampedVelocity
-        from tipcast.neural.checkpoint import load_checkpoint
 
         base_key = CellKey(key.estimator, BASE, key.seed, key.condition, key.fold)
         ck, trained = ensure_trained(out, cfg, base_key, split, progress)

@@ -21,18 +21,22 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
+import torch
 
 from tipcast.estimators.base import Estimator
+from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.trial import Trial
+from tipcast.network import transmit
 from tipcast.network.stream import ReceivedStream
+from tipcast.neural.features import FeatureConfig, compute_stats
+from tipcast.neural.models import build_model
+from tipcast.neural.prior import DampedPrior
 from tipcast.runtime.packet import encode
 from tipcast.runtime.receiver import Receiver
 from tipcast.runtime.streaming import StreamingEstimator
 
 
 def _streams(trials: Sequence[Trial], condition: str) -> Iterator[ReceivedStream]:
-    from tipcast.network import transmit
-
     seed = 0
     while True:
         for trial in trials:
@@ -106,13 +110,6 @@ def default_informer(train: Sequence[Trial], threads: int = 1) -> Estimator:
 
     Latency does not depend on the weights' values, so this times the default model without a checkpoint.
     """
-    import torch
-
-    from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
-    from tipcast.neural.features import FeatureConfig, compute_stats
-    from tipcast.neural.models import build_model
-    from tipcast.neural.prior import DampedPrior
-
     torch.manual_seed(0)
     fcfg = FeatureConfig()
     prior = DampedPrior()

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.kinematics.trial import Trial
+from tipcast.network import transmit
 from tipcast.network.stream import ReceivedStream
 from tipcast.neural.features import FeatureConfig, FeatureStats, compute_stats
 from tipcast.neural.prior import DampedPrior
@@ -19,8 +21,6 @@ from tipcast.neural.prior import DampedPrior
 
 def send(trials: Sequence[Trial], conditions: Sequence[str], seeds: Sequence[int]) -> list[ReceivedStream]:
     """Every trial through every condition under every seed (the network engineer's channel)."""
-    from tipcast.network import transmit
-
     return [transmit(t, c, seed=s) for s in seeds for c in conditions for t in trials]
 
 
@@ -31,8 +31,6 @@ def epoch_seed(run_seed: int, epoch: int) -> int:
 
 def fit_prior(train_streams: Sequence[ReceivedStream]) -> DampedPrior:
     """The damped-velocity prior, g and τ fitted on the lost steps of training streams."""
-    from tipcast.estimators.extrapolation import DampedVelocity
-
     p = DampedVelocity().fit(train_streams).fitted_params()
     return DampedPrior(gain=p["gain"], tau=p["tau"])
 
