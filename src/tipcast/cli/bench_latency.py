@@ -47,15 +47,13 @@ def bench_latency_command(
         raise ValueError("nothing to time: --estimators and --backends are both empty")
     channel_condition(condition)
     torch.set_num_threads(threads)
+    loaded = None if checkpoint is None or not wanted else load_neural_estimator(checkpoint, threads=threads)
     split = load_split(data, "Knot_Tying")
     train_streams = fit_streams(split.train)
     named = [(n, "numpy", functools.partial(lambda n: make_estimator(n).fit(train_streams), n))
              for n in names]
     if wanted:
-        if checkpoint is not None:
-            base = load_neural_estimator(checkpoint, threads=threads).fit(train_streams)
-        else:
-            base = default_informer(split.train, threads).fit(train_streams)
+        base = (loaded if loaded is not None else default_informer(split.train, threads)).fit(train_streams)
         for b in wanted:
             named.append((base.name, b, functools.partial(with_backend, base, b, threads)))
     rows = []

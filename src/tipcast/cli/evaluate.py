@@ -43,9 +43,9 @@ def evaluate_command(
     # every option is checked before any work: a typo fails at once, in one line
     names = estimator_list(estimators, allow_empty=bool(checkpoint))
     conds = condition_list(conditions)
+    neural = [NeuralEstimator.from_checkpoint(c) for c in checkpoint or []]
     split = load_split(data, task)
-    specs = [functools.partial(make_estimator, n) for n in names]
-    specs += [NeuralEstimator.from_checkpoint(c) for c in checkpoint or []]
+    specs = [functools.partial(make_estimator, n) for n in names] + neural
     results = []
     for cell in iter_cells(specs, split, conds, traces=traces):  # one cell's estimates in memory at a time
         if save_predictions is not None:

@@ -6,11 +6,21 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from sqlalchemy.engine import make_url  # optuna's own storage layer (a dependency of optuna)
+from sqlalchemy.exc import ArgumentError
 
 from tipcast.cli.app import app
 from tipcast.cli.options import load_split, model_name
 from tipcast.training.config import TrainConfig
 from tipcast.training.tune import tune
+
+
+def _check_storage(url: str) -> None:
+    """A bad ``--storage`` URL is a usage error now, not a traceback from deep inside Optuna later."""
+    try:
+        make_url(url).get_dialect()  # parses the URL and loads its dialect; connects to nothing
+    except ArgumentError as exc:  # NoSuchModuleError (unknown dialect) is one too
+        raise typer.BadParameter(str(exc), param_hint="--storage") from None
 
 
 @app.command("tune")
@@ -36,6 +46,8 @@ def tune_command(
     """Each trial trains on users B, D, F, G, H and is scored on user C only (test users untouched); the
     best trial's config is written as a file `tipcast train --config` takes."""
     model_name(model)
+    if storage is not None:
+        _check_storage(storage)
     base = TrainConfig.load(config) if config is not None else TrainConfig()
     base = base.with_overrides(source="command-line options", model=model, max_steps=max_steps,
                                eval_every=max(1, max_steps // 6))
