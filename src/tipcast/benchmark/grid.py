@@ -274,7 +274,6 @@ def build_estimator(
     from tipcast.neural.checkpoint import load_checkpoint
 
     if key.variant == PRIOR:
-
         base_key = CellKey(key.estimator, BASE, key.seed, key.condition, key.fold)
         ck, trained = ensure_trained(out, cfg, base_key, split, progress)
         prior = load_checkpoint(ck)["prior"]
