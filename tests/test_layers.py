@@ -19,6 +19,7 @@ LAYERS = {
     "cli": 9,
     "benchmark": 8,
     "training": 7, "runtime": 7,
+    "safety": 6.5,  # bounds and governor sit on an estimator's output
     "estimators": 6,
     "neural": 5,
     "objectives": 4.5,  # the objective reads the models' parameter schema (tipcast.models.params)
