@@ -20,6 +20,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 from tipcast.benchmark.engine import Task, TaskRecord, run_tasks
 from tipcast.benchmark.grid import (
     BASE,
@@ -74,7 +76,8 @@ def train_task(cfg: BenchmarkConfig, out: str, key: dict, progress: bool = False
                context: dict | None = None) -> dict[str, Any]:
     """Train (or resume) the model of ``key``; a finished training is left as it is."""
     k = CellKey(**key)
-    _, trained = ensure_trained(Path(out), cfg, k, _split(cfg, k.fold, context), progress)
+    with threadpool_limits(limits=1):  # see ``cell_task``
+        _, trained = ensure_trained(Path(out), cfg, k, _split(cfg, k.fold, context), progress)
     return {"trained": trained}
 
 
@@ -84,11 +87,15 @@ def cell_task(cfg: BenchmarkConfig, out: str, key: dict, context: dict | None = 
     split = _split(cfg, k.fold, context)
     cache_key = (out, json.dumps(cfg.to_dict(), sort_keys=True), k.model_id)
     est = _ESTIMATOR.get(cache_key)
-    if est is None:
-        est, _ = build_estimator(Path(out), cfg, k, split, False)
-        _ESTIMATOR.clear()  # one model at a time per process: a fitted Kalman bank or network is not small
-        _ESTIMATOR[cache_key] = est
-    cell = run_cell(cfg, k, est, split)
+    # One BLAS thread wherever the task runs: a multi-threaded BLAS sums in another order (the client has
+    # two threads, a Dask worker one), so the linear stage's fit and the metrics would differ in the last
+    # digits between --workers 1 and a cluster; torch gets its thread count from the configs.
+    with threadpool_limits(limits=1):
+        if est is None:
+            est, _ = build_estimator(Path(out), cfg, k, split, False)
+            _ESTIMATOR.clear()  # one model at a time per process: a fitted Kalman bank or network is big
+            _ESTIMATOR[cache_key] = est
+        cell = run_cell(cfg, k, est, split)
     CellCache(Path(out) / "cells").write(k, cell)
     return {"elapsed_s": cell["elapsed_s"]}
 
