@@ -78,7 +78,8 @@ def test_unfinished_training_is_resumed(tmp_path, monkeypatch):
     calls = []
 
     class Result:
-        best_score, best_step, steps, elapsed_s, steps_per_s, history, stopped_by = 0.9, 2, 4, 1.0, 4.0, [], "steps"
+        best_score, best_step, steps, elapsed_s, steps_per_s, history = 0.9, 2, 4, 1.0, 4.0, []
+        stopped_by = "steps"
 
     def fake_train(cfg, train, val, out_dir, resume, progress):
         calls.append(resume)
