@@ -24,13 +24,13 @@ from tipcast.neural.models import build_model
 from .helpers import make_stream, random_walk_trial, training_streams
 
 NAMES = list(ESTIMATORS)
-FITTED = {  # what fit learns, per estimator
-    "hold-last": {"mean_position_"},
-    "linear": {"mean_position_"},
-    "velocity": {"mean_position_", "gain_"},
-    "damped-velocity": {"mean_position_", "gain_", "tau_"},
-    "kalman-cv": {"mean_position_", "process_noise_", "measurement_noise_", "tuning_"},
-    "kalman-ca": {"mean_position_", "process_noise_", "measurement_noise_", "tuning_"},
+FITTED = {  # what fit learns, per estimator (every one also its plausibility gate, ``gate_``)
+    "hold-last": {"mean_position_", "gate_"},
+    "linear": {"mean_position_", "gate_"},
+    "velocity": {"mean_position_", "gate_", "gain_"},
+    "damped-velocity": {"mean_position_", "gate_", "gain_", "tau_"},
+    "kalman-cv": {"mean_position_", "gate_", "process_noise_", "measurement_noise_", "tuning_"},
+    "kalman-ca": {"mean_position_", "gate_", "process_noise_", "measurement_noise_", "tuning_"},
 }
 PARAMS = {
     "hold-last": {},

@@ -16,6 +16,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.linalg import expm
 
 from tipcast.estimators import KalmanCA, KalmanCV
+from tipcast.estimators.gate import PlausibilityGate
 
 from .helpers import bursty_received, make_stream, random_walk_trial, training_streams
 
@@ -73,9 +74,13 @@ def test_kalman_equals_filterpy_on_a_lossy_stream(cls) -> None:
 @pytest.mark.parametrize("cls", [KalmanCV, KalmanCA])
 def test_tuned_kalman_equals_filterpy_with_the_tuned_noise(cls) -> None:
     rng = np.random.default_rng(12)
-    est = cls().fit(training_streams(rng, 2, 300))
+    train = training_streams(rng, 2, 300)
+    est = cls().fit(train)
     T = 300
     stream = make_stream(random_walk_trial(rng, T, "T_E002"), bursty_received(rng, T, first_lost=2))
+    # random walks wander 30 cm, beyond the training walks' workspace box: widen the gate to cover this one
+    # (the oracle checks the filter's arithmetic; the gate is tested in test_gate.py)
+    est.set_gate(PlausibilityGate.learn([s.trial for s in train] + [stream.trial]))
     ref = filterpy_estimates(stream, cls.order, est.process_noise_, est.measurement_noise_, est.rate_var,
                              est.mean_position_)
     np.testing.assert_allclose(est.estimate(stream), ref, rtol=0, atol=1e-12)

@@ -12,6 +12,7 @@ import torch
 from tests.runtime.helpers import random_stream
 from tests.runtime.test_streaming import run_streaming
 
+from tipcast.estimators.gate import PlausibilityGate
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.kinematics import Trial, synthetic_task
 from tipcast.network import transmit
@@ -64,6 +65,8 @@ def test_prepare_between_ticks_changes_no_estimate_on_onnx_runtime(tiny_checkpoi
     torch.set_num_threads(1)
     stream = random_stream(T=160, seed=22)
     ort = load_neural_estimator(tiny_checkpoint, backend="onnx").fit([random_stream(seed=1)])
+    # the random walk leaves the training walk's workspace box: a gate that covers it keeps every packet
+    ort.set_gate(PlausibilityGate.learn([random_stream(seed=1).trial, stream.trial]))
     lazy, _ = run_streaming(ort, stream)
     lazy_forwards = ort.forwards
     prepared, _ = run_streaming(ort, stream, prepare=True)

@@ -9,17 +9,28 @@ The public methods are defined here once (they check the contract); subclasses i
 ``_reset``, ``_step`` and, where they vectorise it, ``_estimate``. ``estimate`` is, by default, literally
 ``reset`` then ``step`` at every tick, so an estimate at tick t cannot depend on a packet after t. A
 vectorised ``_estimate`` must stay equal to the step loop (tests check it).
+
+Every estimator is guarded by a plausibility gate (``tipcast.estimators.gate``) that ``fit`` learns from the
+training trials (fitted attribute ``gate_``): ``step`` and ``estimate`` drop an implausible frame before the
+subclass sees it (it counts as lost) and clip the subclass's output to the workspace box, so whatever
+arrives, the output is finite and inside the box. The per-stream counts (``gate_counts``: refused frames by
+reason, ``clamped`` outputs) restart with ``reset``. An estimator that was never fitted on trials (a neural
+network built with ``from_parts`` and not ``fit``) has no gate and runs unguarded.
 """
 
 from __future__ import annotations
 
 import inspect
 from abc import ABC, abstractmethod
+from collections import Counter
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any, Self
 
 import numpy as np
 
+from tipcast.estimators.gate import REASONS as GATE_REASONS
+from tipcast.estimators.gate import GateState, PlausibilityGate
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream
 
@@ -35,7 +46,8 @@ class Estimator(ABC):
     """Base class: a causal, per-tick estimator of the 6 PSM tool-tip coordinates (metres).
 
     Fitted attributes (set by ``fit``, all at once): ``mean_position_`` (the output before the first packet
-    of a stream, which is not scored) plus what the subclass's ``_fit`` returns.
+    of a stream, which is not scored), ``gate_`` (the ``PlausibilityGate``) plus what the subclass's
+    ``_fit`` returns.
     """
 
     #: registry / CLI name, e.g. "hold-last"
@@ -86,6 +98,8 @@ class Estimator(ABC):
             raise ValueError(f"{self.name}: fit needs at least one training stream, got none")
         fitted = self._fit(streams)
         fitted["mean_position_"] = np.concatenate([s.truth for s in streams]).mean(axis=0)
+        # each training trial once (several streams may carry the same trial)
+        fitted["gate_"] = PlausibilityGate.learn({s.trial.name: s.trial for s in streams}.values())
         # Set together, after everything was computed: a fit that raises leaves the estimator as it was.
         self.__dict__.update(fitted)
         self.reset()
@@ -110,22 +124,67 @@ class Estimator(ABC):
             raise NotFittedError(f"{type(self).__name__} is not fitted: call fit(training_streams) before "
                                  f"{what}")
 
-    def fitted_params(self) -> dict[str, float]:
-        """Parameters learned by ``fit`` (for reports), e.g. ``{"gain": 0.9, "tau": 8.1}``. Default: none."""
+    def fitted_params(self) -> dict[str, Any]:
+        """Parameters learned by ``fit`` (for reports), e.g. ``{"gain": 0.9, "tau": 8.1, "gate": {...}}``:
+        the subclass's ``_fitted_params`` and the gate as a plain dict (``set_gate(PlausibilityGate.
+        from_dict(params["gate"]))`` restores it)."""
         self._check_fitted("fitted_params")
+        params: dict[str, Any] = self._fitted_params()
+        if "gate_" in self.__dict__:
+            params["gate"] = self.gate_.to_dict()
+        return params
+
+    def _fitted_params(self) -> dict[str, Any]:
+        """The subclass's learned parameters for reports. Default: none."""
         return {}
+
+    def set_gate(self, gate: PlausibilityGate | None) -> Self:
+        """Guard this (fitted) estimator with ``gate`` (None: unguarded), e.g. a saved one or a copy's."""
+        self._check_fitted("set_gate")
+        if gate is None:
+            self.__dict__.pop("gate_", None)
+        else:
+            self.gate_ = gate
+        self.reset()
+        return self
+
+    def implausible(self, frame: np.ndarray) -> str | None:
+        """Why ``frame`` is implausible on its own (``gate.REASONS`` but "step", which needs the stream),
+        or None: for a receiver that drops such packets on arrival. None without a gate."""
+        gate = self.__dict__.get("gate_")
+        if gate is None:
+            return None
+        code = int(gate.reasons(frame)[0])
+        return GATE_REASONS[code - 1] if code else None
 
     # -- estimating ---------------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the current stream (call before the first tick of a new stream)."""
         self._check_fitted("reset")
+        gate = self.__dict__.get("gate_")
+        self._gate = None if gate is None else GateState(gate)
+        self.last_rejected: str | None = None  # why the last step's frame was refused (None: it was not)
         self._reset()
 
+    @property
+    def gate_counts(self) -> Counter[str]:
+        """This stream's refused frames by reason and ``clamped`` outputs (since ``reset`` / ``estimate``)."""
+        gate = self.__dict__.get("_gate")
+        return Counter() if gate is None else gate.counts
+
     def step(self, frame: np.ndarray | None, features: np.ndarray | None = None) -> np.ndarray:
-        """Consume tick t: ``frame`` is packet t's 76 values or None if lost; return the (6,) estimate."""
+        """Consume tick t: ``frame`` is packet t's 76 values or None if lost; return the (6,) estimate.
+
+        An implausible frame is handed on as None (``last_rejected`` says why); the output is clipped to the
+        workspace box."""
         if "mean_position_" not in self.__dict__:  # inlined check: this runs at every live tick
             self._check_fitted("step")
-        return self._step(frame, features)
+        gate = self._gate
+        if gate is None:
+            return self._step(frame, features)
+        self.last_rejected = gate.admit(frame)
+        out = self._step(None if self.last_rejected else frame, features)
+        return gate.clamp(out, self.mean_position_)
 
     def prepare(self) -> None:
         """Precompute, between ticks, what the next ``step`` may need (a live loop calls it right after
@@ -134,9 +193,28 @@ class Estimator(ABC):
         return None  # a deliberate no-op default, not an abstract method: most estimators need nothing
 
     def estimate(self, stream: ReceivedStream) -> np.ndarray:
-        """T x 6 estimates of a whole stream, causally."""
+        """T x 6 estimates of a whole stream, causally: the same numbers as ``reset`` and ``step`` per tick,
+        the gate included (implausible frames removed from the received mask, the output clipped)."""
         self._check_fitted("estimate")
-        return self._estimate(stream)
+        gate = self.__dict__.get("gate_")
+        if gate is None:
+            return self._estimate(stream)
+        frames = stream.trial.frames
+        codes = gate.reasons(frames)
+        admitted, counts = gate.admit(frames, stream.received, codes)
+        # A refused frame reaches the estimator as a lost packet does: not received, all zeros. An absurd
+        # frame at a lost tick (only an offline stream has one) is zeroed too: a vectorised estimator may
+        # read a lost tick's frame and multiply it by the mask, and 1e308 * 0 is not 0 once it overflowed.
+        wipe = ~admitted & (stream.received | (codes != 0))
+        if wipe.any():
+            frames = np.where(wipe[:, None], 0.0, frames)
+            stream = replace(stream, trial=replace(stream.trial, frames=frames), received=admitted)
+        out, clamped = gate.clamp(self._estimate(stream), self.mean_position_)
+        if clamped:
+            counts["clamped"] = clamped
+        self.reset()  # this stream's counts, readable as ``gate_counts`` (a fresh state, as after a stream)
+        self._gate.counts.update(counts)
+        return out
 
     @abstractmethod
     def _reset(self) -> None:

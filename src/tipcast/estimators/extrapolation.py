@@ -127,7 +127,7 @@ class _VelocityBase(Estimator):
         out[last < 0] = self.mean_position_
         return out
 
-    def fitted_params(self) -> dict[str, float]:
+    def _fitted_params(self) -> dict[str, float]:
         return {"gain": self.gain_}
 
 
@@ -245,5 +245,5 @@ class DampedVelocity(_VelocityBase):
         best = int(np.argmin(sse))
         return {"tau_": float(taus[best]), "gain_": float(gains[best])}
 
-    def fitted_params(self) -> dict[str, float]:
+    def _fitted_params(self) -> dict[str, float]:
         return {"gain": self.gain_, "tau": self.tau_}

@@ -139,7 +139,7 @@ class _KalmanFilter(Estimator):
         return {"process_noise_": float(q[best]), "measurement_noise_": float(r[best]),
                 "tuning_": {"q": q.tolist(), "r": r.tolist(), "rmse_lost_mm": rmse_mm.tolist()}}
 
-    def fitted_params(self) -> dict[str, float]:
+    def _fitted_params(self) -> dict[str, float]:
         return {"process_noise": self.process_noise_, "measurement_noise": self.measurement_noise_}
 
 

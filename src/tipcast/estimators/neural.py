@@ -105,10 +105,11 @@ class NeuralEstimator(Estimator):
     def with_model(self, model: nn.Module, **params: Any) -> NeuralEstimator:
         """A copy that runs ``model`` (e.g. the same network exported to ONNX) with every other field of this
         one: the constructor's parameters (``params`` override some), the rest of the trained network (its
-        projection included) and the learnt mean position."""
+        projection included), the learnt mean position and the plausibility gate."""
         self._check_fitted("with_model")
-        return type(self).from_parts(replace(self.network_, model=model), self.mean_position_.copy(),
+        copy = type(self).from_parts(replace(self.network_, model=model), self.mean_position_.copy(),
                                      **{**self.get_params(), **params})
+        return copy.set_gate(self.__dict__.get("gate_"))  # guarded as this one is (or not at all)
 
     def _bind(self) -> None:
         """State derived from ``network_``: the arrays the step loop reads and its preallocated buffers."""
@@ -167,8 +168,7 @@ class NeuralEstimator(Estimator):
             self._check_fitted("fit")
         return super().fit(streams)
 
-    def fitted_params(self) -> dict[str, float]:
-        self._check_fitted("fitted_params")
+    def _fitted_params(self) -> dict[str, float]:
         return {"gain": self.prior.gain, "tau": self.prior.tau}
 
     # -- reference: one tick at a time -------------------------------------------------------------------
