@@ -137,7 +137,7 @@ DAMPED = make_estimator("damped-velocity").fit([random_stream(seed=1)])
 
 
 def _clean_run(key: bytes | None) -> np.ndarray:
-    r = Receiver(StreamingEstimator(DAMPED, capacity=64), key=key)
+    r = Receiver(StreamingEstimator(DAMPED, capacity=64), key=key, insecure=key is None)
     out = []
     for t in range(len(STREAM)):
         if STREAM.received[t]:
@@ -158,7 +158,7 @@ def test_receive_loop_fuzz() -> None:
            st.lists(st.integers(0, len(STREAM) - 1), min_size=BATCH, max_size=BATCH))
     def run(junk: list[bytes], keyed: bool, when: list[int]) -> None:
         key = KEY if keyed else None
-        r = Receiver(StreamingEstimator(DAMPED, capacity=64), key=key)
+        r = Receiver(StreamingEstimator(DAMPED, capacity=64), key=key, insecure=key is None)
         by_tick: dict[int, list[bytes]] = {}
         for data, t in zip(junk, when, strict=True):
             by_tick.setdefault(t, []).append(data)

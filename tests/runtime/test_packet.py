@@ -98,14 +98,16 @@ def test_sequence_numbers_beyond_int64_are_a_counted_drop() -> None:
     for key in (None, KEY):
         for seq in (MAX_SEQ + 1, 2**63 + 12345, 2**64 - 1):
             assert reason(raw(seq, key=key), key) == "bad_seq"
-        hold = make_estimator("hold-last").fit([random_stream(seed=1)])
-        r = Receiver(StreamingEstimator(hold, capacity=8), key=key)
+        train = random_stream(seed=1)
+        hold = make_estimator("hold-last").fit([train])
+        frames = train.trial.frames  # plausible payloads (VALUES' +-1 m positions are outside the workspace)
+        r = Receiver(StreamingEstimator(hold, capacity=8), key=key, insecure=key is None)
         for seq in (2**63, 2**64 - 1, MAX_SEQ):  # MAX_SEQ itself is valid on the wire, but far too early
             r.handle_datagram(raw(seq, key=key))
         assert dict(r.stats.rejected) == {"bad_seq": 2, "too_early": 1}
-        r.handle_datagram(raw(0, key=key))
+        r.handle_datagram(raw(0, frames[0], key=key))
         assert r.stats.on_time == 1 and r.stats.sequence_gaps == 0
-        r.handle_datagram(raw(5, key=key))
+        r.handle_datagram(raw(5, frames[5], key=key))
         assert r.stats.sequence_gaps == 4  # 1..4 never came
         r.expect_up_to(7)
         assert r.stats.sequence_gaps == 6  # nor 6, 7

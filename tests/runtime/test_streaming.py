@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.runtime.helpers import random_stream
+from tests.runtime.helpers import cover, random_stream
 
 from tipcast.estimators.registry import ESTIMATORS, make_estimator
 from tipcast.network.stream import ReceivedStream
@@ -37,7 +37,7 @@ def run_streaming(estimator, stream: ReceivedStream, seed: int = 0, prepare: boo
     """The live loop on a shuffled schedule; ``prepare``: call ``Receiver.prepare`` after every tick."""
     rng = np.random.default_rng(seed)
     events = arrival_schedule(stream, rng)
-    receiver = Receiver(StreamingEstimator(estimator, capacity=64))
+    receiver = Receiver(StreamingEstimator(estimator, capacity=64), insecure=True)
     out = np.empty((len(stream), 6))
     i = 0
     for t in range(len(stream)):
@@ -54,8 +54,8 @@ def run_streaming(estimator, stream: ReceivedStream, seed: int = 0, prepare: boo
 @pytest.mark.parametrize("name", list(ESTIMATORS))
 def test_streaming_equals_offline_for_every_classical_estimator(name: str) -> None:
     train = [random_stream(seed=s) for s in (1, 2, 3)]
-    estimator = make_estimator(name).fit(train)
     stream = random_stream(T=400, seed=10)
+    estimator = cover(make_estimator(name).fit(train), *train, stream)
     offline = estimator.estimate(stream)
     online, receiver = run_streaming(estimator, stream)
     np.testing.assert_allclose(online, offline, rtol=0, atol=1e-6)
@@ -69,9 +69,10 @@ def test_streaming_equals_offline_for_every_classical_estimator(name: str) -> No
 
 
 def test_offer_outcomes_and_bounded_buffer() -> None:
-    est = make_estimator("hold-last").fit([random_stream(seed=1)])
+    train = random_stream(seed=1)
+    est = make_estimator("hold-last").fit([train])
     s = StreamingEstimator(est, capacity=4)
-    frame = np.ones(76)
+    frame = train.trial.frames[0]  # plausible (the gate would refuse e.g. np.ones(76): 1 m off the workspace)
     assert s.offer(0, frame) == STORED
     assert s.offer(0, frame) == DUPLICATE
     assert s.offer(4, frame) == TOO_EARLY  # would need tick 0's slot
@@ -89,8 +90,9 @@ def test_estimator_may_keep_the_frame_it_was_given() -> None:
     """The ring slot is reused; the frame handed to ``step`` must not change under the estimator's feet."""
     from tipcast.kinematics.schema import SCHEMA
 
-    s = StreamingEstimator(make_estimator("hold-last").fit([random_stream(seed=1)]), capacity=2)
-    a, b = np.full(76, 1.0), np.full(76, 2.0)
+    train = random_stream(seed=1)
+    s = StreamingEstimator(make_estimator("hold-last").fit([train]), capacity=2)
+    a, b = train.trial.frames[0].copy(), train.trial.frames[2].copy()  # plausible: the gate keeps them
     s.offer(0, a)
     np.testing.assert_array_equal(s.tick(), a[SCHEMA.psm_position])
     s.offer(2, b)  # reuses slot 0, which held packet 0
@@ -111,12 +113,13 @@ def test_live_features_and_estimates_equal_offline_on_a_timed_channel() -> None:
     trace = simulate_trace(condition, len(base), seed=3, name=base.trial.name)
     assert trace.late.sum() > 10 and trace.lost.sum() > 10  # both ways of missing a tick occur
     stream = ReceivedStream(trial=base.trial, received=trace.received, features=network_features(trace))
-    estimator = make_estimator("kalman-cv").fit([random_stream(seed=1)])
+    train = random_stream(seed=1)
+    estimator = cover(make_estimator("kalman-cv").fit([train]), train, stream)
     offline = estimator.estimate(stream)
 
     ns = 1_000_000_000
     arrivals = sorted((int(round(trace.arrival_s[s] * ns)), s) for s in np.flatnonzero(~trace.lost))
-    receiver = Receiver(StreamingEstimator(estimator, capacity=64))
+    receiver = Receiver(StreamingEstimator(estimator, capacity=64), insecure=True)
     online, feats, i = np.empty_like(offline), np.empty_like(stream.features), 0
     for t in range(len(stream)):
         tick_ns = int(round((t / 30 + trace.deadline_s) * ns))

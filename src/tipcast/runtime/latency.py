@@ -62,7 +62,8 @@ def time_ticks(estimator: Estimator, trials: Sequence[Trial], ticks: int = 10_00
         # Datagrams are encoded before the clock runs: encoding is the sender's cost, not the patient's.
         frames, received = stream.trial.frames, stream.received
         datagrams = [encode(t, 0, frames[t], key) if received[t] else None for t in range(len(stream))]
-        receiver = Receiver(StreamingEstimator(estimator), key=key)
+        # key None: unauthenticated, which is safe here: the datagrams are this process's own, no socket
+        receiver = Receiver(StreamingEstimator(estimator), key=key, insecure=key is None)
         for data in datagrams:
             if i == total:
                 break

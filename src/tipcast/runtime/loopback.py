@@ -26,6 +26,7 @@ overrun; sockets have timeouts and are closed. Nothing outlives ``run_loopback``
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing as mp
 import secrets
 import select
@@ -128,7 +129,8 @@ class PatientSocket:
             data = self._recv()
             if data is None:
                 break
-            if receiver.handle_datagram(data, time.monotonic_ns()) in ("on_time", "late"):
+            if (receiver.handle_datagram(data, time.monotonic_ns()) in ("on_time", "late")
+                    and not math.isnan(receiver.last_latency_s)):  # NaN: a send time not sane, not a latency
                 latencies.append(receiver.last_latency_s)
         receiver.stats.kernel_drops = self.kernel_drops
 
@@ -290,7 +292,8 @@ def run_loopback(trial: Trial, estimator: Estimator, lost: np.ndarray, delay_s: 
         t0 = children.start(config.startup_timeout_s)
         surgeon_sock.close()  # the children hold their own copies now
         net_sock.close()
-        receiver = Receiver(StreamingEstimator(estimator, capacity=256), key=config.key)
+        receiver = Receiver(StreamingEstimator(estimator, capacity=256), key=config.key,
+                            insecure=config.insecure)
         live = _patient_loop(patient, receiver, n, t0, round(playout_s * NS))
         _drain_stragglers(patient, receiver, live["latencies"], children.done,
                           float(np.max(delay_s, initial=0.0)))

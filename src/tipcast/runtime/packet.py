@@ -66,10 +66,11 @@ _PAYLOAD_DTYPE = np.dtype(">f8")
 MAX_SEQ = 2**63 - 1
 
 #: Every reason ``PacketError`` may carry: decode's, the replay window's, and the receiver's ``too_early``
-#: (a sequence number implausibly far ahead of the current tick, refused before it could move the window).
+#: (a sequence number implausibly far ahead of the current tick, refused before it could move the window)
+#: and ``implausible`` (values the estimator's plausibility gate refuses, ``tipcast.estimators.gate``).
 REASONS = (
     "truncated", "oversized", "bad_magic", "bad_version", "bad_flags", "bad_length", "bad_seq",
-    "missing_tag", "bad_tag", "non_finite", "replayed", "too_old", "too_early",
+    "missing_tag", "bad_tag", "non_finite", "replayed", "too_old", "too_early", "implausible",
 )
 
 

@@ -71,16 +71,22 @@ def invariants(live: dict) -> dict[str, bool]:
     s, net, rx = live["surgeon"], live["network"], live["receiver"]
     accepted = rx["on_time"] + rx["late"]
     drops = rx["kernel_drops"] or 0
+    # packets the plausibility gate refused: with a key, only genuine packets get that far (a sender bug,
+    # a corrupt sensor, or an attacker holding the key), so they are part of what was delivered (a replay of
+    # one, e.g. the demo's own garbage, is refused again, so they bound the delivered count from above only)
+    implausible = rx.get("rejected_by_reason", {}).get("implausible", 0)
     checks = {
         "sent == lost in channel + delivered + undelivered":
             s.get("sent") == net.get("dropped", 0) + _genuine(net) + net.get("undelivered_at_shutdown", 0),
         "datagrams read == on time + late + rejected": rx["datagrams"] == accepted + rx["rejected"],
+        "implausible == sum of the gate's reasons":
+            implausible == sum(rx.get("implausible_by_reason", {}).values()),
         "read + kernel drops >= delivered + own garbage (foreign >= 0)": foreign_datagrams(live) >= 0,
     }
     if live["authenticated"]:  # only genuine packets can be accepted: each one is accounted for
         checks["sequence gaps == ticks - accepted"] = rx["sequence_gaps"] == live["n_ticks"] - accepted
-        checks["accepted <= delivered <= accepted + kernel drops"] = (
-            accepted <= _genuine(net) <= accepted + drops)
+        checks["accepted <= delivered <= accepted + implausible + kernel drops"] = (
+            accepted <= _genuine(net) <= accepted + implausible + drops)
         checks["ticks with their packet == on time"] = int(live["received"].sum()) == rx["on_time"]
     return checks
 
@@ -108,14 +114,18 @@ def _offline_same_pattern(est: Estimator, trial: Trial, live: dict) -> np.ndarra
 def _packets(live: dict) -> dict:
     rx, net = live["receiver"], live["network"]
     accepted = rx["on_time"] + rx["late"]
+    implausible = rx["rejected_by_reason"].get("implausible", 0)  # genuine, with a key: see ``invariants``
     return {
         "sent": live["surgeon"].get("sent"), "lost_in_channel": net.get("dropped"),
         "delivered": net.get("delivered"), "received_on_time": rx["on_time"], "late": rx["late"],
         "lost_ticks": int(live["n_ticks"] - live["received"].sum()), "rejected": rx["rejected"],
-        "rejected_by_reason": rx["rejected_by_reason"], "garbage_sent": net.get("garbage_sent", 0),
+        "rejected_by_reason": rx["rejected_by_reason"], "implausible_by_reason": rx["implausible_by_reason"],
+        "clamped_estimates": rx["clamped"], "insane_send_times": rx["insane_send_times"],
+        "garbage_sent": net.get("garbage_sent", 0),
         "garbage_by_kind": net.get("garbage_by_kind", {}), "foreign": foreign_datagrams(live),
         "sequence_gaps": rx["sequence_gaps"], "kernel_drops": rx["kernel_drops"],
-        "genuine_lost_on_host": max(0, _genuine(net) - accepted) if live["authenticated"] else None,
+        "genuine_lost_on_host": (max(0, _genuine(net) - accepted - implausible)
+                                 if live["authenticated"] else None),
     }
 
 

@@ -8,11 +8,17 @@ Packets arrive whenever the network delivers them: out of order, duplicated, lat
 
 Causal by construction: ``tick`` reads only slot t, and a packet for a tick already past is refused as late.
 
+The estimator's plausibility gate (``Estimator.step``) may refuse the packet of a tick (e.g. a jump from the
+last accepted position): the tick then counts as lost (``last_received`` False, ``last_rejected`` the
+reason) and ``implausible`` counts it by reason, exactly what the offline ``estimate`` does with the gate.
+
 A live loop calls ``tick`` on the critical path and ``prepare`` right after it, off the critical path (in
 the rest of the 33 ms frame): a neural estimator runs its forward pass there, not while the robot waits.
 """
 
 from __future__ import annotations
+
+from collections import Counter
 
 import numpy as np
 
@@ -39,13 +45,16 @@ class StreamingEstimator:
         self._frames = np.zeros((capacity, N_COLUMNS))
         self._seqs = np.full(capacity, -1, dtype=np.int64)
         self.first_tick = first_tick
+        self.implausible: Counter[str] = Counter()  # packets the gate refused at their tick, by reason
         self.reset()
 
     def reset(self) -> None:
         """Start a new stream at ``first_tick``: forget buffered packets and the estimator's state."""
         self._seqs.fill(-1)
         self.tick_index = self.first_tick  # the next tick to emit
-        self.last_received = False  # whether the last emitted tick had its packet
+        self.last_received = False  # whether the last emitted tick had its (plausible) packet
+        self.last_rejected: str | None = None  # why the gate refused the last tick's packet, if it did
+        self.implausible.clear()
         self.estimator.reset()
 
     def offer(self, seq: int, values: np.ndarray) -> str:
@@ -71,9 +80,17 @@ class StreamingEstimator:
         # A copy: the slot is reused ``capacity`` ticks later, and an estimator may keep the frame it got.
         frame = self._frames[slot].copy() if self._seqs[slot] == self.tick_index else None
         estimate = self.estimator.step(frame, features)
-        self.last_received = frame is not None
+        self.last_rejected = self.estimator.last_rejected if frame is not None else None
+        if self.last_rejected is not None:
+            self.implausible[self.last_rejected] += 1
+        self.last_received = frame is not None and self.last_rejected is None
         self.tick_index += 1
         return estimate
+
+    @property
+    def clamped(self) -> int:
+        """Estimates of this stream the gate clipped to the workspace box (or replaced, if not finite)."""
+        return self.estimator.gate_counts["clamped"]
 
     def prepare(self) -> None:
         """Between ticks, once the last estimate was emitted: let the estimator precompute what the next
