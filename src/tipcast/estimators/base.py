@@ -154,7 +154,7 @@ class Estimator(ABC):
         gate = self.__dict__.get("gate_")
         if gate is None:
             return None
-        code = int(gate.reasons(frame)[0])
+        code = gate.frame_code(frame)
         return GATE_REASONS[code - 1] if code else None
 
     # -- estimating ---------------------------------------------------------------------------------------

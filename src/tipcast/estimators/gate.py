@@ -56,11 +56,11 @@ _VELOCITY = np.stack([np.arange(76)[field(arm, "linear_velocity")] for arm in AR
 _POS = SCHEMA.psm_position
 
 
-def _speeds(frames: np.ndarray) -> np.ndarray:
-    """(n, 4) linear speed of each arm (m/s)."""
-    v = frames[:, _VELOCITY]
-    with np.errstate(over="ignore", invalid="ignore"):  # an absurd value squares to inf: refused anyway
-        return np.sqrt((v * v).sum(axis=-1))
+def _speed_sq(frames: np.ndarray) -> np.ndarray:
+    """(..., 4) squared linear speed of each arm (m²/s²), the sum written out so that one frame and a
+    stack of frames add in the same order (bit-identical decisions live and offline)."""
+    v = frames[..., _VELOCITY]
+    return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
 
 
 @dataclass(frozen=True)
@@ -85,22 +85,38 @@ class PlausibilityGate:
             raise ValueError("cannot learn a plausibility gate from no training trials")
         pos = np.concatenate([t.psm_position for t in trials])
         steps = [np.abs(np.diff(t.psm_position, axis=0)).max(initial=0.0) for t in trials]
-        speed = np.concatenate([_speeds(t.frames) for t in trials]).max(axis=0)
+        speed = np.sqrt(np.concatenate([_speed_sq(t.frames) for t in trials]).max(axis=0))
         return cls(low=pos.min(axis=0) - margin_m, high=pos.max(axis=0) + margin_m,
                    step_per_frame=factor * float(max(steps)), speed_limit=factor * speed,
                    margin_m=float(margin_m), factor=float(factor))
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_speed_limit_sq", self.speed_limit * self.speed_limit)
+
     # -- the checks ---------------------------------------------------------------------------------------
+    # A NaN compares False everywhere, so "not within" (rather than "beyond") also refuses it.
     def reasons(self, frames: np.ndarray) -> np.ndarray:
         """(n,) code of each frame's first failed frame-local check: 0 plausible, i + 1 for ``REASONS[i]``
-        (the ``step`` check needs the stream's history: ``GateState`` / ``admit``)."""
+        (the ``step`` check needs the stream's history: ``GateState`` / ``admit``). ``frame_code`` is the
+        same for one frame, faster."""
         frames = np.atleast_2d(frames)
         pos = frames[:, _POS]
-        # A NaN compares False everywhere, so "not within" (rather than "beyond") also refuses it.
         physical = ~(np.abs(frames) <= _BOUNDS).all(axis=1)
         box = ~((pos >= self.low) & (pos <= self.high)).all(axis=1)
-        speed = ~(_speeds(frames) <= self.speed_limit).all(axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):  # an absurd value squares to inf: refused anyway
+            speed = ~(_speed_sq(frames) <= self._speed_limit_sq).all(axis=1)
         return np.select([physical, box, speed], [1, 2, 3], 0)
+
+    def frame_code(self, frame: np.ndarray) -> int:
+        """``reasons`` of one (76,) frame, short-circuiting (the live path runs it per packet)."""
+        if not (np.abs(frame) <= _BOUNDS).all():
+            return 1
+        pos = frame[_POS]
+        if not ((pos >= self.low).all() and (pos <= self.high).all()):
+            return 2
+        if not (_speed_sq(frame) <= self._speed_limit_sq).all():  # |v| <= 100 m/s here: no overflow
+            return 3
+        return 0
 
     def step_ok(self, position: np.ndarray, anchor: np.ndarray, k: np.ndarray | int) -> np.ndarray | bool:
         """Whether a move from ``anchor`` (the last accepted position) to ``position`` k frames later is
@@ -185,7 +201,7 @@ class GateState:
         self._k += 1
         if frame is None:
             return None
-        code = int(self.gate.reasons(frame)[0])
+        code = self.gate.frame_code(frame)
         position = frame[_POS]
         if code == 0 and self._anchor is not None and not self.gate.step_ok(position, self._anchor, self._k):
             code = len(REASONS)  # "step"
@@ -197,7 +213,10 @@ class GateState:
         return None
 
     def clamp(self, estimate: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-        out, n = self.gate.clamp(estimate, fallback)
+        g = self.gate
+        if (estimate >= g.low).all() and (estimate <= g.high).all():  # the usual tick (False for a NaN)
+            return estimate
+        out, n = g.clamp(estimate, fallback)
         if n:
             self.counts["clamped"] += n
         return out
