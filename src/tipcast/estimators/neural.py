@@ -163,7 +163,7 @@ class NeuralEstimator(Estimator):
 
     def fit(self, streams: Sequence[ReceivedStream]) -> NeuralEstimator:
         """The network is trained by ``tipcast.training.train`` (and loaded here); ``fit`` learns only the
-        mean position used before the first packet, from the training streams."""
+        mean position used before the first packet and the plausibility gate, from the training streams."""
         if "network_" not in self.__dict__:
             self._check_fitted("fit")
         return super().fit(streams)

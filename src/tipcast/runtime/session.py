@@ -42,7 +42,8 @@ def fit_estimator(name: str | None, checkpoint: str | None, train: list[Trial],
         # local: loading a checkpoint needs torch (and maybe onnxruntime); a classical demo never loads them
         from tipcast.runtime.export import load_neural_estimator
 
-        return load_neural_estimator(checkpoint, backend=backend).fit(streams)  # fit = the mean position only
+        # fit = the mean position and the plausibility gate only (the network is the checkpoint's)
+        return load_neural_estimator(checkpoint, backend=backend).fit(streams)
     return make_estimator(name or DEFAULT_ESTIMATOR).fit(streams)
 
 
