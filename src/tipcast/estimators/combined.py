@@ -1,0 +1,425 @@
+"""Online combination of a learned estimator and the classical ones, by shadow errors per k-bin.
+
+At every received tick t the receiver learns the truth p_t, so it can score, for free and causally, what
+each candidate would have output at t had the packets s+1..t been lost, for the shadow anchors s = t − k
+(k = 1..K_max): a "shadow error". For the classical candidates the lost-tick output k ticks after an anchor
+is a formula on their state at s (hold-last p; linear p + k·slope; velocity / damped velocity p + c(k)·v;
+Kalman row 0 of F^k times the posterior state); for the neural one it is its forecast from anchor s (and,
+beyond its horizon H, "prior + held correction", so the bins past H learn how stale that is). Each
+candidate's forecasts from s are kept as one (J, K_max, 6) table, so a shadow update is a gather.
+
+Weights, per bin b of k (the protocol's gap bins, split at H; one more bin for k > H): exponentially
+weighted errors, i.e. Hedge on discounted losses. With ℓ_{b,j}(t) = min(1, ‖shadow error‖² / c_b²) ∈ [0, 1]
+(the mean over the tick's shadow anchors in bin b) and L_b ← γ·L_b + ℓ_b at every tick that scores bin b,
+candidate j gets w_{b,j} ∝ exp(−η·L_{b,j}); a lost tick k frames after the last packet outputs Σ_j w_{b(k),j}
+· (candidate j's own estimate). L starts at the mean loss on the weight streams (user C) times the memory
+1/(1 − γ): the state it would have in steady state there. For γ = 1 this is Hedge with a fixed η, whose
+regret against the best single candidate after n scored ticks is ≤ ln(J)/η + η·n/8 (Cesa-Bianchi & Lugosi,
+Prediction, Learning and Games, Thm 2.2; convex loss, so the weighted mean does at least as well as Hedge's
+random pick); γ < 1 applies the same rule to the last ≈ 1/(1 − γ) scored ticks, so it can follow a
+candidate that becomes better mid-stream (a tracking trade-off: no bound is claimed for it). η and γ are
+fixed per bin, chosen on the weight streams (validation user C) from a small grid by the squared error the
+combination would have had on that bin's shadow samples (plentiful in every bin, unlike real outages).
+
+Beyond the neural horizon the neural candidate holds its last correction; when that goes stale its shadow
+errors in the bins > H grow and the weights move to the best classical candidate there.
+
+Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every``) plus the
+candidates' own O(1) steps; a lost tick is one weighted sum. ``step`` is the reference; ``estimate`` gives the
+same numbers with the neural forecasts batched. Fitted attributes: ``candidates_`` (fitted estimators, the
+neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``init_loss_``, ``eta_``, ``discount_``,
+``tuning_`` and ``mean_position_``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any, Self
+
+import numpy as np
+
+from tipcast.estimators.base import N_TARGETS, Estimator
+from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
+from tipcast.estimators.neural import NeuralEstimator
+from tipcast.estimators.registry import make_estimator
+from tipcast.kinematics.schema import DT, SCHEMA
+from tipcast.network.stream import ReceivedStream, last_received_index
+from tipcast.neural.forecast import predict_source
+from tipcast.neural.windows import build_source
+from tipcast.protocol.metrics import GAP_BINS
+
+CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
+ETA_GRID = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+DISCOUNT_GRID = (0.9, 0.97, 0.99, 0.997, 0.999)
+
+
+def combination_bins(horizon: int, k_max: int) -> list[tuple[int, int]]:
+    """(lo, hi) bins of k: the protocol's gap bins up to k_max, split after ``horizon``; the last bin is
+    open-ended for estimation (its shadow errors come from k <= k_max)."""
+    los = sorted({lo for _, lo, _ in GAP_BINS if lo <= k_max} | ({horizon + 1} if horizon < k_max else set()))
+    return [(lo, (los[i + 1] - 1) if i + 1 < len(los) else k_max) for i, lo in enumerate(los)]
+
+
+def _law(est: Estimator, k: np.ndarray) -> tuple[str, Any]:
+    """How candidate ``est`` extrapolates k = 1..K ticks after an anchor: (kind, coefficients)."""
+    if isinstance(est, HoldLast):
+        return "hold", None
+    if isinstance(est, LinearExtrapolation):
+        return "linear", k.astype(float)
+    if isinstance(est, _VelocityBase):
+        return "velocity", est.gain_ * DT * est._basis(k)
+    if isinstance(est, _KalmanFilter):
+        F = KalmanBank(est.order, np.ones(1), np.ones(1), 1.0).F
+        return "kalman", np.stack([np.linalg.matrix_power(F, int(i))[0] for i in k])  # (K, n)
+    if isinstance(est, NeuralEstimator):
+        H = est.feature_config.horizon
+        extra = np.arange(H + 1, max(int(k[-1]), H) + 1)
+        return "neural", (H, est.prior.basis(extra), float(est.prior.basis(np.array(H))))
+    raise TypeError(f"combined: no shadow law for candidate {type(est).__name__}")
+
+
+def _tables(laws: list, K: int, P: np.ndarray, V: np.ndarray, slope: np.ndarray, kx: list,
+            fc: np.ndarray | None, hold: bool) -> np.ndarray:
+    """(n, J, K, 6): each candidate's lost-tick output k = 1..K ticks after each of n anchors.
+
+    P, V, slope: (n, 6) anchor position, velocity and linear slope; kx[j]: (n, order, 6) Kalman posterior of
+    candidate j (else None); fc: (n, H, 6) the neural forecasts from the anchors."""
+    out = np.empty((len(P), len(laws), K, N_TARGETS))
+    for j, (kind, c) in enumerate(laws):
+        if kind == "hold":
+            out[:, j] = P[:, None]
+        elif kind == "linear":
+            out[:, j] = P[:, None] + c[None, :, None] * slope[:, None]
+        elif kind == "velocity":
+            out[:, j] = P[:, None] + c[None, :, None] * V[:, None]
+        elif kind == "kalman":
+            out[:, j] = np.einsum("kn,ind->ikd", c, kx[j])
+        else:
+            H, extra, b_H = c
+            out[:, j, :min(H, K)] = fc[:, :K]
+            if K > H:
+                tail = P[:, None] + extra[None, :K - H, None] * V[:, None]
+                if hold:  # the correction of step H, carried on (NeuralEstimator's "hold" rule)
+                    tail += (fc[:, H - 1] - (P + b_H * V))[:, None]
+                out[:, j, H:] = tail
+    return out
+
+
+class CombinedEstimator(Estimator):
+    """``CombinedEstimator(neural=NeuralEstimator.from_checkpoint(run))``, then
+    ``fit(train_streams, weight_streams=val_streams)``."""
+
+    name = "combined"
+
+    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = CLASSICAL,
+                 eta: float | None = None, discount: float | None = None, k_max: int = 60,
+                 shadow_every: int = 8, loss_scale: float = 2.0) -> None:
+        if k_max < 1 or shadow_every < 1 or loss_scale <= 0:
+            raise ValueError(f"combined: need k_max >= 1, shadow_every >= 1, loss_scale > 0; got {k_max}, "
+                             f"{shadow_every}, {loss_scale}")
+        if eta is not None and eta <= 0 or discount is not None and not 0 < discount < 1:
+            raise ValueError(f"combined: need eta > 0 and 0 < discount < 1, got {eta}, {discount}")
+        if neural is None and not classical:
+            raise ValueError("combined: no candidate (give a neural estimator or classical names)")
+        self.neural, self.classical = neural, tuple(classical)
+        self.eta, self.discount, self.k_max = eta, discount, k_max
+        self.shadow_every, self.loss_scale = shadow_every, loss_scale
+
+    # -- fitting --------------------------------------------------------------------------------------------
+    def fit(self, streams: Sequence[ReceivedStream],
+            weight_streams: Sequence[ReceivedStream] | None = None) -> Self:
+        """Fit the classical candidates (and the neural one's mean position) on ``streams``; fit the loss
+        scale, the starting weights and η, γ on ``weight_streams`` (validation user C; default: ``streams``).
+        """
+        self._weight_streams = None if weight_streams is None else list(weight_streams)
+        try:
+            return super().fit(streams)
+        finally:
+            del self._weight_streams
+
+    def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
+        cands: list[Estimator] = []
+        if self.neural is not None:
+            # a copy sharing the model: the given estimator stays as it was
+            cands.append(self.neural.with_model(self.neural.model).fit(streams))
+        cands += [make_estimator(n).fit(streams) for n in self.classical]
+        K = self.k_max
+        H = cands[0].feature_config.horizon if self.neural is not None else K
+        bins = combination_bins(H, K)
+        fitted = {"candidates_": cands, "names_": tuple(c.name for c in cands), "bins_": bins,
+                  "laws_": [_law(c, np.arange(1, K + 1)) for c in cands]}
+        pieces = [self._pieces(fitted, s) for s in (self._weight_streams or streams)]
+        nb, J = len(bins), len(cands)
+        e2 = [np.concatenate([p["e2"][p["bin"] == b] for p in pieces]) for b in range(nb)]
+        # c_b: loss_scale × the RMS shadow error of the median candidate in the bin
+        scale2 = np.array([self.loss_scale**2 * np.median(x.mean(axis=0)) if len(x) else 1.0 for x in e2])
+        scale2 = np.maximum(scale2, 1e-12)
+        init = np.array([np.minimum(1.0, x / scale2[b]).mean(axis=0) if len(x) else np.zeros(J)
+                         for b, x in enumerate(e2)])
+        etas = np.array(ETA_GRID if self.eta is None else (self.eta,))
+        gammas = DISCOUNT_GRID if self.discount is None else (self.discount,)
+        # per bin: the (η, γ) whose combination has the smallest squared error on the weight streams'
+        # shadow samples (what it would have output at t had the packets since the anchor been lost) —
+        # every bin gets thousands of samples, even the ones past the horizon that c1..c6 rarely reach
+        sse = np.zeros((len(gammas), len(etas), nb))
+        for gi, g in enumerate(gammas):
+            gv = np.full(nb, g)
+            for p in pieces:
+                L = _losses(p, scale2, init, gv)
+                before = L[p["t"] - 1, p["bin"]]  # (n, J): the state at tick t, before its own shadows
+                for ei, eta in enumerate(etas):
+                    mix = np.einsum("nj,njd->nd", _softmax(-eta * before), p["tab"])
+                    np.add.at(sse[gi, ei], p["bin"], ((mix - p["P"][p["t"]]) ** 2).sum(axis=1))
+        flat = sse.reshape(-1, nb).argmin(axis=0)
+        gi, ei = np.unravel_index(flat, sse.shape[:2])
+        return {**fitted, "scale2_": scale2, "init_loss_": init, "eta_": etas[ei],
+                "discount_": np.array(gammas)[gi], "tuning_": {"eta": etas.tolist(), "discount": list(gammas),
+                                                              "shadow_sse": sse.tolist()}}
+
+    def fitted_params(self) -> dict[str, float]:
+        self._check_fitted("fitted_params")
+        return {**{f"eta_{lo}-{hi}": float(e) for (lo, hi), e in zip(self.bins_, self.eta_, strict=True)},
+                **{f"discount_{lo}-{hi}": float(g) for (lo, hi), g in zip(self.bins_, self.discount_,
+                                                                           strict=True)}}
+
+    # -- the whole stream, batched ------------------------------------------------------------------------
+    def _pieces(self, f: dict[str, Any], stream: ReceivedStream) -> dict[str, np.ndarray]:
+        """What the weights do not change: each candidate's estimate at the lost ticks, and every shadow
+        error sample (tick, bin, squared error per candidate)."""
+        frames, rec = stream.trial.frames, stream.received
+        T, K, m = len(stream), self.k_max, self.shadow_every
+        P, V = frames[:, SCHEMA.psm_position], frames[:, SCHEMA.psm_velocity]
+        last = last_received_index(rec)
+        lost = np.flatnonzero((~rec) & (last >= 0))
+        S = np.flatnonzero(rec & (np.arange(T) % m == 0))  # shadow anchors
+        outs = np.empty((len(lost), len(f["candidates_"]), N_TARGETS))
+        kx: list = []
+        fc = None
+        for j, c in enumerate(f["candidates_"]):
+            if isinstance(c, _KalmanFilter):
+                est, states = _kalman_run(c, stream, S)
+                kx.append(states)
+            else:
+                est = c.estimate(stream)
+                kx.append(None)
+            if isinstance(c, NeuralEstimator):
+                fc = _neural_forecasts(c, stream, S)
+            outs[:, j] = est[lost]
+        rx = np.flatnonzero(rec)
+        prev_of = np.full(T, -1)
+        prev_of[rx[1:]] = rx[:-1]
+        prev = prev_of[S]
+        slope = np.zeros((len(S), N_TARGETS))
+        has = prev >= 0
+        slope[has] = (P[S[has]] - P[prev[has]]) / (S[has] - prev[has])[:, None]
+        tab = _tables(f["laws_"], K, P[S], V[S], slope, kx, fc, self._hold(f["candidates_"]))
+        # shadow samples: anchor i scored at every received t = S[i] + k, k = 1..K
+        i, k = np.nonzero(np.ones((len(S), K), bool))
+        t, k = S[i] + k + 1, k + 1
+        ok = t < T
+        i, k, t = i[ok], k[ok], t[ok]
+        ok = rec[t]
+        i, k, t = i[ok], k[ok], t[ok]
+        tab = tab[i, :, k - 1]  # (n, J, 6): the shadow forecasts scored at t
+        e2 = ((tab - P[t][:, None]) ** 2).sum(axis=-1)  # (n, J)
+        bin_of = _bin_of(f["bins_"], K)
+        k_lost = np.minimum(lost - last[lost], K)
+        return {"lost": lost, "bin_lost": bin_of[k_lost], "outs": outs, "truth": P[lost], "t": t,
+                "k": k, "bin": bin_of[k], "e2": e2, "tab": tab, "T": np.array(T), "P": P, "rec": rec}
+
+    @staticmethod
+    def _hold(cands: list[Estimator]) -> bool:
+        return bool(cands) and isinstance(cands[0], NeuralEstimator) and cands[0].beyond_horizon == "hold"
+
+    def _estimate(self, stream: ReceivedStream) -> np.ndarray:
+        p = self._pieces(self.__dict__, stream)
+        out = np.where(stream.received[:, None], p["P"], self.mean_position_)
+        out[p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_)
+        return out
+
+    def estimate_all(self, stream: ReceivedStream) -> dict[str, np.ndarray]:
+        """{name: (T, 6)} every candidate's estimate and the combination's (``self.name``), from one pass:
+        a paired benchmark scores them all on the same traces at the cost of one."""
+        self._check_fitted("estimate_all")
+        p = self._pieces(self.__dict__, stream)
+        base = np.where(stream.received[:, None], p["P"], self.mean_position_)
+        out = {}
+        for j, name in enumerate(self.names_):
+            out[name] = base.copy()
+            out[name][p["lost"]] = p["outs"][:, j]
+        out[self.name] = base.copy()
+        out[self.name][p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_)
+        return out
+
+    def weights(self, stream: ReceivedStream) -> np.ndarray:
+        """(T, n_bins, J) the weights in force at every tick of ``stream`` (for figures)."""
+        self._check_fitted("weights")
+        p = self._pieces(self.__dict__, stream)
+        L = _losses(p, self.scale2_, self.init_loss_, self.discount_)
+        return _softmax(-self.eta_[:, None] * L)
+
+    # -- reference: one tick at a time ----------------------------------------------------------------------
+    def _reset(self) -> None:
+        for c in self.candidates_:
+            c.reset()
+        K, m = self.k_max, self.shadow_every
+        R = -(-K // m) + 1
+        self._tab = np.zeros((R, len(self.candidates_), K, N_TARGETS))
+        self._anchor = np.full(R, -(10**9))
+        self._bin = _bin_of(self.bins_, K)
+        self._L = self.init_loss_ / (1.0 - self.discount_)[:, None]
+        self._t, self._k = 0, -1
+        self._pending = -1  # ring slot whose neural part waits for the neural forecast
+
+    def prepare(self) -> None:
+        """Between ticks: the pending neural forecast (the newest shadow anchor's, and the neural
+        candidate's own). Changes no number, only when the forward pass runs."""
+        if "_pending" not in self.__dict__:
+            return
+        self._fill()
+        if isinstance(self.candidates_[0], NeuralEstimator):
+            self.candidates_[0].prepare()
+
+    def _fill(self) -> None:
+        if self._pending < 0:
+            return
+        ne, r = self.candidates_[0], self._pending
+        self._pending = -1
+        ne.prepare()
+        p, v = ne._state["p"], ne._state["v"]
+        self._tab[r, :1] = _tables(self.laws_[:1], self.k_max, p[None], v[None], None, [None],
+                                   ne._fc[None], self._hold(self.candidates_))[:, 0:1]
+
+    def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
+        self._fill()  # before the neural candidate sees the next packet
+        cands = self.candidates_
+        t = self._t
+        self._t += 1
+        if frame is None:
+            outs = np.stack([c.step(None, features) for c in cands])
+            if self._k < 0:
+                return self.mean_position_.copy()
+            self._k += 1
+            b = self._bin[min(self._k, self.k_max)]
+            z = -self.eta_[b] * self._L[b]
+            w = np.exp(z - z.max())
+            return (w / w.sum()) @ outs
+        for c in cands:
+            c.step(frame, features)
+        p = frame[SCHEMA.psm_position]
+        self._k = 0
+        self._shadow(t, p)
+        if t % self.shadow_every == 0:
+            self._store(t, frame)
+        return p.copy()
+
+    def _shadow(self, t: int, p: np.ndarray) -> None:
+        age = t - self._anchor
+        slots = np.flatnonzero((age >= 1) & (age <= self.k_max))
+        if not len(slots):
+            return
+        k = age[slots]
+        e2 = ((self._tab[slots, :, k - 1] - p) ** 2).sum(axis=-1)
+        b = self._bin[k]
+        loss = np.minimum(1.0, e2 / self.scale2_[b][:, None])
+        sums = np.zeros_like(self._L)
+        np.add.at(sums, b, loss)
+        cnt = np.bincount(b, minlength=len(self._L))
+        has = cnt > 0
+        self._L[has] = self.discount_[has, None] * self._L[has] + sums[has] / cnt[has, None]
+
+    def _store(self, t: int, frame: np.ndarray) -> None:
+        r = (t // self.shadow_every) % len(self._anchor)
+        self._anchor[r] = t
+        P, V = frame[SCHEMA.psm_position][None], frame[SCHEMA.psm_velocity][None]
+        slope = np.zeros((1, N_TARGETS))
+        kx: list = []
+        for c in self.candidates_:
+            if isinstance(c, LinearExtrapolation):
+                slope = c._slope[None]
+            kx.append(c._bank.x[0][None] if isinstance(c, _KalmanFilter) else None)
+        neural = isinstance(self.candidates_[0], NeuralEstimator)
+        j0 = 1 if neural else 0
+        self._tab[r, j0:] = _tables(self.laws_[j0:], self.k_max, P, V, slope, kx[j0:], None, False)[0]
+        if neural:
+            self._pending = r
+
+
+def _bin_of(bins: list[tuple[int, int]], K: int) -> np.ndarray:
+    """(K+1,) bin index of k = 0..K (k > K uses the last bin; k = 0 is never scored)."""
+    out = np.zeros(K + 1, dtype=int)
+    for b, (lo, hi) in enumerate(bins):
+        out[lo:hi + 1] = b
+    return out
+
+
+def _softmax(z: np.ndarray) -> np.ndarray:
+    w = np.exp(z - z.max(axis=-1, keepdims=True))
+    return w / w.sum(axis=-1, keepdims=True)
+
+
+def _losses(p: dict, scale2: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """(T, n_bins, J): the discounted losses L after each tick (the step loop's recursion, batched by
+    tick: the per-tick means are vectorised, the recursion is a loop over the scored ticks)."""
+    T, nb, J = int(p["T"]), *init.shape
+    loss = np.minimum(1.0, p["e2"] / scale2[p["bin"]][:, None])
+    sums = np.zeros((T, nb, J))
+    np.add.at(sums, (p["t"], p["bin"]), loss)
+    cnt = np.zeros((T, nb))
+    np.add.at(cnt, (p["t"], p["bin"]), 1.0)
+    L = np.empty((T, nb, J))
+    cur = init / (1.0 - g)[:, None]
+    scored = cnt.any(axis=1)
+    for t in range(T):
+        if scored[t]:
+            has = cnt[t] > 0
+            cur = cur.copy()
+            cur[has] = g[has, None] * cur[has] + sums[t, has] / cnt[t, has, None]
+        L[t] = cur
+    return L
+
+
+def _combine(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """The combined estimate at the lost ticks of one stream's pieces."""
+    if not len(p["lost"]):
+        return np.zeros((0, N_TARGETS))
+    L = _losses(p, scale2, init, g)
+    b = p["bin_lost"]
+    w = _softmax(-eta[b, None] * L[p["lost"], b])  # lost ticks add no shadow: L is the last received's
+    return np.einsum("nj,njd->nd", w, p["outs"])
+
+
+def _kalman_run(est: _KalmanFilter, stream: ReceivedStream, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The filter's estimates (T, 6) and its posterior states (len(at), order, 6) at ticks ``at``."""
+    est.reset()
+    bank = est._bank
+    frames, rec = stream.trial.frames, stream.received
+    out = np.empty((len(stream), N_TARGETS))
+    states = np.zeros((len(at), est.order, N_TARGETS))
+    want = np.zeros(len(stream), dtype=bool)
+    want[at] = True
+    n = 0
+    for t in range(len(stream)):
+        x = bank.step(frames[t, SCHEMA.psm_position] if rec[t] else None)
+        out[t] = est.mean_position_ if x is None else x[0]
+        if want[t]:
+            states[n] = bank.x[0]
+            n += 1
+    return out, states
+
+
+def _neural_forecasts(est: NeuralEstimator, stream: ReceivedStream, at: np.ndarray) -> np.ndarray:
+    """(len(at), H, 6) the neural forecasts from anchors ``at`` (received ticks), in one batched pass."""
+    src = build_source([stream], est.prior, est.stats, est.feature_config, anchors="all")
+    keep = np.isin(src.anchors - (est.feature_config.seq_len - 1), at)
+    src = dataclasses.replace(src, anchors=src.anchors[keep], stream_of=src.stream_of[keep],
+                              group_of=src.group_of[keep])
+    fc, _ = predict_source(est.model, src, est.prior, est.stats, est.batch_size, proj=est._proj)
+    return fc
+
+
+def combined_from_checkpoint(path: str, **params: Any) -> CombinedEstimator:
+    """The factory the CLI needs: ``combined`` around the network of a run directory (unfitted)."""
+    return CombinedEstimator(neural=NeuralEstimator.from_checkpoint(path), **params)

@@ -1,0 +1,142 @@
+"""CombinedEstimator: converges to the right candidate, causal, step == estimate, shadows = lost outputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tests.estimators.helpers import bursty_received, make_stream, make_trial, random_walk_trial
+from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stats_for
+
+from tipcast.estimators.base import NotFittedError
+from tipcast.estimators.combined import CombinedEstimator, combination_bins
+from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
+from tipcast.kinematics.schema import DT
+from tipcast.neural.models import build_model
+
+torch.set_num_threads(1)
+
+
+def _neural() -> NeuralEstimator:
+    """A tiny random GRU with a horizon of 6 (so the bins beyond the horizon are exercised)."""
+    torch.manual_seed(0)
+    stats = stats_for(short_trials(2, T=160))
+    model = build_model("gru", CFG, {"d_model": 16})
+    for p in model.parameters():
+        if torch.count_nonzero(p) == 0:
+            torch.nn.init.normal_(p, std=0.5)
+    return NeuralEstimator.from_parts(TrainedNetwork(model, CFG, stats, PRIOR))
+
+
+@pytest.fixture(scope="module")
+def fitted() -> tuple[CombinedEstimator, list]:
+    trials = short_trials(4, T=200)
+    rng = np.random.default_rng(0)
+    train = [random_stream(t, rng) for t in trials[:2]]
+    val = [random_stream(t, rng) for t in trials[2:3]]
+    ce = CombinedEstimator(neural=_neural(), k_max=12, shadow_every=3).fit(train, weight_streams=val)
+    return ce, [random_stream(trials[3], rng, condition="t") for _ in range(2)]
+
+
+def _step_loop(est, stream) -> np.ndarray:
+    est.reset()
+    out = []
+    for t in range(len(stream)):
+        out.append(est.step(stream.observed_frame(t), stream.features[t]))
+        if t % 2:
+            est.prepare()  # the live loop calls it between ticks; it must change no number
+    return np.stack(out)
+
+
+def test_step_equals_estimate(fitted) -> None:
+    ce, streams = fitted
+    for s in streams:
+        np.testing.assert_allclose(_step_loop(ce, s), ce.estimate(s), rtol=0, atol=1e-9)  # float32 model
+
+
+def test_causal_packets_after_t_never_change_estimates_up_to_t(fitted) -> None:
+    ce, streams = fitted
+    s = streams[0]
+    base = ce.estimate(s)
+    rng = np.random.default_rng(1)
+    for t in (40, 97, 150):
+        rec = s.received.copy()
+        rec[t + 1:] = rng.random(len(s) - t - 1) < 0.5
+        changed = make_stream(s.trial, rec, s.features)
+        np.testing.assert_array_equal(ce.estimate(changed)[:t + 1], base[:t + 1])
+        np.testing.assert_allclose(_step_loop(ce, changed)[:t + 1], base[:t + 1], rtol=0, atol=1e-9)
+
+
+def test_shadow_forecast_is_what_the_candidate_outputs_had_the_packets_been_lost(fitted) -> None:
+    """Anchor s of an all-received stream: its shadow forecast at s + k (every candidate, k up to k_max,
+    past the neural horizon too) equals the candidate's estimate at s + k when s+1..s+k are lost."""
+    ce, streams = fitted
+    trial = streams[0].trial
+    full = make_stream(trial, np.ones(len(trial), bool), streams[0].features)
+    p = ce._pieces(ce.__dict__, full)
+    s = 60  # a shadow anchor (60 % shadow_every == 0)
+    rec = np.ones(len(trial), bool)
+    rec[s + 1:s + 1 + ce.k_max] = False
+    lost = ce.estimate_all(make_stream(trial, rec, streams[0].features))
+    for k in range(1, ce.k_max + 1):
+        (row,) = np.flatnonzero((p["t"] == s + k) & (p["k"] == k))
+        for j, name in enumerate(ce.names_):
+            np.testing.assert_allclose(p["tab"][row, j], lost[name][s + k], rtol=0, atol=1e-9)
+
+
+def _linear_motion(T: int, v: np.ndarray, v_column: np.ndarray, name: str):
+    pos = 0.05 + np.arange(T)[:, None] * DT * v[None]
+    return make_trial(pos, np.broadcast_to(v_column, (T, 6)).copy(), name=name)
+
+
+def test_converges_to_the_right_candidate() -> None:
+    """Weights start (from the weight streams) on hold-last, which is right there; on a stream where the
+    tool moves at constant velocity, velocity extrapolation is exact and hold-last wrong: with η = 1,
+    γ = 0.9 and a shadow anchor every 4 ticks, the velocity weight of bin k = 1 passes 0.9 within 60 ticks
+    (≈ 15 scored updates), and every bin's within 120."""
+    v = np.array([0.02, -0.01, 0.015, 0.01, 0.02, -0.02])  # m/s
+    T = 400
+    moving = _linear_motion(T, v, v, "T_B001")
+    rng = np.random.default_rng(0)
+    train = [make_stream(moving, bursty_received(rng, T))]  # velocity gain fits to 1 here
+    still = make_stream(_linear_motion(T, 0 * v, v, "T_C001"), bursty_received(rng, T))  # hold-last right
+    ce = CombinedEstimator(classical=("hold-last", "velocity"), eta=1.0, discount=0.9, k_max=10,
+                           shadow_every=4).fit(train, weight_streams=[still])
+    assert ce.candidates_[1].gain_ == pytest.approx(1.0)
+    test = make_stream(_linear_motion(T, v, v, "T_E001"), np.ones(T, bool))
+    w = ce.weights(test)[:, :, 1]  # (T, bins): the velocity candidate's weight
+    assert (w[0] < 0.1).all()
+    assert w[60, 0] > 0.9
+    assert (w[120] > 0.9).all()
+    # and the estimate follows: after the weights moved, a lost tick is within 2 % of hold-last's error
+    rec = np.ones(T, bool)
+    rec[200:205] = False
+    est = ce.estimate(make_stream(test.trial, rec))
+    hold_err = np.abs(test.truth[199] - test.truth[200:205])
+    assert (np.abs(est[200:205] - test.truth[200:205]) <= 0.02 * hold_err + 1e-12).all()
+
+
+def test_bins_split_at_the_horizon() -> None:
+    bins = combination_bins(32, 60)
+    assert bins[0] == (1, 1) and (21, 30) in bins and (31, 32) in bins and bins[-1] == (33, 60)
+    assert combination_bins(6, 12) == [(1, 1), (2, 2), (3, 3), (4, 4), (5, 5), (6, 6), (7, 7), (8, 10),
+                                       (11, 12)]
+
+
+def test_contract() -> None:
+    ce = CombinedEstimator(classical=("hold-last", "damped-velocity"), k_max=8)
+    with pytest.raises(NotFittedError):
+        ce.estimate(make_stream(random_walk_trial(np.random.default_rng(0), 50), np.ones(50, bool)))
+    assert not hasattr(ce, "eta_")
+    assert ce.get_params()["k_max"] == 8
+    for bad in ({"k_max": 0}, {"eta": -1.0}, {"discount": 1.0}, {"neural": None, "classical": ()}):
+        with pytest.raises(ValueError):
+            CombinedEstimator(**bad)
+    rng = np.random.default_rng(0)
+    streams = [make_stream(random_walk_trial(rng, 200), bursty_received(rng, 200))]
+    ce.fit(streams)
+    assert ce.names_ == ("hold-last", "damped-velocity")
+    assert ce.eta_.shape == ce.discount_.shape == (len(ce.bins_),)
+    assert set(ce.fitted_params()) >= {"eta_1-1", "discount_1-1"}
+    ce.set_params(k_max=6)
+    assert not hasattr(ce, "eta_")
