@@ -50,18 +50,21 @@ def score(ce: CombinedEstimator, test, conds, traces: int) -> dict[str, dict[str
 
 
 def latency(ce: CombinedEstimator, stream, ticks: int = 1500) -> dict[str, float]:
-    """Per-tick ``step`` time (ms); ``prepare`` runs between ticks, outside the timed call."""
+    """Per-tick ``step`` time (ms); ``prepare`` runs between ticks, outside the timed call. Wall time and
+    this thread's CPU time (the machine is shared: wall time includes being descheduled)."""
     ce.reset()
-    dts = []
+    wall, cpu = [], []
     for t in range(min(ticks, len(stream))):
         frame = stream.observed_frame(t)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         ce.step(frame, stream.features[t])
-        dts.append(time.perf_counter() - t0)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
         ce.prepare()
-    d = 1e3 * np.array(dts)
-    return {"p50_ms": float(np.percentile(d, 50)), "p99_ms": float(np.percentile(d, 99)),
-            "max_ms": float(d.max()), "ticks": len(d)}
+    w, c = 1e3 * np.array(wall), 1e3 * np.array(cpu)
+    return {"p50_ms": float(np.percentile(w, 50)), "p99_ms": float(np.percentile(w, 99)),
+            "max_ms": float(w.max()), "cpu_p50_ms": float(np.percentile(c, 50)),
+            "cpu_p99_ms": float(np.percentile(c, 99)), "ticks": len(w)}
 
 
 def ratio_table(task: str, rmse: dict[str, dict[str, float]], rows: list[str]) -> str:
@@ -125,7 +128,17 @@ def main() -> None:
     ap.add_argument("--figure", type=Path, default=Path("docs/figures/combined_weights_b2.png"))
     ap.add_argument("--out", type=Path, default=Path("runs/combined"))
     ap.add_argument("--merge", default="", help="comma-separated combined.json files: only print them")
+    ap.add_argument("--latency-only", action="store_true",
+                    help="only the step latency (candidates fitted on 3 training trials: same cost per tick)")
     a = ap.parse_args()
+    if a.latency_only:
+        torch.set_num_threads(1)
+        split = split_by_user(load_or_synthesize(a.data, "Knot_Tying"))
+        ce = combined_from_checkpoint(a.runs.split(",")[0]).fit(fit_streams(split.train[:3]),
+                                                               weight_streams=fit_streams(split.val[:1]))
+        for c in ("c3", "b2"):
+            print(c, latency(ce, make_streams(split.test[:1], c, [0])[0], ticks=3000))
+        return
     if a.merge:
         merge([Path(f) for f in a.merge.split(",")])
         return

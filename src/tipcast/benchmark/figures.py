@@ -210,22 +210,24 @@ def write_all(
 
 def fig_combination_weights(ticks: np.ndarray, weights: np.ndarray, names: list[str], received: np.ndarray,
                             horizon: int, path: Path) -> Path:
-    """The combination's weights in force at each tick (the bin of that tick's k), stacked, over a burst.
+    """The combination's weights in force at each tick (the bin of that tick's k), one line per candidate,
+    over a burst.
 
-    ``weights`` is (n_ticks, J) for candidates ``names``; lost ticks are shaded, and the tick where the
-    burst passes the neural horizon is marked.
+    ``weights`` is (n_ticks, J) for candidates ``names`` (the first is the neural one); lost ticks are
+    shaded, and the tick where the burst passes the neural horizon is marked.
     """
     fig, ax = plt.subplots(figsize=(9, 3.6))
-    ax.stackplot(ticks, weights.T, labels=names, colors=[COLORS.get(n) or "#d62728" for n in names],
-                 alpha=0.85, step="post")
     _shade_lost(ax, received, t0=int(ticks[0]))
+    for j, name in enumerate(names):
+        ax.step(ticks, weights[:, j], where="mid", label=name, color=COLORS.get(name, "#d62728"),
+                lw=2.2 if j == 0 else 1.3, ls="-" if j == 0 else "--")
     starts, lengths = runs(~np.asarray(received, bool))
     for a, n in zip(starts, lengths, strict=True):
         if n > horizon:
             ax.axvline(ticks[0] + a + horizon, color="k", ls=":", lw=1.2, label=f"k = H = {horizon}")
     ax.set_xlabel("tick (30 Hz)")
     ax.set_ylabel("weight")
-    ax.set_ylim(0, 1)
+    ax.set_ylim(-0.02, 1.02)
     ax.set_title("combined: candidate weights over a b2 burst (bin of k at each tick)")
     ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
     return _save(fig, Path(path))

@@ -269,9 +269,10 @@ class CombinedEstimator(Estimator):
         self._tab = np.zeros((R, len(self.candidates_), K, N_TARGETS))
         self._anchor = np.full(R, -(10**9))
         self._bin = _bin_of(self.bins_, K)
+        self._eye = np.eye(len(self.bins_))
         self._L = self.init_loss_ / (1.0 - self.discount_)[:, None]
         self._t, self._k = 0, -1
-        self._pending = -1  # ring slot whose neural part waits for the neural forecast
+        self._pending = -1  # ring slot whose table waits for ``_fill`` (states in ``_pending_state``)
 
     def prepare(self) -> None:
         """Between ticks: the pending neural forecast (the newest shadow anchor's, and the neural
@@ -283,14 +284,18 @@ class CombinedEstimator(Estimator):
             self.candidates_[0].prepare()
 
     def _fill(self) -> None:
+        """Compute the pending shadow anchor's table from the states ``_store`` kept (deferred: it is the
+        costly part of a received tick, and ``prepare`` runs it between ticks)."""
         if self._pending < 0:
             return
-        ne, r = self.candidates_[0], self._pending
+        r, (P, V, slope, kx) = self._pending, self._pending_state
         self._pending = -1
-        ne.prepare()
-        p, v = ne._state["p"], ne._state["v"]
-        self._tab[r, :1] = _tables(self.laws_[:1], self.k_max, p[None], v[None], None, [None],
-                                   ne._fc[None], self._hold(self.candidates_))[:, 0:1]
+        fc = None
+        if isinstance(self.candidates_[0], NeuralEstimator):
+            ne = self.candidates_[0]
+            ne.prepare()  # the anchor's forecast (a no-op when it already ran)
+            fc = ne._fc[None]
+        self._tab[r] = _tables(self.laws_, self.k_max, P, V, slope, kx, fc, self._hold(self.candidates_))[0]
 
     def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         self._fill()  # before the neural candidate sees the next packet
@@ -324,27 +329,24 @@ class CombinedEstimator(Estimator):
         e2 = ((self._tab[slots, :, k - 1] - p) ** 2).sum(axis=-1)
         b = self._bin[k]
         loss = np.minimum(1.0, e2 / self.scale2_[b][:, None])
-        sums = np.zeros_like(self._L)
-        np.add.at(sums, b, loss)
-        cnt = np.bincount(b, minlength=len(self._L))
+        onehot = self._eye[b]  # (n, n_bins): a matrix product sums the samples per bin (no np.add.at)
+        cnt = onehot.sum(axis=0)
         has = cnt > 0
-        self._L[has] = self.discount_[has, None] * self._L[has] + sums[has] / cnt[has, None]
+        self._L[has] = self.discount_[has, None] * self._L[has] + (onehot.T @ loss)[has] / cnt[has, None]
 
     def _store(self, t: int, frame: np.ndarray) -> None:
+        """Tick t is a shadow anchor: keep the candidates' states now (they move on at the next tick); the
+        table is built by ``_fill``."""
         r = (t // self.shadow_every) % len(self._anchor)
         self._anchor[r] = t
-        P, V = frame[SCHEMA.psm_position][None], frame[SCHEMA.psm_velocity][None]
         slope = np.zeros((1, N_TARGETS))
         kx: list = []
         for c in self.candidates_:
             if isinstance(c, LinearExtrapolation):
-                slope = c._slope[None]
-            kx.append(c._bank.x[0][None] if isinstance(c, _KalmanFilter) else None)
-        neural = isinstance(self.candidates_[0], NeuralEstimator)
-        j0 = 1 if neural else 0
-        self._tab[r, j0:] = _tables(self.laws_[j0:], self.k_max, P, V, slope, kx[j0:], None, False)[0]
-        if neural:
-            self._pending = r
+                slope = c._slope[None].copy()
+            kx.append(c._bank.x[0][None].copy() if isinstance(c, _KalmanFilter) else None)
+        P, V = frame[SCHEMA.psm_position][None].copy(), frame[SCHEMA.psm_velocity][None].copy()
+        self._pending, self._pending_state = r, (P, V, slope, kx)
 
 
 def _bin_of(bins: list[tuple[int, int]], K: int) -> np.ndarray:
