@@ -114,6 +114,12 @@ def test_converges_to_the_right_candidate() -> None:
     est = ce.estimate(make_stream(test.trial, rec))
     hold_err = np.abs(test.truth[199] - test.truth[200:205])
     assert (np.abs(est[200:205] - test.truth[200:205]) <= 0.02 * hold_err + 1e-12).all()
+    # past k_max no shadow vouches for a candidate: only the saturating ones (here hold-last) keep weight
+    rec[250:290] = False
+    est = ce.estimate(make_stream(test.trial, rec))
+    far = est[250 + ce.k_max:290]
+    np.testing.assert_array_equal(far, np.broadcast_to(test.truth[249], far.shape))
+    assert np.abs(est[250 + ce.k_max - 1] - test.truth[249]).max() > 1e-4  # at k = k_max still velocity
 
 
 def test_bins_split_at_the_horizon() -> None:

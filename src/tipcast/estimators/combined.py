@@ -40,7 +40,7 @@ from typing import Any, Self
 import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
-from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation, _VelocityBase
 from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.registry import make_estimator
@@ -148,8 +148,13 @@ class CombinedEstimator(Estimator):
         K = self.k_max
         H = cands[0].feature_config.horizon if self.neural is not None else K
         bins = combination_bins(H, K)
+        # candidates whose extrapolation saturates (hold-last, damped velocity, the neural one: its prior is
+        # damped and its correction held): past k_max there is no shadow evidence, and only these are safe
+        # over an outage of any length (linear / velocity / Kalman run away), so only they keep weight there
+        bounded = np.array([isinstance(c, HoldLast | DampedVelocity | NeuralEstimator) for c in cands])
         fitted = {"candidates_": cands, "names_": tuple(c.name for c in cands), "bins_": bins,
-                  "laws_": [_law(c, np.arange(1, K + 1)) for c in cands]}
+                  "laws_": [_law(c, np.arange(1, K + 1)) for c in cands],
+                  "bounded_": bounded if bounded.any() else np.ones(len(cands), bool)}
         pieces = [self._pieces(fitted, s) for s in (self._weight_streams or streams)]
         nb, J = len(bins), len(cands)
         e2 = [np.concatenate([p["e2"][p["bin"] == b] for p in pieces]) for b in range(nb)]
@@ -225,8 +230,9 @@ class CombinedEstimator(Estimator):
         tab = tab[i, :, k - 1]  # (n, J, 6): the shadow forecasts scored at t
         e2 = ((tab - P[t][:, None]) ** 2).sum(axis=-1)  # (n, J)
         bin_of = _bin_of(f["bins_"], K)
-        k_lost = np.minimum(lost - last[lost], K)
-        return {"lost": lost, "bin_lost": bin_of[k_lost], "outs": outs, "truth": P[lost], "t": t,
+        k_lost = lost - last[lost]
+        return {"lost": lost, "bin_lost": bin_of[np.minimum(k_lost, K)], "far": k_lost > K, "outs": outs,
+                "truth": P[lost], "t": t,
                 "k": k, "bin": bin_of[k], "e2": e2, "tab": tab, "T": np.array(T), "P": P, "rec": rec}
 
     @staticmethod
@@ -236,7 +242,8 @@ class CombinedEstimator(Estimator):
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         p = self._pieces(self.__dict__, stream)
         out = np.where(stream.received[:, None], p["P"], self.mean_position_)
-        out[p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_)
+        out[p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_,
+                                  self.bounded_)
         return out
 
     def estimate_all(self, stream: ReceivedStream) -> dict[str, np.ndarray]:
@@ -250,7 +257,8 @@ class CombinedEstimator(Estimator):
             out[name] = base.copy()
             out[name][p["lost"]] = p["outs"][:, j]
         out[self.name] = base.copy()
-        out[self.name][p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_)
+        out[self.name][p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_,
+                                  self.bounded_)
         return out
 
     def weights(self, stream: ReceivedStream) -> np.ndarray:
@@ -310,6 +318,8 @@ class CombinedEstimator(Estimator):
             b = self._bin[min(self._k, self.k_max)]
             z = -self.eta_[b] * self._L[b]
             w = np.exp(z - z.max())
+            if self._k > self.k_max:
+                w = np.where(self.bounded_, w, 0.0) + 1e-300 * self.bounded_
             return (w / w.sum()) @ outs
         for c in cands:
             c.step(frame, features)
@@ -383,13 +393,18 @@ def _losses(p: dict, scale2: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.
     return L
 
 
-def _combine(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """The combined estimate at the lost ticks of one stream's pieces."""
+def _combine(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray, g: np.ndarray,
+             bounded: np.ndarray) -> np.ndarray:
+    """The combined estimate at the lost ticks of one stream's pieces (past k_max: bounded candidates)."""
     if not len(p["lost"]):
         return np.zeros((0, N_TARGETS))
     L = _losses(p, scale2, init, g)
     b = p["bin_lost"]
-    w = _softmax(-eta[b, None] * L[p["lost"], b])  # lost ticks add no shadow: L is the last received's
+    z = -eta[b, None] * L[p["lost"], b]  # lost ticks add no shadow: L is the last received's
+    w = np.exp(z - z.max(axis=1, keepdims=True))
+    far = p["far"]
+    w[far] = np.where(bounded, w[far], 0.0) + 1e-300 * bounded
+    w /= w.sum(axis=1, keepdims=True)
     return np.einsum("nj,njd->nd", w, p["outs"])
 
 
