@@ -91,6 +91,9 @@ def weights_figure(ce: CombinedEstimator, test, path: Path) -> Path:
     for b, (lo, hi) in enumerate(ce.bins_):
         bin_of[lo:hi + 1] = b
     used = w[np.arange(t0, t1), bin_of[np.clip(k, 0, ce.k_max)]]  # the bin each tick's estimate uses
+    far = k > ce.k_max  # past k_max only the saturating candidates keep weight (as the estimate does)
+    used[far] = used[far] * ce.bounded_
+    used[far] /= used[far].sum(axis=1, keepdims=True)
     return fig_combination_weights(np.arange(t0, t1), used, list(ce.names_), s.received[t0:t1],
                                    horizon=ce.candidates_[0].feature_config.horizon, path=path)
 
