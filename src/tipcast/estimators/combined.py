@@ -22,13 +22,15 @@ fixed per bin, chosen on the weight streams (validation user C) from a small gri
 combination would have had on that bin's shadow samples (plentiful in every bin, unlike real outages).
 
 Beyond the neural horizon the neural candidate holds its last correction; when that goes stale its shadow
-errors in the bins > H grow and the weights move to the best classical candidate there.
+errors in the bins > H grow and the weights move to the best classical candidate there. Past k_max no
+shadow vouches for anything, so only the candidates whose extrapolation saturates (hold-last, damped
+velocity, the neural one) keep their weight (``bounded_``): linear, velocity and Kalman run away there.
 
 Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every``) plus the
 candidates' own O(1) steps; a lost tick is one weighted sum. ``step`` is the reference; ``estimate`` gives the
 same numbers with the neural forecasts batched. Fitted attributes: ``candidates_`` (fitted estimators, the
 neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``init_loss_``, ``eta_``, ``discount_``,
-``tuning_`` and ``mean_position_``.
+``bounded_``, ``tuning_`` and ``mean_position_``.
 """
 
 from __future__ import annotations
@@ -262,7 +264,8 @@ class CombinedEstimator(Estimator):
         return out
 
     def weights(self, stream: ReceivedStream) -> np.ndarray:
-        """(T, n_bins, J) the weights in force at every tick of ``stream`` (for figures)."""
+        """(T, n_bins, J) the weights in force at every tick of ``stream`` (for figures); past k_max the
+        estimate renormalises the last bin's over the saturating candidates (``bounded_``)."""
         self._check_fitted("weights")
         p = self._pieces(self.__dict__, stream)
         L = _losses(p, self.scale2_, self.init_loss_, self.discount_)
