@@ -125,7 +125,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--tasks", default="Knot_Tying,Needle_Passing")
-    ap.add_argument("--runs", required=True, help="comma-separated run directories (best.pt)")
+    ap.add_argument("--runs", default="", help="comma-separated run directories (best.pt)")
     ap.add_argument("--traces", type=int, default=5)
     ap.add_argument("--conditions", default=",".join(CONDS))
     ap.add_argument("--figure", type=Path, default=Path("docs/figures/combined_weights_b2.png"))
