@@ -113,7 +113,7 @@ def print_tables(task: str, per_run: list[dict]) -> None:
 def merge(files: list[Path]) -> None:
     """Print the tables of several ``combined.json`` (one run each, e.g. run in parallel) pooled."""
     reports = [json.loads(f.read_text()) for f in files]
-    for task in reports[0]["tasks"]:
+    for task in dict.fromkeys(t for r in reports for t in r["tasks"]):
         per_run = [p for r in reports for p in r["tasks"].get(task, {}).get("per_run", [])]
         print_tables(task, per_run)
     for r in reports:
