@@ -40,6 +40,11 @@ class HoldLast(Estimator):
             self._p = frame[SCHEMA.psm_position]
         return (self.mean_position_ if self._p is None else self._p).copy()
 
+    def peek_lost(self) -> np.ndarray:
+        """The estimate ``step(None)`` would return now, without consuming the tick (O(1), no copy)."""
+        self._check_fitted("peek_lost")
+        return (self.mean_position_ if self._p is None else self._p).copy()
+
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         last = last_received_index(stream.received)
         out = stream.trial.frames[np.maximum(last, 0)][:, SCHEMA.psm_position]
@@ -71,6 +76,11 @@ class LinearExtrapolation(Estimator):
         if self._p is None:
             return self.mean_position_.copy()
         return self._p + self._slope * self._k
+
+    def peek_lost(self) -> np.ndarray:
+        """The estimate ``step(None)`` would return now, without consuming the tick (O(1), no copy)."""
+        self._check_fitted("peek_lost")
+        return self.mean_position_.copy() if self._p is None else self._p + self._slope * (self._k + 1)
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         received = stream.received
@@ -115,6 +125,13 @@ class _VelocityBase(Estimator):
         if self._p is None:
             return self.mean_position_.copy()
         return self._p + (self.gain_ * DT * float(self._basis(np.array(self._k)))) * self._v
+
+    def peek_lost(self) -> np.ndarray:
+        """The estimate ``step(None)`` would return now, without consuming the tick (O(1), no copy)."""
+        self._check_fitted("peek_lost")
+        if self._p is None:
+            return self.mean_position_.copy()
+        return self._p + (self.gain_ * DT * float(self._basis(np.array(self._k + 1)))) * self._v
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         frames = stream.trial.frames

@@ -111,6 +111,12 @@ class _KalmanFilter(Estimator):
         x = self._bank.step(None if frame is None else frame[SCHEMA.psm_position])
         return self.mean_position_.copy() if x is None else x[0].copy()
 
+    def peek_lost(self) -> np.ndarray:
+        """The estimate ``step(None)`` would return now: the one-tick prediction, no update (O(1))."""
+        self._check_fitted("peek_lost")
+        bank = self._bank
+        return self.mean_position_.copy() if bank.x is None else bank.F[0] @ bank.x[0]
+
     def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         if self.process_noise is not None and self.measurement_noise is not None:
             return {"process_noise_": float(self.process_noise),

@@ -221,6 +221,17 @@ class NeuralEstimator(Estimator):
         if self._proj is not None:
             self._fc[:] = project_forecast_np(self._proj, self._fc[None], p[None])[0]
 
+    def peek_lost(self) -> np.ndarray:
+        """The estimate ``step(None)`` would return now, without consuming the tick: a lookup in the
+        pending forecast (running it first if a received tick left it pending — ``prepare``, which changes
+        no number), no copy of the state."""
+        self._check_fitted("peek_lost")
+        st = self._state
+        if st["p"] is None:
+            return self.mean_position_.copy()
+        self.prepare()
+        return self._lookup(st["k"] + 1, st["p"], st["v"], self._fc)
+
     def _lookup(self, k: int, p: np.ndarray, v: np.ndarray, fc: np.ndarray) -> np.ndarray:
         H = len(fc)
         if k <= H:

@@ -7,10 +7,9 @@ task and the network, which is what a calibrated bound needs to know at run time
 
 - ``ShadowReference``: the damped-velocity law (``tipcast.network.stream.damped_basis``) forecast from each
   of the last H received anchors: an estimator-agnostic difficulty score at O(H) per tick (H numpy rows).
-- ``peek_lost``: the estimator's *own* lost-tick estimate without consuming the tick. The classical
-  estimators have it as a formula on their state; anything else falls back to stepping a deep copy.
-  The smallest API to add to ``Estimator`` for this is ``peek_lost() -> np.ndarray`` (listed for the lead);
-  until then this module provides it beside the estimators, reading their state.
+- ``peek_lost``: the estimator's *own* lost-tick estimate without consuming the tick: the estimator's
+  ``peek_lost`` method (classical: a formula on the state; neural: its pending forecast); anything else
+  falls back to stepping a deep copy.
 """
 
 from __future__ import annotations
@@ -20,7 +19,6 @@ import copy
 import numpy as np
 
 from tipcast.estimators.base import Estimator
-from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, _VelocityBase
 from tipcast.kinematics.schema import DT, SCHEMA
 from tipcast.network.stream import damped_basis
 
@@ -28,19 +26,13 @@ from tipcast.network.stream import damped_basis
 def peek_lost(est: Estimator) -> np.ndarray:
     """The (6,) estimate ``est.step(None)`` would return now, without changing ``est``.
 
-    A formula on the state for hold-last, linear and the velocity family (O(1)); any other estimator is
-    stepped on a deep copy (correct, but as costly as its state — the lead should add ``peek_lost`` to
-    ``Estimator`` so a neural estimator can answer from its cached forecast instead).
+    The estimators here answer with their own ``peek_lost`` (a formula on their state, or the neural
+    model's pending forecast: O(1)); any other estimator is stepped on a deep copy (correct, but as costly
+    as its state).
     """
-    p = getattr(est, "_p", None)
-    if isinstance(est, HoldLast):
-        return (est.mean_position_ if p is None else p).copy()
-    if isinstance(est, LinearExtrapolation):
-        return est.mean_position_.copy() if p is None else p + est._slope * (est._k + 1)
-    if isinstance(est, _VelocityBase):
-        if p is None:
-            return est.mean_position_.copy()
-        return p + (est.gain_ * DT * float(est._basis(np.array(est._k + 1)))) * est._v
+    own = getattr(est, "peek_lost", None)
+    if callable(own):
+        return own()
     return copy.deepcopy(est).step(None)
 
 
