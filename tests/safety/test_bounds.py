@@ -35,8 +35,8 @@ def test_mondrian_quantiles_equal_crepes(fitted):
     dv, bound, cal, _ = fitted
     k, err, sigma, _ = calibration_scores(bound, cal, dv)
     arm = np.tile([0, 1], len(k) // 2)
-    sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma) ** bound.power
     bins = k_bin(k)
+    sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma) ** bound.power[bins]
     cr = crepes.ConformalRegressor().fit(residuals=err, sigmas=sigma, bins=bins)
     probe_bins = np.unique(bins)
     hi = cr.predict_int(np.zeros(len(probe_bins)), sigmas=np.ones(len(probe_bins)), bins=probe_bins,

@@ -76,3 +76,22 @@ def test_limits_from_trials_and_plain_data():
     assert Limits.from_dict(lim.to_dict()).to_dict() == lim.to_dict()
     # the truth itself breaks its own p99.9 limits now and then: the counter is not trivially zero
     assert count_violations(np.concatenate([t.psm_position for t in trials]), lim) > 0
+
+
+def test_rejoin_plans_toward_the_moving_target():
+    """A target moving at 1.5 mm/tick, met 8 mm behind: the command closes the gap within the limits
+    and then rides the target exactly (no lag left)."""
+    gov = Governor(LIMITS)
+    v = np.array([0.0015, 0.0, 0.0, 0.0015, 0.0, 0.0])
+    x0 = np.array([-0.015, 0.04, 0.0, 0.05, 0.04, -0.05])  # stays inside the box throughout
+    for t in range(5):  # tracking at the target's speed
+        gov.step(x0 + v * t, np.zeros(2), True)
+    cmds, gaps = [], []
+    for t in range(5, 50):  # the target jumps 8 mm ahead (a packet after an outage) and moves on
+        x = x0 + v * t + np.array([0.008, 0.0, 0.0, 0.008, 0.0, 0.0])
+        c, s = gov.step(x, np.zeros(2), True)
+        cmds.append(c)
+        gaps.append(np.abs(c - x).max())
+    assert count_violations(np.array(cmds), LIMITS) == 0
+    assert gaps[0] > 1e-3 and max(gaps[-20:]) < 1e-9  # rejoined, then exactly on the moving target
+    assert int(np.argmax(np.array(gaps) < 1e-9)) < 15

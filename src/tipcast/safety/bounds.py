@@ -72,7 +72,8 @@ class ConformalBound:
     ``sigma_default`` stands in for σ until the stream's first 1-step shadow.
     """
 
-    def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.1, power: float = 0.4,
+    def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.1,
+                 power: float | Sequence[float] = 0.4,
                  gamma: float = 0.01, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
                  sigma_default: np.ndarray | Sequence | None = None, carry: bool = True) -> None:
         if not 0.0 < alpha < 1.0:
@@ -80,7 +81,9 @@ class ConformalBound:
         if gamma < 0 or feedback_horizon < 1:
             raise ValueError(f"ConformalBound: need gamma >= 0 and feedback_horizon >= 1, got {gamma}, "
                              f"{feedback_horizon}")
-        self.alpha, self.gamma, self.power = float(alpha), float(gamma), float(power)
+        self.alpha, self.gamma = float(alpha), float(gamma)
+        # β per k-bin (one number is every bin's): how strongly the difficulty scales the radius there
+        self.power = np.broadcast_to(np.asarray(power, float), (len(GAP_BINS),)).copy()
         self.carry = bool(carry)
         self.theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
@@ -110,7 +113,7 @@ class ConformalBound:
     def _radius(self, k: int, sigma: np.ndarray, theta: np.ndarray) -> np.ndarray:
         assert self.quantiles is not None
         b = int(k_bin(k))
-        return self.quantiles[b] * sigma**self.power * np.exp(theta[b])
+        return self.quantiles[b] * sigma ** self.power[b] * np.exp(theta[b])
 
     def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> np.ndarray:
         """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t."""
@@ -139,8 +142,8 @@ class ConformalBound:
         H = len(ok)
         sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
         assert self.quantiles is not None
-        q = self.quantiles[k_bin(np.arange(1, H + 1))]
-        r = q[:, None] * sig**self.power * np.exp(self.theta[k_bin(np.arange(1, H + 1))])
+        hb = k_bin(np.arange(1, H + 1))
+        r = self.quantiles[hb, None] * sig ** self.power[hb, None] * np.exp(self.theta[hb])
         miss = (ref.shadow_errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
@@ -151,7 +154,7 @@ class ConformalBound:
         """The calibration (not the per-stream state) as JSON-able plain data."""
         ref = self.reference
         return {"kind": "mondrian-normalised-conformal", "alpha": self.alpha, "gamma": self.gamma,
-                "power": self.power, "carry": self.carry,
+                "power": self.power.tolist(), "carry": self.carry,
                 "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
                 "feedback_horizon": ref.horizon,
                 "bins": [label for label, _, _ in GAP_BINS],
@@ -203,7 +206,12 @@ def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
 def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
               estimator: Estimator) -> ConformalBound:
     """Fit ``bound.quantiles`` (per k-bin) and ``sigma_default`` on calibration streams (user C only)."""
-    k, err, sigma, finals = calibration_scores(bound, streams, estimator)
+    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator))
+
+
+def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: np.ndarray,
+                  finals: np.ndarray) -> ConformalBound:
+    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes)."""
     if len(k) == 0:
         raise ValueError("calibrate: the calibration streams have no lost tick after a packet")
     with np.errstate(all="ignore"):
@@ -211,8 +219,8 @@ def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
     bound.sigma_default = np.where(np.isnan(default), 1e-3, default)
     arm = np.tile([0, 1], len(k) // 2)
     sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
-    scores = err / np.maximum(sigma, 1e-9) ** bound.power
     bins = k_bin(k)
+    scores = err / np.maximum(sigma, 1e-9) ** bound.power[bins]
     bound.quantiles = np.array([conformal_quantile(scores[bins == b], bound.alpha)
                                 for b in range(len(GAP_BINS))])
     # a bin with too few calibration points to bound at this α borrows the next shorter bin's quantile

@@ -8,6 +8,10 @@ change of step (acceleration):
 - *rejoining* (packet in, but the command is still away from it after an outage): converge to the received
   position on a braking profile (never faster than lets it stop at the target), within the same limits.
 
+The target moves: every desired step is the target's own motion (the estimate's last step, kept over the
+jump when a packet returns) plus a braking-capped approach to the gap that is left, so the command closes
+on where the target goes instead of braking onto where it was.
+
 Safe by construction, whatever arrives: the command c and its last step u always satisfy the invariant
 "c is in the box, ‖u‖ ≤ s, and braking at A from (c, u) stays in the box". Under it the braking step
 d₀ = u·(1 − A/‖u‖)⁺ is always admissible (its own braking path is the tail of u's). Each tick tries the
@@ -65,9 +69,14 @@ class Limits:
 
     @classmethod
     def from_trials(cls, trials: Sequence[Trial], q: float = 0.999, margin: float = 0.01,
-                    accel_q: float | None = None) -> Limits:
-        """The training users' own motion: q-quantile of per-tick step, speed and (``accel_q``, default q)
-        acceleration per arm, and the box of all their positions ± ``margin`` metres."""
+                    accel_q: float | None = 1.0) -> Limits:
+        """The training users' own motion: q-quantile of per-tick step and speed, ``accel_q``-quantile
+        (None: q) of the acceleration, per arm, and the box of all their positions ± ``margin`` metres.
+
+        Why the acceleration defaults to the training maximum: it is a second difference of 30 Hz
+        positions, and the surgeons break their own p99.9 once in a thousand ticks; each time the command
+        lags for several ticks more (chosen on validation user C, ``benchmarks/safety_bounds.py``
+        selection 3). The step (ε_sync) stays the p99.9: it is the study's own constraint."""
         steps, accels = zip(*(_arm_steps(t.psm_position) for t in trials), strict=True)
         step = np.quantile(np.concatenate(steps), q, axis=0)
         pos = np.concatenate([t.psm_position for t in trials])
@@ -108,6 +117,23 @@ class _Arm:
         self.hi = [x - _SHRINK for x in hi]
         self.c: list[float] | None = None
         self.u = [0.0, 0.0, 0.0]
+        # the target's own motion per tick (the estimate's last step, at most s), and what it is taken from
+        self.motion = [0.0, 0.0, 0.0]
+        self.x_prev: list[float] | None = None
+        self.received_prev = False
+
+    def observe(self, x: list[float], finite: bool, received: bool) -> None:
+        """Update the target's motion from the estimate's step. A packet returning after an outage makes
+        the estimate jump: that jump is the gap to close, not motion, so the last motion is kept then."""
+        if not finite:
+            self.x_prev, self.motion = None, [0.0, 0.0, 0.0]
+        else:
+            if self.x_prev is not None and not (received and not self.received_prev):
+                m = [x[i] - self.x_prev[i] for i in range(3)]
+                nm = _norm(m)
+                self.motion = m if nm <= self.s else [v * (self.s / nm) for v in m]
+            self.x_prev = x
+        self.received_prev = received
 
     def stop_distance(self, v: float) -> float:
         """Distance covered after a step of length v while braking at A per tick to rest."""
@@ -131,16 +157,29 @@ class _Arm:
         f = 0.0 if nu <= self.A else 1.0 - self.A / nu
         return [x * f for x in self.u]
 
-    def desired(self, target: Sequence[float]) -> list[float]:
-        """The step towards ``target`` (inside the box), capped to a speed that can still stop there."""
+    def desired(self, target: Sequence[float], motion: Sequence[float]) -> list[float]:
+        """The step towards ``target`` (clipped into the box) moving by ``motion`` per tick.
+
+        The gap g = target − c − motion is what is left once the command moves with the target; it is
+        closed at a relative speed that can still stop at it (v/2 + v²/2A = |g|), on top of the target's
+        own motion. Planning against a *moving* target matters: capping the whole step e = target − c as
+        if the target stood still makes the command brake onto a point that has already moved on, and it
+        lags for ticks after every packet that returns (the excess lost-step error measured on user C).
+        """
         tgt = [min(max(x, lo), hi) for x, lo, hi in zip(target, self.lo, self.hi, strict=True)]
-        e = [tgt[i] - self.c[i] for i in range(3)]
-        ne = _norm(e)
-        if ne <= self.s:
-            return e
-        v_cap = self.A * (math.sqrt(0.25 + 2.0 * ne / self.A) - 0.5)  # v/2 + v²/2A = distance
-        f = min(1.0, v_cap / ne)
-        return [x * f for x in e]
+        g = [tgt[i] - self.c[i] - motion[i] for i in range(3)]
+        ng = _norm(g)
+        f = 1.0
+        if ng > self.A:
+            v_cap = self.A * (math.sqrt(0.25 + 2.0 * ng / self.A) - 0.5)
+            f = min(1.0, v_cap / ng)
+        d = [motion[i] + g[i] * f for i in range(3)]
+        # the nearest step within the acceleration limit (the bisection in ``move`` handles the rest)
+        w = [d[i] - self.u[i] for i in range(3)]
+        nw = _norm(w)
+        if nw > self.A:
+            d = [self.u[i] + w[i] * (self.A / nw) for i in range(3)]
+        return d
 
     def move(self, d_star: list[float]) -> None:
         d0 = self.brake()
@@ -183,6 +222,7 @@ class Governor:
         for a, arm in enumerate(self._arms):
             x = est[3 * a:3 * a + 3]
             finite = all(math.isfinite(v) for v in x)
+            arm.observe(x, finite, received)
             if arm.c is None:
                 if received and finite:  # the first packet: start at rest there (clipped into the box)
                     arm.c = [min(max(v, lo), hi) for v, lo, hi in zip(x, arm.lo, arm.hi, strict=True)]
@@ -193,7 +233,7 @@ class Governor:
                 arm.move(arm.brake())
                 states[a] = HOLDING
             else:
-                d_star = arm.desired(x)
+                d_star = arm.desired(x, arm.motion)
                 arm.move(d_star)
                 off = _norm([arm.c[i] - min(max(x[i], arm.lo[i]), arm.hi[i]) for i in range(3)])
                 states[a] = (PREDICTING if not received else TRACKING if off <= 1e-9 else REJOINING)
