@@ -147,31 +147,51 @@ def _online_rows(split, dv, bound, users, seeds):
     return rows
 
 
+def online_row(gamma, carry, H, kt, npc) -> str:
+    ckt, cnp = np.array([v[0] for v in kt.values()]), np.array([v[0] for v in npc.values()])
+    rkt, rnp = np.mean([v[1] for v in kt.values()]), np.mean([v[1] for v in npc.values()])
+    return (f"| {gamma} | {carry} | {H} | {100 * ckt.min():.1f}–{100 * ckt.max():.1f} | {rkt:.3f} | "
+            f"{100 * cnp.min():.1f}–{100 * cnp.max():.1f} | {rnp:.3f} | {100 * band_miss(kt, npc):.1f} |")
+
+
+def band_miss(kt: dict, npc: dict) -> float:
+    """How far a setting's coverage falls outside the bands: 94-96 % on every KT user C condition, and
+    93-96 % on every Needle_Passing user C one (≥ 93 % is the issue's target there; above 96 % the bound
+    is wider than it need be — an update that does not adapt over-covers on the other task)."""
+    ckt, cnp = np.array([v[0] for v in kt.values()]), np.array([v[0] for v in npc.values()])
+    return float(max(0.0, 0.94 - ckt.min(), ckt.max() - 0.96, 0.93 - cnp.min(), cnp.max() - 0.96))
+
+
+def online_choice(table: dict) -> tuple:
+    """The narrowest mean radius/oracle on KT C among the settings inside the bands, else the smallest
+    band miss (``table``: setting "γ/carry/H" → per-condition (coverage, ratio) on KT C and NP C)."""
+    scored = []
+    for key, rows in table.items():
+        g, carry, H = key.split("/")
+        miss = band_miss(rows["kt_c"], rows["np_c"])
+        ratio = float(np.mean([v[1] for v in rows["kt_c"].values()]))
+        scored.append((miss > 0, miss if miss > 0 else ratio, (float(g), carry == "True", int(H))))
+    return min(scored)[2]
+
+
 def select_online(split, dv, score, np_val):
     """γ and carry of the online update (H_fb = 60): calibrated on KT user C's traces 100-102, scored on
     KT C's traces 103-104 (same user: the update must not hurt) and on Needle_Passing's user C, traces
-    103-104 (another task: the update must restore coverage). Chosen: the narrowest mean radius/oracle on
-    KT C among the settings whose coverage is 94-96 % on every KT-C condition and ≥ 93 % on every NP-C one
-    (the issue's targets for the test users), else the smallest worst miss of those bands."""
+    103-104 (another task: the update must restore coverage); chosen by ``online_choice``."""
     cal = [s for c in CONDITIONS for s in make_streams(split.val, c, SEL_CAL)]
     print("\n### Selection 2 (user C only): the online update — coverage % on every condition "
           "(min–max), mean radius/oracle\n")
     print("| γ | carry | H_fb | KT user C (103-104) cov | ratio | NP user C (103-104) cov | ratio | "
           "band miss |\n|---|---|---|---|---|---|---|---|")
-    table, scored = {}, []
+    table = {}
     for gamma, carry, H in ONLINE:
         bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=gamma, carry=carry,
                                          feedback_horizon=H, **score), cal, dv)
         kt = _online_rows(split, dv, bound, split.val, SEL_SEEDS)
         npc = _online_rows(split, dv, bound, np_val, SEL_SEEDS)
-        ckt, cnp = np.array([v[0] for v in kt.values()]), np.array([v[0] for v in npc.values()])
-        rkt, rnp = np.mean([v[1] for v in kt.values()]), np.mean([v[1] for v in npc.values()])
-        miss = max(0.0, 0.94 - ckt.min(), ckt.max() - 0.96, 0.93 - cnp.min())
-        scored.append((miss > 0, miss if miss > 0 else rkt, (gamma, carry, H)))
         table[f"{gamma}/{carry}/{H}"] = {"kt_c": kt, "np_c": npc}
-        print(f"| {gamma} | {carry} | {H} | {100 * ckt.min():.1f}–{100 * ckt.max():.1f} | {rkt:.3f} | "
-              f"{100 * cnp.min():.1f}–{100 * cnp.max():.1f} | {rnp:.3f} | {100 * miss:.1f} |", flush=True)
-    gamma, carry, H = min(scored)[2]
+        print(online_row(gamma, carry, H, kt, npc), flush=True)
+    gamma, carry, H = online_choice(table)
     print(f"| **chosen** | {carry} | {H} | γ = {gamma} | | | | |", flush=True)
     results["selection_online"] = {"table": table, "chosen": {"gamma": gamma, "carry": carry,
                                                               "feedback_horizon": H}}
@@ -356,7 +376,16 @@ if __name__ == "__main__":
 
         earlier = json.loads(Path(sys.argv[sys.argv.index("--config") + 1]).read_text())
         results.update({k: v for k, v in earlier.items() if k.startswith("selection")})
-        chosen = earlier["chosen"]
+        table = earlier["selection_online"]["table"]
+        print("### Selection 2 (user C only), from the earlier run: the online update\n")
+        print("| γ | carry | H_fb | KT user C (103-104) cov | ratio | NP user C (103-104) cov | ratio | "
+              "band miss |\n|---|---|---|---|---|---|---|---|")
+        for key, rows in table.items():
+            g, c, h = key.split("/")
+            print(online_row(g, c, h, rows["kt_c"], rows["np_c"]))
+        gamma, carry, H = online_choice(table)  # re-chosen with this file's rule
+        chosen = {**earlier["selection_score"]["chosen"], "gamma": gamma, "carry": carry,
+                  "feedback_horizon": H}
     else:
         chosen = select()
     results["chosen"] = chosen

@@ -6,12 +6,13 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
 
     score = ‖p̂ − p‖ / σ^β,     r(t) = q_bin(k) · σ^β · e^θ_bin(k)
 
-- σ: the EWMA (λ = 0.1) of the damped-velocity reference's 1-step shadow error
+- σ: the EWMA (weight λ) of the damped-velocity reference's 1-step shadow error
   (``tipcast.safety.shadow.ShadowReference``), frozen at the last packet: how badly *this* surgeon's
-  motion, right now, departs from the forecast. Causal (only packets ≤ t) and free. Chosen on user C
-  (calibrated on seeds 100-102, scored on 103-104): β = 0.4 gave 0.88-0.99× the oracle's radius there;
-  β = 1 gave 1.04-1.65×, and the EWMA of the h-step shadow error for k-step forecasts (σ_min(k, H),
-  H = 5..30) 1.1-2.9×; k alone over-covers on the easier test users.
+  motion, right now, departs from the forecast. Causal (only packets ≤ t) and free. β may differ per
+  k-bin. Every choice is made on validation user C only (``benchmarks/safety_bounds.py``, selection 1:
+  calibrated on C's traces 100-102, scored on 103-104): λ ∈ {0.05, 0.1, 0.2, 0.35} × β ∈ {0, 0.2, …, 1}
+  per bin → λ = 0.35 (the grid's largest), β = 0.4 in every bin but 31+ (0.2), mean radius/oracle over
+  the bins 0.88 there (λ = 0.1, the earlier default: 0.94).
 - q_bin: the conformal quantile ⌈(n+1)(1−α)⌉-th smallest score of the bin, on calibration streams of
   validation user C only (fresh traces of all nine conditions) — ``calibrate``.
 - θ: the online adaptive update (adaptive conformal inference, Gibbs & Candès 2021, on a log-scale
@@ -19,10 +20,10 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   reference's forecasts from the anchors h = 1..H_fb ticks back are lost ticks at k = h that the bound would
   have covered or missed (with the σ it had at that anchor); θ_bin ← θ_bin + γ·(miss rate − α). The
   long-run miss rate of those checks → α whatever the user, task or network. ``gamma=0`` switches it off.
-  Defaults chosen on validation user C of the *other* task (calibrated on Knot_Tying's C, adapted on
-  Needle_Passing's C): γ = 0.01 and ``carry`` (θ survives ``reset``: a live receiver runs on from one
-  trial to the next), coverage 93.7-95.1 % on all nine conditions there; without carry θ restarts at 0
-  on every trial and converges too slowly where packets are scarce (c4-c6 over-cover, 96-98 %).
+  Defaults chosen on user C (selection 2: calibrated on Knot_Tying C's traces 100-102, scored on KT C's
+  103-104 and on Needle_Passing C's 103-104, the setting whose coverage stays nearest the bands 94-96 %
+  on KT C and 93-96 % on NP C): γ = 0.02 and ``carry`` (θ survives ``reset``: a live receiver runs on
+  from one trial to the next). Without the update (γ = 0) NP C over-covers (97-98.5 %).
   H_fb = 60 so the open bin 31+ is checked on outages longer than its lower edge.
   The checks are the *reference's* errors: exact for damped velocity; for another estimator they carry
   its difficulty, not its own errors (the lead can feed its ``peek_lost`` shadows instead).
@@ -49,6 +50,8 @@ from tipcast.safety.shadow import ShadowReference, arm_norms
 
 #: upper edge (inclusive) of each Mondrian bin of k; the last bin is open
 BIN_EDGES = np.array([hi for _, _, hi in GAP_BINS[:-1]])
+#: β per bin, chosen on user C (see above): 0.4, and 0.2 in the open bin 31+
+DEFAULT_POWER = (0.4,) * (len(GAP_BINS) - 1) + (0.2,)
 
 
 def k_bin(k: np.ndarray | int) -> np.ndarray:
@@ -72,9 +75,9 @@ class ConformalBound:
     ``sigma_default`` stands in for σ until the stream's first 1-step shadow.
     """
 
-    def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.1,
-                 power: float | Sequence[float] = 0.4,
-                 gamma: float = 0.01, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
+    def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.35,
+                 power: float | Sequence[float] = DEFAULT_POWER,
+                 gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
                  sigma_default: np.ndarray | Sequence | None = None, carry: bool = True) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
