@@ -302,10 +302,11 @@ def excess_sources(streams, traces, limits, window: int = 10) -> dict:
 
 
 def latency(split, dv, bound, limits) -> None:
-    """Per tick: estimator step + bound step + governor step, wall time on one thread (c6, one trace)."""
+    """Per tick: estimator step + bound step + governor step on one thread (c6, one trace): wall time, and
+    the thread's CPU time (on a shared machine the wall p99 is the scheduler's preemptions, not this code)."""
     s = make_streams(split.test[:2], "c6", [0])
     gov = Governor(limits)
-    times = []
+    wall, cpu = [], []
     for stream in s:
         dv.reset()
         bound.reset()
@@ -313,17 +314,20 @@ def latency(split, dv, bound, limits) -> None:
         frames, rec = stream.trial.frames, stream.received
         for t in range(len(stream)):
             frame = frames[t] if rec[t] else None
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             e = dv.step(frame)
             r = bound.step(frame, e)
             gov.step(e, r, frame is not None)
-            times.append(time.perf_counter() - t0)
-    us = 1e6 * np.array(times)
-    results["latency_us"] = {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
-                             "max": float(us.max()), "ticks": len(us)}
-    print(f"\nlatency per tick (estimate + radius + governor, 1 thread, c6): "
-          f"p50 {np.percentile(us, 50):.0f} us, p99 {np.percentile(us, 99):.0f} us, "
-          f"max {us.max():.0f} us over {len(us)} ticks")
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+    results["latency_us"] = {}
+    for name, xs in (("wall", wall), ("thread_cpu", cpu)):
+        us = 1e6 * np.array(xs)
+        p50, p99 = np.percentile(us, [50, 99])
+        results["latency_us"][name] = {"p50": float(p50), "p99": float(p99), "max": float(us.max()),
+                                       "ticks": len(us)}
+        print(f"\nlatency per tick (estimate + radius + governor, 1 thread, c6, {name}): "
+              f"p50 {p50:.0f} us, p99 {p99:.0f} us, max {us.max():.0f} us over {len(us)} ticks")
 
 
 def r_max_tradeoff(split, dv, bound, limits) -> None:
