@@ -6,12 +6,13 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
 
     score = ‖p̂ − p‖ / σ^β,     r(t) = q_bin(k) · σ^β · e^θ_bin(k)
 
-- σ: the EWMA (λ = 0.1) of the damped-velocity reference's 1-step shadow error
+- σ: the EWMA (weight λ) of the damped-velocity reference's 1-step shadow error
   (``tipcast.safety.shadow.ShadowReference``), frozen at the last packet: how badly *this* surgeon's
-  motion, right now, departs from the forecast. Causal (only packets ≤ t) and free. Chosen on user C
-  (calibrated on seeds 100-102, scored on 103-104): β = 0.4 gave 0.88-0.99× the oracle's radius there;
-  β = 1 gave 1.04-1.65×, and the EWMA of the h-step shadow error for k-step forecasts (σ_min(k, H),
-  H = 5..30) 1.1-2.9×; k alone over-covers on the easier test users.
+  motion, right now, departs from the forecast. Causal (only packets ≤ t) and free. β may differ per
+  k-bin. Every choice is made on validation user C only (``benchmarks/safety_bounds.py``, selection 1:
+  calibrated on C's traces 100-102, scored on 103-104): λ ∈ {0.05, 0.1, 0.2, 0.35} × β ∈ {0, 0.2, …, 1}
+  per bin → λ = 0.35 (the grid's largest), β = 0.4 in every bin but 31+ (0.2), mean radius/oracle over
+  the bins 0.88 there (λ = 0.1, the earlier default: 0.94).
 - q_bin: the conformal quantile ⌈(n+1)(1−α)⌉-th smallest score of the bin, on calibration streams of
   validation user C only (fresh traces of all nine conditions) — ``calibrate``.
 - θ: the online adaptive update (adaptive conformal inference, Gibbs & Candès 2021, on a log-scale
@@ -19,10 +20,10 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   reference's forecasts from the anchors h = 1..H_fb ticks back are lost ticks at k = h that the bound would
   have covered or missed (with the σ it had at that anchor); θ_bin ← θ_bin + γ·(miss rate − α). The
   long-run miss rate of those checks → α whatever the user, task or network. ``gamma=0`` switches it off.
-  Defaults chosen on validation user C of the *other* task (calibrated on Knot_Tying's C, adapted on
-  Needle_Passing's C): γ = 0.01 and ``carry`` (θ survives ``reset``: a live receiver runs on from one
-  trial to the next), coverage 93.7-95.1 % on all nine conditions there; without carry θ restarts at 0
-  on every trial and converges too slowly where packets are scarce (c4-c6 over-cover, 96-98 %).
+  Defaults chosen on user C (selection 2: calibrated on Knot_Tying C's traces 100-102, scored on KT C's
+  103-104 and on Needle_Passing C's 103-104, the setting whose coverage stays nearest the bands 94-96 %
+  on KT C and 93-96 % on NP C): γ = 0.02 and ``carry`` (θ survives ``reset``: a live receiver runs on
+  from one trial to the next). Without the update (γ = 0) NP C over-covers (97-98.5 %).
   H_fb = 60 so the open bin 31+ is checked on outages longer than its lower edge.
   The checks are the *reference's* errors: exact for damped velocity; for another estimator they carry
   its difficulty, not its own errors (the lead can feed its ``peek_lost`` shadows instead).
@@ -49,6 +50,8 @@ from tipcast.safety.shadow import ShadowReference, arm_norms
 
 #: upper edge (inclusive) of each Mondrian bin of k; the last bin is open
 BIN_EDGES = np.array([hi for _, _, hi in GAP_BINS[:-1]])
+#: β per bin, chosen on user C (see above): 0.4, and 0.2 in the open bin 31+
+DEFAULT_POWER = (0.4,) * (len(GAP_BINS) - 1) + (0.2,)
 
 
 def k_bin(k: np.ndarray | int) -> np.ndarray:
@@ -72,15 +75,18 @@ class ConformalBound:
     ``sigma_default`` stands in for σ until the stream's first 1-step shadow.
     """
 
-    def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.1, power: float = 0.4,
-                 gamma: float = 0.01, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
+    def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.35,
+                 power: float | Sequence[float] = DEFAULT_POWER,
+                 gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
                  sigma_default: np.ndarray | Sequence | None = None, carry: bool = True) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
             raise ValueError(f"ConformalBound: need gamma >= 0 and feedback_horizon >= 1, got {gamma}, "
                              f"{feedback_horizon}")
-        self.alpha, self.gamma, self.power = float(alpha), float(gamma), float(power)
+        self.alpha, self.gamma = float(alpha), float(gamma)
+        # β per k-bin (one number is every bin's): how strongly the difficulty scales the radius there
+        self.power = np.broadcast_to(np.asarray(power, float), (len(GAP_BINS),)).copy()
         self.carry = bool(carry)
         self.theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
@@ -110,7 +116,7 @@ class ConformalBound:
     def _radius(self, k: int, sigma: np.ndarray, theta: np.ndarray) -> np.ndarray:
         assert self.quantiles is not None
         b = int(k_bin(k))
-        return self.quantiles[b] * sigma**self.power * np.exp(theta[b])
+        return self.quantiles[b] * sigma ** self.power[b] * np.exp(theta[b])
 
     def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> np.ndarray:
         """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t."""
@@ -139,8 +145,8 @@ class ConformalBound:
         H = len(ok)
         sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
         assert self.quantiles is not None
-        q = self.quantiles[k_bin(np.arange(1, H + 1))]
-        r = q[:, None] * sig**self.power * np.exp(self.theta[k_bin(np.arange(1, H + 1))])
+        hb = k_bin(np.arange(1, H + 1))
+        r = self.quantiles[hb, None] * sig ** self.power[hb, None] * np.exp(self.theta[hb])
         miss = (ref.shadow_errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
@@ -151,7 +157,7 @@ class ConformalBound:
         """The calibration (not the per-stream state) as JSON-able plain data."""
         ref = self.reference
         return {"kind": "mondrian-normalised-conformal", "alpha": self.alpha, "gamma": self.gamma,
-                "power": self.power, "carry": self.carry,
+                "power": self.power.tolist(), "carry": self.carry,
                 "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
                 "feedback_horizon": ref.horizon,
                 "bins": [label for label, _, _ in GAP_BINS],
@@ -203,7 +209,12 @@ def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
 def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
               estimator: Estimator) -> ConformalBound:
     """Fit ``bound.quantiles`` (per k-bin) and ``sigma_default`` on calibration streams (user C only)."""
-    k, err, sigma, finals = calibration_scores(bound, streams, estimator)
+    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator))
+
+
+def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: np.ndarray,
+                  finals: np.ndarray) -> ConformalBound:
+    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes)."""
     if len(k) == 0:
         raise ValueError("calibrate: the calibration streams have no lost tick after a packet")
     with np.errstate(all="ignore"):
@@ -211,8 +222,8 @@ def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
     bound.sigma_default = np.where(np.isnan(default), 1e-3, default)
     arm = np.tile([0, 1], len(k) // 2)
     sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
-    scores = err / np.maximum(sigma, 1e-9) ** bound.power
     bins = k_bin(k)
+    scores = err / np.maximum(sigma, 1e-9) ** bound.power[bins]
     bound.quantiles = np.array([conformal_quantile(scores[bins == b], bound.alpha)
                                 for b in range(len(GAP_BINS))])
     # a bin with too few calibration points to bound at this α borrows the next shorter bin's quantile
