@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tipcast.estimators import make_estimator
+from tipcast.estimators.gate import PlausibilityGate
 from tipcast.network.stream import frames_since_received
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.safety.bounds import ConformalBound, bound_stream, calibrate, calibration_scores, k_bin
@@ -93,6 +94,9 @@ def test_coverage_near_nominal_and_online_update_restores_it():
     train, cal = streams(rng, 3), streams(rng, 12)
     same, faster = streams(rng, 12), streams(rng, 12, scale=3.0)
     dv = make_estimator("damped-velocity").fit(train)
+    # the 3x faster walks would trip the plausibility gate learned on the slow ones (its job, tested in
+    # tests/estimators/test_gate.py); here every packet must reach the estimator, as the bound assumes
+    dv.set_gate(PlausibilityGate.learn([s.trial for s in train + cal + same + faster]))
     static = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0), cal, dv)
     adaptive = ConformalBound.from_dict({**static.to_dict(), "gamma": 0.05, "carry": False})
 
