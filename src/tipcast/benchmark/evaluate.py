@@ -19,26 +19,41 @@ separate step: ``save_predictions(DIR, cells)`` writes one ``.npz`` per (estimat
 (T×6), ``received`` (T, bool) and, so that the metrics can be recomputed from the files alone, ``estimator``,
 ``condition``, ``trial``, ``trace``, ``train_mean`` and ``train_std``. ``metrics_from_predictions(DIR)``
 recomputes every cell (tests check it equals the cells' metrics).
+
+Error bound and governor (issue 11, PROTOCOL.md "Error bounds and the governor"), only when asked
+(``safety=Safety(...)``; without it every number and key is as before): after fitting, each estimator's
+``tipcast.safety`` bound is calibrated on the validation user C only (fresh traces of all nine conditions,
+seeds ``CAL_SEEDS``) — or taken as given (a checkpoint's ``calibration.json``) — and every cell's streams are
+stepped through bound (and governor, limits from the training users) in the order a receiver running on would
+meet them (all trials of trace 0, then trace 1, ...). The cell's metrics gain ``interval_metrics``' keys
+(``coverage_lost``, ``radius_mean_mm``, ``oracle_radius_mm``, ``coverage_by_gap``) and, with the governor,
+``governor_metrics``' keys. This module only wires the public ``tipcast.safety`` API.
 """
 
 from __future__ import annotations
 
+import json
 import re
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from tipcast.benchmark.tables import fmt, markdown
 from tipcast.estimators.base import Estimator
-from tipcast.io import save_npz
+from tipcast.estimators.extrapolation import DampedVelocity
+from tipcast.io import save_npz, write_json
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
 from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import GAP_BINS, compute_metrics
 from tipcast.protocol.streams import FIT_CONDITIONS, fit_streams, make_streams, training_stats
+from tipcast.safety import ConformalBound, Governor, Limits, bound_stream, calibrate
+from tipcast.safety.evaluate import SafetyTrace, governor_metrics, interval_metrics
 
 EstimatorSpec = Estimator | Callable[[], Estimator]
 
@@ -69,17 +84,128 @@ class Cell:
     train_mean: np.ndarray
     train_std: np.ndarray
 
+# --- error bound and governor (opt-in) ---------------------------------------------------------------------
+
+#: trace seeds of the calibration streams (user C, all nine conditions): disjoint from the test seeds 0..K-1
+#: and the fitting seed 0, as ``tipcast.safety`` calibrates (benchmarks/safety_bounds.py)
+CAL_SEEDS = tuple(range(100, 105))
+CALIBRATION_FORMAT = "tipcast-calibration-v1"
+CALIBRATION_FILE = "calibration.json"
+
+
+@dataclass
+class Safety:
+    """What ``iter_cells`` adds to each cell: the bound's columns (``intervals``) and/or the governor's.
+
+    ``alpha``: 1 − the bound's level (the governor needs a bound too; 0.05 unless ``intervals``).
+    ``r_max``: metres. ``preset``: ready calibrations keyed by ``id(estimator)`` (a checkpoint's
+    ``calibration.json``); any other estimator is calibrated on the split's validation user after fitting.
+    """
+
+    alpha: float = 0.05
+    intervals: bool = True
+    governor: bool = False
+    r_max: float = 0.025
+    preset: dict[int, ConformalBound] = field(default_factory=dict)
+
+    def bound_for(self, est: Estimator, split: Split) -> ConformalBound:
+        preset = self.preset.get(id(est))
+        if preset is not None and abs(preset.alpha - self.alpha) < 1e-12:
+            return preset
+        return calibrate_bound(est, split, self.alpha)
+
+
+def reference(split: Split) -> DampedVelocity:
+    """The bound's shadow reference: damped velocity fitted on the training streams, as ``evaluate`` fits it
+    (the same law for every estimator, so the difficulty score does not depend on which one is bounded)."""
+    return DampedVelocity().fit(fit_streams(split.train))
+
+
+def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05) -> ConformalBound:
+    """``tipcast.safety.calibrate`` of ``est`` (fitted) on the validation users' fresh traces of every
+    condition (seeds ``CAL_SEEDS``); never on the test users."""
+    if not split.val:
+        raise ValueError("the bound is calibrated on the validation user, and this split has none")
+    ref = reference(split)
+    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, CAL_SEEDS)]
+    return calibrate(ConformalBound(ref.gain_, ref.tau_, alpha=alpha), cal, est)
+
+
+def save_calibration(path: Path | str, bound: ConformalBound, task: str, split: Split) -> Path:
+    """Write a calibration file (atomically): the bound and where it was calibrated."""
+    doc = {"format": CALIBRATION_FORMAT, "task": task, "calibration_users": list(split.users.val),
+           "conditions": list(CONDITIONS), "seeds": list(CAL_SEEDS), "bound": bound.to_dict()}
+    return write_json(doc, path)
+
+
+def load_calibration(path: Path | str) -> tuple[ConformalBound, dict[str, Any]]:
+    """The bound of a calibration file and its metadata; a bad file raises ValueError naming it."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+        if doc.get("format") != CALIBRATION_FORMAT:
+            raise ValueError(f"format {doc.get('format')!r}, expected {CALIBRATION_FORMAT!r}")
+        return ConformalBound.from_dict(doc["bound"]), doc
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a usable calibration file ({e})") from None
+
+
+def checkpoint_calibration(checkpoint: Path | str) -> ConformalBound | None:
+    """The ``calibration.json`` beside a checkpoint (run directory or ``.pt``), or None (one line on stderr:
+    it will be calibrated on the fly)."""
+    ck = Path(checkpoint)
+    path = (ck if ck.is_dir() else ck.parent) / CALIBRATION_FILE
+    if path.is_file():
+        return load_calibration(path)[0]
+    print(f"{ck}: no {CALIBRATION_FILE}; calibrating its bound on the fly on this task's validation user",
+          file=sys.stderr)
+    return None
+
+
+def _receiver_order(streams: Sequence[ReceivedStream]) -> list[int]:
+    """Stream indices in the order a receiver running on meets them: every trial of trace 0, then 1, ...
+    (the bound's online update carries over from stream to stream; meeting the same trial twice in a row
+    would flatter it)."""
+    return sorted(range(len(streams)), key=lambda i: (streams[i].seed, i))
+
+
+def safety_columns(streams: Sequence[ReceivedStream], estimates: Sequence[np.ndarray], bound: ConformalBound,
+                   safety: Safety, limits: Limits | None) -> tuple[dict, list[SafetyTrace]]:
+    """Bound (and governor) through ``streams`` causally, tick by tick; the columns and the traces (in the
+    streams' order). ``estimates`` are the estimator's own (``estimate`` equals stepping it: the contract)."""
+    bound = ConformalBound.from_dict(bound.to_dict())  # the online update restarts for each cell
+    gov = Governor(limits, r_max=safety.r_max) if safety.governor and limits is not None else None
+    traces: list[SafetyTrace | None] = [None] * len(streams)
+    for i in _receiver_order(streams):
+        s, est = streams[i], estimates[i]
+        rad = bound_stream(bound, s, est)
+        cmd, state = est, np.zeros((len(s), 2), dtype=np.int8)
+        if gov is not None:
+            gov.reset()
+            cmd, state = np.empty_like(est), state.copy()
+            for t in range(len(s)):
+                cmd[t], state[t] = gov.step(est[t], rad[t], bool(s.received[t]))
+        traces[i] = SafetyTrace(est, rad, cmd, state)
+    done = [tr for tr in traces if tr is not None]
+    truths, receiveds = [s.truth for s in streams], [s.received for s in streams]
+    out: dict = {}
+    if safety.intervals:
+        out.update(interval_metrics(truths, done, receiveds, alpha=bound.alpha))
+    if gov is not None:
+        out.update(governor_metrics(truths, done, receiveds, limits))
+    return out, done
+
 
 def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, conditions: Sequence[str],
                traces: int = 5, *, fit: bool = True, fit_conditions: Sequence[str] | None = None,
-               eval_set: str = "test", progress: bool = True) -> Iterator[Cell]:
+               eval_set: str = "test", progress: bool = True, safety: Safety | None = None) -> Iterator[Cell]:
     """Fit each estimator once on the training users' streams, then yield its ``Cell`` of every condition.
 
     ``estimators``: one ``Estimator`` (or a zero-argument factory) or a list of them. ``fit=False`` scores
     already-fitted estimators as they are (e.g. a neural model loaded from a checkpoint); their training
     mean (output before the first packet, never scored) is left as it is. ``eval_set``: "test" (the
     protocol) or "val". A generator, so that a caller that only keeps the metrics holds one cell's
-    estimates at a time.
+    estimates at a time. ``safety``: add the bound's / governor's columns (module docstring).
     """
     if traces < 1:
         raise ValueError(f"traces must be >= 1, got {traces}")
@@ -102,6 +228,8 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
                 train_streams = fit_streams(split.train, fit_conditions)
             bar.set_postfix_str(f"fit {est.name}")
             est.fit(train_streams)
+        bound = None if safety is None else safety.bound_for(est, split)
+        limits = Limits.from_trials(split.train) if safety is not None and safety.governor else None
         for condition in conditions:
             bar.set_postfix_str(f"{est.name} {condition}")
             if condition not in test_streams:
@@ -110,6 +238,8 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
             estimates = [est.estimate(s) for s in streams]
             metrics = compute_metrics([s.truth for s in streams], estimates, [s.received for s in streams],
                                       train_mean, train_std)
+            if bound is not None:
+                metrics.update(safety_columns(streams, estimates, bound, safety, limits)[0])
             preset = CONDITIONS.get(condition)
             yield Cell(
                 metrics={
@@ -130,10 +260,10 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
 
 def evaluate(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, conditions: Sequence[str],
              traces: int = 5, *, fit: bool = True, fit_conditions: Sequence[str] | None = None,
-             eval_set: str = "test", progress: bool = True) -> list[Cell]:
+             eval_set: str = "test", progress: bool = True, safety: Safety | None = None) -> list[Cell]:
     """Every ``Cell`` of ``iter_cells`` (same arguments), in (estimator, condition) order."""
     return list(iter_cells(estimators, split, conditions, traces, fit=fit, fit_conditions=fit_conditions,
-                           eval_set=eval_set, progress=progress))
+                           eval_set=eval_set, progress=progress, safety=safety))
 
 
 def prediction_name(estimator: str, condition: str, trial: str, trace: int) -> str:
@@ -218,6 +348,25 @@ def gap_table(results: Sequence[dict]) -> str:
     return markdown(["estimator", "condition", *labels], rows)
 
 
+#: (key, header, scale, digits) of the bound's and the governor's columns, in table order
+INTERVAL_COLUMNS = (("coverage_lost", "coverage lost %", 100, 1), ("radius_mean_mm", "radius mm", 1, 2),
+                    ("oracle_radius_mm", "oracle radius mm", 1, 2))
+GOVERNOR_COLUMNS = (("cmd_rmse_lost_mm", "cmd RMSE lost mm", 1, 2),
+                    ("cmd_rmse_all_mm", "cmd RMSE all mm", 1, 2),
+                    ("cmd_max_step_mm", "cmd max step mm", 1, 2),
+                    ("truth_step_p999_mm", "truth step p99.9 mm", 1, 2),
+                    ("limit_violations", "violations", 1, 0), ("held_fraction", "held %", 100, 1),
+                    ("lost_over_5mm", "cmd lost > 5 mm %", 100, 1))
+
+
+def safety_table(results: Sequence[dict]) -> str:
+    """The bound's and the governor's columns per (estimator, condition): those the rows have."""
+    cols = [c for c in INTERVAL_COLUMNS + GOVERNOR_COLUMNS if results and c[0] in results[0]]
+    rows = [[r["estimator"], r["condition"], *(fmt(scale * r[k], d) for k, _, scale, d in cols)]
+            for r in results]
+    return markdown(["estimator", "condition", *(h for _, h, _, _ in cols)], rows)
+
+
 def report_markdown(results: Sequence[dict], gaps: bool = True) -> str:
     """All tables of a run, with headings (what the CLI prints and writes to results.md)."""
     parts = ["### RMSE (mm) on lost steps (primary)", markdown_table(results),
@@ -226,10 +375,15 @@ def report_markdown(results: Sequence[dict], gaps: bool = True) -> str:
              summary_table(results)]
     if gaps:
         parts += ["### RMSE (mm) by frames since the last received packet", gap_table(results)]
+    if results and ("coverage_lost" in results[0] or "cmd_rmse_lost_mm" in results[0]):
+        parts += ["### Error bound (coverage and mean radius on lost steps) and governor (command stream)",
+                  safety_table(results)]
     return "\n\n".join(parts)
 
 
 __all__ = [
-    "Cell", "evaluate", "gap_table", "iter_cells", "loss_rate_table", "markdown_table",
-    "metrics_from_predictions", "prediction_name", "report_markdown", "save_predictions", "summary_table",
+    "CAL_SEEDS", "CALIBRATION_FILE", "Cell", "Safety", "calibrate_bound", "checkpoint_calibration",
+    "evaluate", "gap_table", "iter_cells", "load_calibration", "loss_rate_table", "markdown_table",
+    "metrics_from_predictions", "prediction_name", "report_markdown", "safety_columns", "safety_table",
+    "save_calibration", "save_predictions", "summary_table",
 ]

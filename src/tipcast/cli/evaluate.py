@@ -9,10 +9,10 @@ from typing import Annotated
 
 import typer
 
-from tipcast.benchmark.evaluate import iter_cells, report_markdown
+from tipcast.benchmark.evaluate import Safety, checkpoint_calibration, iter_cells, report_markdown
 from tipcast.benchmark.evaluate import save_predictions as save_cell_predictions
 from tipcast.cli.app import app
-from tipcast.cli.options import condition_list, estimator_list, load_split
+from tipcast.cli.options import condition_list, estimator_list, load_split, positive
 from tipcast.estimators import make_estimator
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import write_json, write_text
@@ -38,16 +38,38 @@ def evaluate_command(
     out: Annotated[Path | None, typer.Option(help="write results.json and results.md here")] = None,
     checkpoint: Annotated[list[Path] | None, typer.Option(
         help="a `tipcast train` run directory (or .pt): also score its neural model (repeatable)")] = None,
+    intervals: Annotated[float | None, typer.Option(
+        help="add the error bound at this level (e.g. 0.95): coverage_lost, radius_mean_mm, "
+             "oracle_radius_mm; calibrated on the validation user (a checkpoint's calibration.json when it "
+             "has one)")] = None,
+    governor: Annotated[bool, typer.Option(
+        "--governor", help="add the safety governor's command-stream columns (limits from the training "
+                           "users; the bound at --intervals, default 0.95)")] = False,
+    r_max: Annotated[float, typer.Option("--r-max", help="governor: hold when the bound exceeds this (mm)")
+                     ] = 25.0,
 ) -> None:
     """Fit each estimator on the training users, score it on the test users under each condition."""
     # every option is checked before any work: a typo fails at once, in one line
     names = estimator_list(estimators, allow_empty=bool(checkpoint))
     conds = condition_list(conditions)
+    if intervals is not None and not 0.0 < intervals < 1.0:
+        raise typer.BadParameter(f"must be in (0, 1), e.g. 0.95; got {intervals:g}", param_hint="--intervals")
+    positive(r_max, "--r-max")
     neural = [NeuralEstimator.from_checkpoint(c) for c in checkpoint or []]
     split = load_split(data, task)
+    safety = None
+    if intervals is not None or governor:
+        level = 0.95 if intervals is None else intervals
+        safety = Safety(alpha=1.0 - level, intervals=intervals is not None, governor=governor,
+                        r_max=r_max / 1e3)
+        for est, ck in zip(neural, checkpoint or [], strict=True):
+            bound = checkpoint_calibration(ck)
+            if bound is not None:
+                safety.preset[id(est)] = bound
     specs = [functools.partial(make_estimator, n) for n in names] + neural
     results = []
-    for cell in iter_cells(specs, split, conds, traces=traces):  # one cell's estimates in memory at a time
+    # one cell's estimates in memory at a time
+    for cell in iter_cells(specs, split, conds, traces=traces, safety=safety):
         if save_predictions is not None:
             save_cell_predictions(save_predictions, [cell])
         results.append(cell.metrics)

@@ -7,9 +7,12 @@ from typing import Annotated
 
 import typer
 
+from tipcast.benchmark.evaluate import CALIBRATION_FILE, calibrate_bound, save_calibration
 from tipcast.cli.app import app
 from tipcast.cli.options import load_split, model_name
+from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import write_json
+from tipcast.protocol.streams import fit_streams
 from tipcast.training import TrainConfig, train
 
 
@@ -42,7 +45,13 @@ def train_command(
     write_json(cfg.to_dict(), out / "config.json")
     res = train(cfg, split.train, split.val, out, resume=resume)
     write_json(res.history, out / "history.json")
+    # the checkpoint carries the error bound of the task it was trained on (user C only), for
+    # `tipcast evaluate --intervals` and the live path
+    est = NeuralEstimator.from_checkpoint(out).fit(fit_streams(split.train))
+    save_calibration(out / CALIBRATION_FILE, calibrate_bound(est, split),
+                     task if data is not None else "synthetic", split)
     capped = " (stopped by the wall-clock cap: not reproducible)" if res.stopped_by == "time" else ""
     typer.echo(f"{model}: best validation score {res.best_score:.4f} (model RMSE / prior RMSE on lost "
                f"steps, mean over conditions) at step {res.best_step}; {res.steps} steps{capped}, "
-               f"{res.elapsed_s / 60:.1f} min, {res.steps_per_s:.2f} steps/s -> {out / 'best.pt'}")
+               f"{res.elapsed_s / 60:.1f} min, {res.steps_per_s:.2f} steps/s -> {out / 'best.pt'} "
+               f"(error bound: {out / CALIBRATION_FILE})")
