@@ -78,6 +78,10 @@ def demo_command(
     seed: Annotated[int, typer.Option(help="channel trace seed (the offline comparison uses the same)")] = 0,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the summary as JSON here")] = None,
     plot: Annotated[Path | None, typer.Option(help="write a truth-vs-estimate PNG here")] = None,
+    adaptive: Annotated[bool, typer.Option("--adaptive/--no-adaptive", help="the error bound's online "
+                                           "(adaptive conformal) update")] = True,
+    r_max: Annotated[float | None, typer.Option("--r-max", help="governor: hold when the radius exceeds "
+                                                "this (mm; default the governor's)")] = None,
 ) -> None:
     if estimator is not None and checkpoint is not None:
         raise ValueError("give --estimator or --checkpoint, not both")
@@ -89,6 +93,8 @@ def demo_command(
     else:
         condition(condition_id)
     config = _config(seconds, port, key, insecure, garbage_rate)
+    if r_max is not None:
+        positive(r_max, "--r-max")
 
     def on_listen(address: tuple[str, int], cfg: DemoConfig) -> None:
         # One line on stderr so a companion process (e.g. an injector test) can find the port.
@@ -100,7 +106,10 @@ def demo_command(
                                condition=netem if netem is not None else condition_id, task=task,
                                estimator=estimator,
                                checkpoint=None if checkpoint is None else str(checkpoint),
-                               backend=backend, config=config, trace_seed=seed, on_listen=on_listen)
+                               backend=backend, config=config, trace_seed=seed, on_listen=on_listen,
+                               adaptive=adaptive, r_max_mm=r_max,
+                               on_calibrate=lambda src: typer.echo(f"tipcast demo: error bound from {src}",
+                                                                   err=True))
     typer.echo(format_summary(summary))
     if plot is not None:
         plot_summary(summary, str(plot))

@@ -44,7 +44,7 @@ from tipcast.kinematics.schema import DT
 from tipcast.kinematics.trial import Trial
 from tipcast.runtime.receiver import Receiver
 from tipcast.runtime.senders import MAX_BURST, NS, TICK_NS, network, surgeon
-from tipcast.runtime.streaming import StreamingEstimator
+from tipcast.runtime.streaming import LiveSafety, StreamingEstimator
 
 log = logging.getLogger(__name__)
 
@@ -236,7 +236,11 @@ def _patient_loop(patient: PatientSocket, receiver: Receiver, n: int, t0: int, p
            "features": np.empty((n, len(receiver.last_features))),
            "compute_ns": np.empty(n, dtype=np.int64),  # estimate latency: tick() only
            "work_ns": np.empty(n, dtype=np.int64),  # tick work: tick() + prepare()
-           "lateness_ns": np.empty(n, dtype=np.int64), "latencies": []}
+           "lateness_ns": np.empty(n, dtype=np.int64), "latencies": [],
+           # the bound and the governor (NaN / 0 without safety): radius per arm, command, state per arm
+           "radius": np.full((n, 2), np.nan), "command": np.full((n, 6), np.nan),
+           "state": np.zeros((n, 2), dtype=np.int8)}
+    streaming = receiver.streaming
     for t in range(n):
         due = t0 + t * TICK_NS + playout_ns
         patient.wait_and_drain(due, receiver, out["latencies"])
@@ -244,8 +248,11 @@ def _patient_loop(patient: PatientSocket, receiver: Receiver, n: int, t0: int, p
         out["estimates"][t] = receiver.tick()
         out["compute_ns"][t] = time.perf_counter_ns() - start
         out["lateness_ns"][t] = time.monotonic_ns() - due  # when the estimate was ready (before prepare)
-        out["received"][t] = receiver.streaming.last_received
+        out["received"][t] = streaming.last_received
         out["features"][t] = receiver.last_features
+        if streaming.last is not None:  # with safety the estimate latency above includes bound + governor
+            out["radius"][t], out["command"][t], out["state"][t] = (
+                streaming.last.radius, streaming.last.command, streaming.last.state)
         # Off the critical path, inside this frame: e.g. a neural estimator's forecast for tick t+1.
         receiver.prepare()
         out["work_ns"][t] = time.perf_counter_ns() - start
@@ -265,8 +272,13 @@ def _drain_stragglers(patient: PatientSocket, receiver: Receiver, latencies: lis
 
 def run_loopback(trial: Trial, estimator: Estimator, lost: np.ndarray, delay_s: np.ndarray,
                  deadline_s: float | None, config: DemoConfig,
-                 on_listen: Callable[[tuple[str, int], DemoConfig], None] | None = None) -> dict:
+                 on_listen: Callable[[tuple[str, int], DemoConfig], None] | None = None,
+                 safety: LiveSafety | None = None) -> dict:
     """Run surgeon -> network -> patient for ``config.seconds`` of ``trial``; return estimates and counters.
+
+    With ``safety`` every tick also computes the bound's radius and the governor's command (on the
+    critical path: the robot needs the command, not the estimate); they come back as ``radius``,
+    ``command`` and ``state``.
 
     ``lost`` / ``delay_s`` / ``deadline_s``: the channel trace for the trial's packets (``ChannelTrace``).
     ``on_listen(address, config)`` is called once the patient's socket is bound, before anything is sent.
@@ -292,7 +304,7 @@ def run_loopback(trial: Trial, estimator: Estimator, lost: np.ndarray, delay_s: 
         t0 = children.start(config.startup_timeout_s)
         surgeon_sock.close()  # the children hold their own copies now
         net_sock.close()
-        receiver = Receiver(StreamingEstimator(estimator, capacity=256), key=config.key,
+        receiver = Receiver(StreamingEstimator(estimator, capacity=256, safety=safety), key=config.key,
                             insecure=config.insecure)
         live = _patient_loop(patient, receiver, n, t0, round(playout_s * NS))
         _drain_stragglers(patient, receiver, live["latencies"], children.done,
@@ -311,6 +323,7 @@ def run_loopback(trial: Trial, estimator: Estimator, lost: np.ndarray, delay_s: 
         "n_ticks": n, "playout_ms": playout_s * 1e3, "budget_ms": config.budget_s * 1e3,
         "authenticated": config.key is not None,
         "estimates": live["estimates"], "received": live["received"], "features": live["features"],
+        "radius": live["radius"], "command": live["command"], "state": live["state"],
         "truth": trial.psm_position[:n],
         "deadline_misses": int((lateness_ns > round(config.budget_s * NS)).sum()),
         "estimate_latency": _percentiles(live["compute_ns"]),

@@ -16,6 +16,28 @@ def _auth(s: dict) -> str:
     return "HMAC-SHA256" if s["authenticated"] else "NO AUTHENTICATION (--insecure)"
 
 
+def safety_lines(s: dict) -> list[str]:
+    """The bound and the governor of the live run (calibration source, states, coverage, command)."""
+    z = s.get("safety")
+    if z is None:
+        return []
+    states = ", ".join(f"{k} {v:.1f} s ({100 * z['state_fraction'][k]:.1f} %)"
+                       for k, v in z["state_seconds"].items())
+    update = "adaptive update on" if z["adaptive"] else "adaptive update off"
+    return [
+        f"  error bound ({100 * (1 - z['alpha']):.0f} %, {update}; calibration: {s['calibration']}): "
+        f"live coverage on lost ticks {100 * z['coverage_lost']:.1f} %, mean radius "
+        f"{z['radius_mean_mm']:.2f} mm",
+        f"  governor (r_max {z['r_max_mm']:.1f} mm), time per state and arm: {states}",
+        f"  command: max step {z['cmd_max_step_mm']:.2f} mm (truth p99.9 {z['truth_step_p999_mm']:.2f} mm), "
+        f"limit violations {z['limit_violations']}, RMSE lost ticks {z['cmd_rmse_lost_mm']:.3f} mm "
+        f"(estimate {z['raw_rmse_lost_mm']:.3f} mm)",
+        "  live vs offline on the live receive pattern: radius "
+        f"{z['live_vs_same_pattern_radius_max_abs_mm']:.2e} mm, "
+        f"command {z['live_vs_same_pattern_command_max_abs_mm']:.2e} mm",
+    ]
+
+
 def format_summary(s: dict) -> str:
     """The end-of-run report, human-readable."""
     p, sock = s["packets"], s["socket"]
@@ -49,6 +71,7 @@ def format_summary(s: dict) -> str:
         f"  tick work          {_pct(s['tick_work_ms'])}   (estimate + prepare, all compute of a tick)",
         f"  tick lateness      {_pct(s['tick_lateness_ms'])}",
         f"  packet latency     {_pct(s['packet_latency_ms'])}",
+        *safety_lines(s),
         f"  status: {'ok' if not s['failures'] else 'FAILED: ' + '; '.join(s['failures'])}",
     ]
     return "\n".join(lines)
@@ -69,6 +92,8 @@ def plot_summary(s: dict, path: str) -> None:
     for i, ax in enumerate(axes):
         ax.plot(t, a["truth"][:, i] * 1e3, lw=1.2, label="truth")
         ax.plot(t, a["estimate"][:, i] * 1e3, lw=0.9, ls="--", label="live estimate")
+        if "command" in a:
+            ax.plot(t, a["command"][:, i] * 1e3, lw=0.9, label="command (governor)")
         ax.fill_between(t, 0, 1, where=lost, transform=ax.get_xaxis_transform(), color="0.85", lw=0)
         ax.set_ylabel(f"{TARGET_NAMES[i]}\n(mm)", fontsize=8)
     axes[0].legend(loc="upper right", fontsize=8)
@@ -79,4 +104,4 @@ def plot_summary(s: dict, path: str) -> None:
     save_figure(fig, path, dpi=110)
 
 
-__all__ = ["format_summary", "plot_summary"]
+__all__ = ["format_summary", "plot_summary", "safety_lines"]

@@ -7,6 +7,12 @@ Two offline references score the live run:
   network features): this must equal the live estimates to float precision whatever the machine's load,
   which is what makes the live path testable on a busy machine.
 
+Safe output: the bound is calibrated once at start-up on the task's validation user C (fresh traces of
+all nine conditions, seeds ``CAL_SEEDS``, as ``tipcast.safety`` does offline; never on the test users) or
+read from ``calibration.json`` beside a checkpoint; the governor's limits come from the training users.
+The live run reports the time in each governor state, the live coverage of the bound on lost ticks and
+the command stream's max step and limit violations (a violation is a failure).
+
 ``invariants`` are the bookkeeping identities of one run; they hold with foreign traffic on the port
 (anyone on the host may send to it): such datagrams are counted by reason and inferred as
 ``foreign = datagrams read + kernel drops - genuine delivered - own garbage``. ``failures`` is what went
@@ -16,7 +22,9 @@ wrong for the surgeon (deadline misses, a crashed process, a miscount), the demo
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -24,15 +32,23 @@ from tipcast.estimators import make_estimator
 from tipcast.estimators.base import Estimator
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.kinematics.schema import DT
+from tipcast.kinematics.splits import Split
 from tipcast.kinematics.trial import Trial
-from tipcast.network import network_features, resolve_condition, simulate_trace
+from tipcast.network import CONDITIONS, network_features, resolve_condition, simulate_trace
 from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import compute_metrics
-from tipcast.protocol.streams import fit_streams, training_stats
+from tipcast.protocol.streams import fit_streams, make_streams, training_stats
 from tipcast.runtime.loopback import DemoConfig, run_loopback
+from tipcast.runtime.streaming import LiveSafety
+from tipcast.safety import STATES, ConformalBound, Limits, calibrate
+from tipcast.safety.evaluate import SafetyTrace, governor_metrics, interval_metrics
 
 #: The demo's default estimator (the neural checkpoint is used only when passed with ``--checkpoint``).
 DEFAULT_ESTIMATOR = "damped-velocity"
+#: trace seeds of the calibration streams (validation user C, all nine conditions), as in ``tipcast.safety``
+CAL_SEEDS = range(100, 105)
+#: the calibration file beside a checkpoint (``tipcast train`` writes it for the task it trained on)
+CALIBRATION_FILE = "calibration.json"
 
 
 def fit_estimator(name: str | None, checkpoint: str | None, train: list[Trial],
@@ -45,6 +61,81 @@ def fit_estimator(name: str | None, checkpoint: str | None, train: list[Trial],
         # fit = the mean position and the plausibility gate only (the network is the checkpoint's)
         return load_neural_estimator(checkpoint, backend=backend).fit(streams)
     return make_estimator(name or DEFAULT_ESTIMATOR).fit(streams)
+
+
+def calibration_path(checkpoint: str | Path) -> Path:
+    """``calibration.json`` in a run directory, or beside a checkpoint file."""
+    p = Path(checkpoint)
+    return (p if p.is_dir() else p.parent) / CALIBRATION_FILE
+
+
+def read_calibration(path: Path) -> tuple[ConformalBound, Limits | None]:
+    """The bound (and the limits, if saved) of a calibration file: ``{"bound": ..., "limits": ...}``."""
+    try:
+        doc = json.loads(path.read_text())
+        bound = ConformalBound.from_dict(doc["bound"])
+        limits = Limits.from_dict(doc["limits"]) if doc.get("limits") is not None else None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a calibration file ({type(exc).__name__}: {exc})") from exc
+    return bound, limits
+
+
+def calibrate_live(est: Estimator, split: Split, checkpoint: str | None = None,
+                   alpha: float = 0.05) -> tuple[ConformalBound, Limits, str]:
+    """The bound, the governor's limits and where the calibration came from (for the report).
+
+    The bound's shadow reference is damped velocity: the estimator's own law if it is one, else a damped
+    velocity fitted on the same training streams. Calibrated on validation user C only.
+    """
+    path = None if checkpoint is None else calibration_path(checkpoint)
+    if path is not None and path.is_file():
+        bound, limits = read_calibration(path)
+        return bound, limits if limits is not None else Limits.from_trials(split.train), str(path)
+    if not split.val:
+        raise ValueError("the data has no validation user to calibrate the error bound on")
+    ref = est if hasattr(est, "tau_") else make_estimator("damped-velocity").fit(fit_streams(split.train))
+    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, CAL_SEEDS)]
+    bound = calibrate(ConformalBound(ref.gain_, ref.tau_, alpha=alpha), cal, est)
+    users = ",".join(sorted({t.user for t in split.val}))
+    source = f"user {users}, {len(cal)} streams (calibrated at start-up)"
+    return bound, Limits.from_trials(split.train), source
+
+
+def safety_summary(live: dict, safety: LiveSafety, same_pattern: SafetyTrace) -> dict:
+    """The live bound and command: time per governor state, coverage on lost ticks, max step, violations,
+    and the same computed offline on the live receive pattern (must agree to float precision)."""
+    rec, truth = live["received"], live["truth"]
+    trace = SafetyTrace(live["estimates"], live["radius"], live["command"], live["state"])
+    m = interval_metrics([truth], [trace], [rec], alpha=safety.bound.alpha)
+    g = governor_metrics([truth], [trace], [rec], safety.limits)
+    n_pairs = live["state"].size
+    seconds = {name: float((live["state"] == code).sum() * DT / 2) for code, name in enumerate(STATES)}
+    finite = np.isfinite(live["radius"]) & np.isfinite(same_pattern.radius)  # ∞ before the first packet
+    radius_diff = np.abs(live["radius"][finite] - same_pattern.radius[finite])
+    return {
+        "alpha": safety.bound.alpha, "adaptive": safety.adaptive, "r_max_mm": 1e3 * safety.governor.r_max,
+        "state_seconds": seconds,  # per arm on average (each tick has a state per arm)
+        "state_fraction": {k: v / (n_pairs * DT / 2) for k, v in seconds.items()},
+        "coverage_lost": m["coverage_lost"], "radius_mean_mm": m["radius_mean_mm"],
+        "coverage_by_gap": m["coverage_by_gap"],
+        "cmd_max_step_mm": g["cmd_max_step_mm"], "truth_step_p999_mm": g["truth_step_p999_mm"],
+        "limit_violations": g["limit_violations"], "cmd_rmse_lost_mm": g["cmd_rmse_lost_mm"],
+        "raw_rmse_lost_mm": g["raw_rmse_lost_mm"], "held_fraction": g["held_fraction"],
+        "limits": safety.limits.to_dict(),
+        "live_vs_same_pattern_radius_max_abs_mm":
+            float(radius_diff.max(initial=0.0) * 1e3),
+        "live_vs_same_pattern_command_max_abs_mm":
+            float(np.abs(live["command"] - same_pattern.command).max(initial=0.0) * 1e3),
+    }
+
+
+def offline_safety(stream: ReceivedStream, estimates: np.ndarray, safety: LiveSafety) -> SafetyTrace:
+    """Bound and governor stepped offline over ``estimates`` of ``stream`` (the order ``run_safety`` uses)."""
+    safety.reset()
+    frames, received = stream.trial.frames, stream.received
+    ticks = [safety.step(frames[t] if received[t] else None, estimates[t]) for t in range(len(stream))]
+    return SafetyTrace(estimates, np.stack([x.radius for x in ticks]), np.stack([x.command for x in ticks]),
+                       np.stack([x.state for x in ticks]))
 
 
 def pick_trial(trials: list[Trial], test: list[Trial], name: str | None) -> Trial:
@@ -102,14 +193,16 @@ def failures(summary: dict) -> list[str]:
             out.append(f"{role} process: {summary[role]['error']}")
     out += [f"{name} exited with {code}" for name, code in summary["exit_codes"].items() if code != 0]
     out += [f"miscount: {name}" for name, ok in summary["counters_add_up"].items() if not ok]
+    violations = summary.get("safety", {}).get("limit_violations", 0)
+    if violations:
+        out.append(f"{violations} ticks of the command break a limit")
     return out
 
 
-def _offline_same_pattern(est: Estimator, trial: Trial, live: dict) -> np.ndarray:
+def _same_pattern_stream(trial: Trial, live: dict) -> ReceivedStream:
     n = live["n_ticks"]
-    stream = ReceivedStream(trial=dataclasses.replace(trial, frames=trial.frames[:n]),
-                            received=live["received"], features=live["features"])
-    return est.estimate(stream)
+    return ReceivedStream(trial=dataclasses.replace(trial, frames=trial.frames[:n]),
+                          received=live["received"], features=live["features"])
 
 
 def _packets(live: dict) -> dict:
@@ -133,22 +226,36 @@ def _packets(live: dict) -> dict:
 def loopback_session(data: str | None = None, trial_name: str | None = None, condition: str = "c3",
                      task: str = "Knot_Tying", estimator: str | None = None, checkpoint: str | None = None,
                      backend: str = "eager", config: DemoConfig | None = None, trace_seed: int = 0,
-                     on_listen: Callable | None = None) -> dict:
-    """Everything ``tipcast demo`` reports, as a JSON-ready dict plus the arrays (key ``arrays``)."""
+                     on_listen: Callable | None = None, adaptive: bool = True, alpha: float = 0.05,
+                     r_max_mm: float | None = None,
+                     on_calibrate: Callable[[str], None] | None = None) -> dict:
+    """Everything ``tipcast demo`` reports, as a JSON-ready dict plus the arrays (key ``arrays``).
+
+    ``adaptive``: the bound's online update; ``alpha``: its miss rate (when calibrated here);
+    ``r_max_mm``: the governor's hold threshold (None: its default); ``on_calibrate(source)`` is told
+    where the calibration came from before the run starts."""
     config = config or DemoConfig()
     trials = load_or_synthesize(data, task)
     split = split_by_user(trials)
     trial = pick_trial(trials, split.test, trial_name)
     est = fit_estimator(estimator, checkpoint, split.train, backend)
+    bound, limits, source = calibrate_live(est, split, checkpoint, alpha)
+    if on_calibrate is not None:
+        on_calibrate(source)
+    r_max = None if r_max_mm is None else r_max_mm / 1e3
+    safety = LiveSafety(bound, limits, adaptive, r_max)
     cfg = resolve_condition(condition)
     trace = simulate_trace(cfg, len(trial), trace_seed, trial.name)  # = transmit(trial, condition, seed)
-    live = run_loopback(trial, est, trace.lost, trace.delay_s, cfg.deadline_s, config, on_listen)
+    live = run_loopback(trial, est, trace.lost, trace.delay_s, cfg.deadline_s, config, on_listen, safety)
     n = live["n_ticks"]
 
     offline_stream = ReceivedStream(trial=trial, received=trace.received, features=network_features(trace),
                                     condition=cfg.key, seed=trace_seed)
     offline = est.estimate(offline_stream)[:n]  # causal: the first n estimates only use the first n packets
-    same = _offline_same_pattern(est, trial, live)
+    same_stream = _same_pattern_stream(trial, live)
+    same = est.estimate(same_stream)
+    # a fresh copy of the calibration: the live run's online update has moved its own copy's θ
+    same_safe = offline_safety(same_stream, same, LiveSafety(bound, limits, adaptive, r_max))
     mean, std = training_stats(split.train)
     truth = live["truth"]
     m_live = compute_metrics(truth, live["estimates"], live["received"], mean, std)
@@ -171,12 +278,15 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
         "estimate_latency_ms": live["estimate_latency"], "tick_work_ms": live["tick_work"],
         "tick_lateness_ms": live["tick_lateness"], "packet_latency_ms": live["packet_latency"],
         "surgeon": live["surgeon"], "network": live["network"], "exit_codes": live["exit_codes"],
+        "calibration": source, "safety": safety_summary(live, safety, same_safe),
     }
     summary["failures"] = failures(summary)
     summary["arrays"] = {"truth": truth, "estimate": live["estimates"], "offline": offline,
-                         "offline_same_pattern": same, "received": live["received"]}
+                         "offline_same_pattern": same, "received": live["received"],
+                         "radius": live["radius"], "command": live["command"], "state": live["state"]}
     return summary
 
 
-__all__ = ["DEFAULT_ESTIMATOR", "failures", "fit_estimator", "foreign_datagrams", "invariants",
-           "loopback_session", "pick_trial"]
+__all__ = ["CALIBRATION_FILE", "CAL_SEEDS", "DEFAULT_ESTIMATOR", "calibrate_live", "calibration_path",
+           "failures", "fit_estimator", "foreign_datagrams", "invariants",
+           "loopback_session", "offline_safety", "pick_trial", "read_calibration", "safety_summary"]

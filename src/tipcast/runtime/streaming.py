@@ -14,19 +14,75 @@ reason) and ``implausible`` counts it by reason, exactly what the offline ``esti
 
 A live loop calls ``tick`` on the critical path and ``prepare`` right after it, off the critical path (in
 the rest of the 33 ms frame): a neural estimator runs its forward pass there, not while the robot waits.
+
+Safe output (``safety``, a ``LiveSafety``): each tick also runs the calibrated bound
+(``tipcast.safety.ConformalBound.step``, online adaptive update on by default) and the governor
+(``tipcast.safety.Governor.step``) on the estimate, in the order ``tipcast.safety.evaluate.run_safety``
+does offline, so the live radius and command equal the offline ones on the same received pattern (tested).
+``safe_tick`` returns them as a ``SafeTick``; ``tick`` still returns the estimate alone (the ``Receiver``
+calls it) and leaves the full output in ``last``.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
 
 from tipcast.estimators.base import Estimator
 from tipcast.kinematics.schema import N_COLUMNS
+from tipcast.safety import STATES, ConformalBound, Governor, Limits
 
 #: Outcomes of ``StreamingEstimator.offer``.
 STORED, LATE, DUPLICATE, TOO_EARLY = "stored", "late", "duplicate", "too_early"
+
+
+@dataclass(frozen=True)
+class SafeTick:
+    """One tick's output: the (6,) estimate, the (2,) radius per arm (metres; ∞ before the first packet),
+    the (6,) command for the robot and the (2,) governor state codes per arm (``STATES``), and whether the
+    tick had its (plausible) packet."""
+
+    estimate: np.ndarray
+    radius: np.ndarray
+    command: np.ndarray
+    state: np.ndarray
+    received: bool
+
+    @property
+    def state_names(self) -> tuple[str, str]:
+        return STATES[int(self.state[0])], STATES[int(self.state[1])]
+
+
+class LiveSafety:
+    """The calibrated bound and the governor of one live stream.
+
+    ``adaptive`` (default on in the live path) keeps the bound's online update (its γ); off, the bound is
+    the static split-conformal lookup (γ = 0). The given bound is copied (``to_dict``/``from_dict``), so
+    the caller's calibration is never changed by a run.
+    """
+
+    def __init__(self, bound: ConformalBound, limits: Limits, adaptive: bool = True,
+                 r_max: float | None = None) -> None:
+        if not bound.calibrated:
+            raise ValueError("LiveSafety: the bound is not calibrated (safety.calibrate it first)")
+        params = bound.to_dict()
+        if not adaptive:
+            params["gamma"] = 0.0
+        self.bound = ConformalBound.from_dict(params)
+        self.adaptive = adaptive and self.bound.gamma > 0
+        self.limits = limits
+        self.governor = Governor(limits) if r_max is None else Governor(limits, r_max=r_max)
+
+    def reset(self) -> None:
+        self.bound.reset()
+        self.governor.reset()
+
+    def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> SafeTick:
+        radius = self.bound.step(frame, estimate)
+        command, state = self.governor.step(estimate, radius, frame is not None)
+        return SafeTick(estimate, radius, command, state, frame is not None)
 
 
 class StreamingEstimator:
@@ -37,7 +93,8 @@ class StreamingEstimator:
     ``too_early``). At 30 Hz the default 256 slots are 8.5 s, far beyond any playout deadline.
     """
 
-    def __init__(self, estimator: Estimator, capacity: int = 256, first_tick: int = 0) -> None:
+    def __init__(self, estimator: Estimator, capacity: int = 256, first_tick: int = 0,
+                 safety: LiveSafety | None = None) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
         self.estimator = estimator
@@ -45,6 +102,8 @@ class StreamingEstimator:
         self._frames = np.zeros((capacity, N_COLUMNS))
         self._seqs = np.full(capacity, -1, dtype=np.int64)
         self.first_tick = first_tick
+        self.safety = safety
+        self.last: SafeTick | None = None  # the last tick's full output (with ``safety``)
         self.implausible: Counter[str] = Counter()  # packets the gate refused at their tick, by reason
         self.reset()
 
@@ -56,6 +115,9 @@ class StreamingEstimator:
         self.last_rejected: str | None = None  # why the gate refused the last tick's packet, if it did
         self.implausible.clear()
         self.estimator.reset()
+        if self.safety is not None:
+            self.safety.reset()
+        self.last = None
 
     def offer(self, seq: int, values: np.ndarray) -> str:
         """Buffer packet ``seq``; return STORED, LATE (its tick has passed), DUPLICATE or TOO_EARLY."""
@@ -84,8 +146,18 @@ class StreamingEstimator:
         if self.last_rejected is not None:
             self.implausible[self.last_rejected] += 1
         self.last_received = frame is not None and self.last_rejected is None
+        if self.safety is not None:  # the gate's refusal is a lost tick for the bound and the governor too
+            self.last = self.safety.step(frame if self.last_received else None, estimate)
         self.tick_index += 1
         return estimate
+
+    def safe_tick(self, features: np.ndarray | None = None) -> SafeTick:
+        """``tick`` with the bound and the governor: the estimate, radius, command and state of the tick."""
+        if self.safety is None:
+            raise ValueError("safe_tick needs a StreamingEstimator built with safety=LiveSafety(...)")
+        self.tick(features)
+        assert self.last is not None
+        return self.last
 
     @property
     def clamped(self) -> int:
@@ -98,4 +170,4 @@ class StreamingEstimator:
         self.estimator.prepare()
 
 
-__all__ = ["DUPLICATE", "LATE", "STORED", "TOO_EARLY", "StreamingEstimator"]
+__all__ = ["DUPLICATE", "LATE", "STORED", "TOO_EARLY", "LiveSafety", "SafeTick", "StreamingEstimator"]
