@@ -21,6 +21,8 @@ from tipcast.io import write_json
 from tipcast.protocol.streams import fit_streams
 from tipcast.runtime.export import BACKENDS, load_neural_estimator, with_backend
 from tipcast.runtime.latency import bench, default_informer, format_rows
+from tipcast.runtime.session import calibrate_live
+from tipcast.runtime.streaming import LiveSafety
 
 CLASSICAL = "hold-last,linear,velocity,damped-velocity,kalman-cv,kalman-ca"
 
@@ -38,9 +40,12 @@ def bench_latency_command(
     = "eager,torchscript,onnx",
     data: Annotated[Path | None, typer.Option(help="JIGSAWS root; default: synthetic")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the rows as JSON here")] = None,
+    safety: Annotated[bool, typer.Option("--safety/--no-safety", help="also time estimate + error bound + "
+                                         "governor (the safe output) beside the estimate alone")] = True,
 ) -> None:
     """Per-tick p50 / p99 / max (µs) of the live receive path, batch 1: the estimate latency (tick ->
-    estimate, the critical path) and the tick work (estimate + prepare, all compute of a tick)."""
+    estimate, the critical path) and the tick work (estimate + prepare, all compute of a tick); with
+    --safety (default) each estimator also with the error bound (online update on) and the governor."""
     names = estimator_list(estimators, allow_empty=True)
     wanted = name_list(backends, BACKENDS, "--backends", "backend", allow_empty=True)
     if not names and not wanted:
@@ -56,10 +61,18 @@ def bench_latency_command(
         base = (loaded if loaded is not None else default_informer(split.train, threads)).fit(train_streams)
         for b in wanted:
             named.append((base.name, b, functools.partial(with_backend, base, b, threads)))
+    make_safety = None
+    if safety:
+        # One calibration (damped velocity's, on user C) times every estimator's safe path: the bound's and
+        # the governor's per-tick work is the same arithmetic whatever the calibrated numbers are, and
+        # calibrating each neural backend on user C's 225 streams would take minutes, not change a µs.
+        ref = make_estimator("damped-velocity").fit(train_streams)
+        bound, limits, _ = calibrate_live(ref, split)
+        make_safety = functools.partial(LiveSafety, bound, limits)
     rows = []
     for item in (bar := tqdm(named, desc="bench-latency", unit="estimator")):
         bar.set_postfix_str(f"{item[0]} [{item[1]}]")
-        rows += bench([item], split.test, ticks=ticks, condition=condition)
+        rows += bench([item], split.test, ticks=ticks, condition=condition, safety=make_safety)
     typer.echo(format_rows(rows))
     if json_path is not None:
         write_json({"command": "tipcast " + " ".join(sys.argv[1:]), "threads": threads,

@@ -5,10 +5,17 @@ Two numbers per tick, both timed with ``time.perf_counter_ns``:
 - **estimate latency** (``estimate_latency``): from the tick until its estimate is ready: parse the tick's
   datagram if it arrived (``Receiver.handle_datagram``: decode, checks, buffer) and ``Receiver.tick``
   (``estimator.step``). This is what the robot waits for, the critical path.
+- **estimate CPU time** (``estimate_cpu``): the same span on the thread's CPU clock
+  (``time.thread_time_ns``): what the code costs, without the scheduler's preemptions, which dominate the
+  wall-clock p99 on a shared, loaded machine.
 - **tick work** (``tick_work``): the estimate plus ``Receiver.prepare`` (``estimator.prepare``), run right
   after the estimate is emitted: all the compute one tick costs, which must fit far inside the 33 ms frame.
   For a neural estimator the forward pass lives here (one per received tick, ready before the next tick),
   so a lost tick's estimate is a table lookup and a received tick's is its packet.
+
+With ``safety`` (a ``LiveSafety``) the estimate latency is the *safe output*'s: estimate + the bound's
+radius (online update on) + the governor's command, what the robot needs each tick. ``bench`` times every
+estimator both ways (``path``: ``estimate`` / ``safe``), each on a fresh copy of the same calibration.
 
 The stream is a trial sent through a loss condition (c3 by default), looped over trials and trace seeds
 until ``ticks`` ticks; the first ``warmup`` ticks are not counted. Percentiles are reported over all ticks
@@ -33,7 +40,7 @@ from tipcast.neural.models import build_model
 from tipcast.neural.prior import DampedPrior
 from tipcast.runtime.packet import encode
 from tipcast.runtime.receiver import Receiver
-from tipcast.runtime.streaming import StreamingEstimator
+from tipcast.runtime.streaming import LiveSafety, StreamingEstimator
 
 
 def _streams(trials: Sequence[Trial], condition: str) -> Iterator[ReceivedStream]:
@@ -53,12 +60,13 @@ def percentiles_us(ns: np.ndarray) -> dict[str, float]:
 
 
 def time_ticks(estimator: Estimator, trials: Sequence[Trial], ticks: int = 10_000, condition: str = "c3",
-               warmup: int = 200, key: bytes | None = None) -> dict:
+               warmup: int = 200, key: bytes | None = None, safety: LiveSafety | None = None) -> dict:
     """Time ``ticks`` live ticks of ``estimator`` (after ``warmup`` untimed ones): estimate latency and
     tick work (see the module docstring), each as ``{"all", "received", "lost"}`` percentiles."""
-    clock = time.perf_counter_ns
+    clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
     total = ticks + warmup
     estimate_ns = np.empty(total, dtype=np.int64)
+    cpu_ns = np.empty(total, dtype=np.int64)
     work_ns = np.empty(total, dtype=np.int64)
     got = np.empty(total, dtype=bool)
     i = 0
@@ -67,17 +75,18 @@ def time_ticks(estimator: Estimator, trials: Sequence[Trial], ticks: int = 10_00
         frames, received = stream.trial.frames, stream.received
         datagrams = [encode(t, 0, frames[t], key) if received[t] else None for t in range(len(stream))]
         # key None: unauthenticated, which is safe here: the datagrams are this process's own, no socket
-        receiver = Receiver(StreamingEstimator(estimator), key=key, insecure=key is None)
+        receiver = Receiver(StreamingEstimator(estimator, safety=safety), key=key, insecure=key is None)
         for data in datagrams:
             if i == total:
                 break
-            start = clock()
+            start, cpu_start = clock(), cpu_clock()
             if data is not None:
                 receiver.handle_datagram(data, 0)
             receiver.tick()
-            ready = clock()
+            ready, cpu_ready = clock(), cpu_clock()
             receiver.prepare()  # off the critical path: between this tick's estimate and the next tick
             estimate_ns[i] = ready - start
+            cpu_ns[i] = cpu_ready - cpu_start
             work_ns[i] = clock() - start
             got[i] = data is not None
             i += 1
@@ -90,19 +99,24 @@ def time_ticks(estimator: Estimator, trials: Sequence[Trial], ticks: int = 10_00
         return {"all": percentiles_us(ns), "received": percentiles_us(ns[got]),
                 "lost": percentiles_us(ns[~got])}
 
-    return {"estimate_latency": split(estimate_ns), "tick_work": split(work_ns)}
+    return {"estimate_latency": split(estimate_ns), "estimate_cpu": split(cpu_ns),
+            "tick_work": split(work_ns)}
 
 
 def bench(named: Sequence[tuple[str, str, Callable[[], Estimator]]], trials: Sequence[Trial],
-          ticks: int = 10_000, condition: str = "c3", progress: Callable[[str], None] | None = None
-          ) -> list[dict]:
-    """``named``: (estimator name, backend, factory of a fitted estimator). One row per pair."""
+          ticks: int = 10_000, condition: str = "c3", progress: Callable[[str], None] | None = None,
+          safety: Callable[[], LiveSafety] | None = None) -> list[dict]:
+    """``named``: (estimator name, backend, factory of a fitted estimator). One row per pair, and with
+    ``safety`` (a factory of a fresh ``LiveSafety``) a second one timing estimate + radius + governor."""
     rows = []
     for name, backend, make in named:
         if progress:
             progress(f"{name} [{backend}]")
-        result = time_ticks(make(), trials, ticks=ticks, condition=condition)
-        rows.append({"estimator": name, "backend": backend, "ticks": ticks, "condition": condition, **result})
+        for path in ("estimate",) if safety is None else ("estimate", "safe"):
+            result = time_ticks(make(), trials, ticks=ticks, condition=condition,
+                                safety=None if path == "estimate" else safety())
+            rows.append({"estimator": name, "backend": backend, "path": path, "ticks": ticks,
+                         "condition": condition, **result})
     return rows
 
 
@@ -125,14 +139,17 @@ def default_informer(train: Sequence[Trial], threads: int = 1) -> Estimator:
 
 def format_rows(rows: Sequence[dict]) -> str:
     """A markdown table of the rows (microseconds): estimate latency (critical path), then tick work."""
-    out = ["| estimator | backend | estimate p50 µs | estimate p99 µs | estimate max µs | "
+    out = ["| estimator | backend | path | estimate p50 µs | estimate p99 µs | estimate max µs | "
+           "estimate CPU p50 / p99 µs | "
            "work p50 µs | work p99 µs | work max µs | work p99 received / lost µs |",
-           "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+           "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        e, w = r["estimate_latency"]["all"], r["tick_work"]
+        e, w, c = r["estimate_latency"]["all"], r["tick_work"], r["estimate_cpu"]["all"]
         a = w["all"]
-        out.append(f"| {r['estimator']} | {r['backend']} | {e['p50_us']:.1f} | {e['p99_us']:.1f} | "
-                   f"{e['max_us']:.1f} | {a['p50_us']:.1f} | {a['p99_us']:.1f} | {a['max_us']:.1f} | "
+        path = {"estimate": "estimate", "safe": "+ radius + governor"}[r.get("path", "estimate")]
+        out.append(f"| {r['estimator']} | {r['backend']} | {path} | {e['p50_us']:.1f} | {e['p99_us']:.1f} | "
+                   f"{e['max_us']:.1f} | {c['p50_us']:.1f} / {c['p99_us']:.1f} | "
+                   f"{a['p50_us']:.1f} | {a['p99_us']:.1f} | {a['max_us']:.1f} | "
                    f"{w['received']['p99_us']:.1f} / {w['lost']['p99_us']:.1f} |")
     return "\n".join(out)
 
