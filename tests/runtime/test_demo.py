@@ -29,6 +29,12 @@ def _check_live_run(s: dict) -> None:
     assert s["deadline_misses"] <= MAX_MISS_FRACTION * s["ticks"]
     assert s["ticks_received_differently_from_offline"] <= MAX_MISS_FRACTION * s["ticks"]
     assert s["socket"]["rcvbuf_effective"] >= 1 << 20  # the large buffer was granted (read back)
+    z = s["safety"]  # the bound and the governor ran live, as they would offline on the same pattern
+    assert z["limit_violations"] == 0 and z["adaptive"] and 0.0 <= z["coverage_lost"] <= 1.0
+    assert z["live_vs_same_pattern_radius_max_abs_mm"] == 0.0
+    assert z["live_vs_same_pattern_command_max_abs_mm"] == 0.0
+    assert sum(z["state_seconds"].values()) == pytest.approx(s["seconds"])
+    assert "user C" in s["calibration"]
 
 
 @pytest.mark.slow
