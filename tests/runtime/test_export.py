@@ -81,7 +81,7 @@ def test_latency_report_splits_estimate_from_tick_work(tiny_checkpoint: Path) ->
     torch.set_num_threads(1)
     est = load_neural_estimator(tiny_checkpoint).fit([random_stream(seed=1)])
     r = time_ticks(est, [random_stream(T=200, seed=s).trial for s in (3, 4)], ticks=300, warmup=20)
-    assert set(r) == {"estimate_latency", "tick_work"}
+    assert set(r) == {"estimate_latency", "estimate_cpu", "tick_work"}
     for part in ("all", "received", "lost"):
         e, w = r["estimate_latency"][part], r["tick_work"][part]
         assert e["n"] == w["n"] > 0

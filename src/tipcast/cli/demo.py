@@ -107,9 +107,7 @@ def demo_command(
                                estimator=estimator,
                                checkpoint=None if checkpoint is None else str(checkpoint),
                                backend=backend, config=config, trace_seed=seed, on_listen=on_listen,
-                               adaptive=adaptive, r_max_mm=r_max,
-                               on_calibrate=lambda src: typer.echo(f"tipcast demo: error bound from {src}",
-                                                                   err=True))
+                               adaptive=adaptive, r_max_mm=r_max)
     typer.echo(format_summary(summary))
     if plot is not None:
         plot_summary(summary, str(plot))
