@@ -10,21 +10,19 @@ import numpy as np
 import pytest
 import torch
 
-from tipcast.benchmark.evaluate import (
-    CALIBRATION_FILE,
-    Safety,
-    calibrate_bound,
-    checkpoint_calibration,
-    evaluate,
-    load_calibration,
-    report_markdown,
-    save_calibration,
-)
+from tipcast.benchmark.evaluate import Safety, evaluate, report_markdown
 from tipcast.estimators import make_estimator
 from tipcast.kinematics import split_by_user, synthetic_task
 from tipcast.network.stream import frames_since_received
 from tipcast.protocol.streams import fit_streams
 from tipcast.safety import ConformalBound, Limits
+from tipcast.safety.calibration import (
+    CALIBRATION_FILE,
+    calibrate_bound,
+    checkpoint_calibration,
+    load_calibration,
+    save_calibration,
+)
 
 torch.set_num_threads(1)
 

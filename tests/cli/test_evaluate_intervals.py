@@ -11,19 +11,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from tipcast.benchmark.evaluate import (
-    CALIBRATION_FILE,
-    Safety,
-    evaluate,
-    load_calibration,
-    reference,
-    save_calibration,
-)
+from tipcast.benchmark.evaluate import Safety, evaluate
 from tipcast.cli.main import app
 from tipcast.cli.options import load_split
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.protocol.streams import fit_streams
 from tipcast.safety import ConformalBound
+from tipcast.safety.calibration import CALIBRATION_FILE, load_calibration, reference, save_calibration
 
 torch.set_num_threads(1)
 CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "checkpoints" / "informer"

@@ -16,9 +16,10 @@ from tipcast.kinematics.synthetic import synthetic_task
 from tipcast.protocol.streams import fit_streams
 from tipcast.runtime.packet import encode
 from tipcast.runtime.receiver import Receiver
-from tipcast.runtime.session import calibrate_live, read_calibration
+from tipcast.runtime.session import calibrate_live
 from tipcast.runtime.streaming import LiveSafety, SafeTick, StreamingEstimator
 from tipcast.safety import STATES, ConformalBound, Governor, Limits, calibrate, count_violations
+from tipcast.safety.calibration import CALIBRATION_FORMAT, load_calibration
 from tipcast.safety.evaluate import run_safety
 
 
@@ -130,11 +131,11 @@ def test_calibrate_live_uses_user_c_and_reads_a_calibration_file(tmp_path) -> No
     est = make_estimator("damped-velocity").fit(fit_streams(split.train))
     bound, limits, source = calibrate_live(est, split)
     assert bound.calibrated and "user C" in source and np.isfinite(bound.quantiles).all()
-    doc = {"bound": bound.to_dict(), "limits": limits.to_dict()}
+    doc = {"format": CALIBRATION_FORMAT, "bound": bound.to_dict(), "limits": limits.to_dict()}
     (tmp_path / "calibration.json").write_text(json.dumps(doc))
     again, lim2, source2 = calibrate_live(est, split, checkpoint=str(tmp_path))
     assert source2.endswith("calibration.json") and again.to_dict() == bound.to_dict()
     assert lim2.to_dict() == limits.to_dict()
     (tmp_path / "calibration.json").write_text("{}")
-    with pytest.raises(ValueError, match="not a calibration file"):
-        read_calibration(tmp_path / "calibration.json")
+    with pytest.raises(ValueError, match="not a usable calibration file"):
+        load_calibration(tmp_path / "calibration.json")

@@ -32,27 +32,24 @@ meet them (all trials of trace 0, then trace 1, ...). The cell's metrics gain ``
 
 from __future__ import annotations
 
-import json
 import re
-import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from tipcast.benchmark.tables import fmt, markdown
 from tipcast.estimators.base import Estimator
-from tipcast.estimators.extrapolation import DampedVelocity
-from tipcast.io import save_npz, write_json
+from tipcast.io import save_npz
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
 from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import GAP_BINS, compute_metrics
 from tipcast.protocol.streams import FIT_CONDITIONS, fit_streams, make_streams, training_stats
-from tipcast.safety import ConformalBound, Governor, Limits, bound_stream, calibrate
+from tipcast.safety import ConformalBound, Governor, Limits, bound_stream
+from tipcast.safety.calibration import calibrate_bound
 from tipcast.safety.evaluate import SafetyTrace, governor_metrics, interval_metrics
 
 EstimatorSpec = Estimator | Callable[[], Estimator]
@@ -86,13 +83,6 @@ class Cell:
 
 # --- error bound and governor (opt-in) ---------------------------------------------------------------------
 
-#: trace seeds of the calibration streams (user C, all nine conditions): disjoint from the test seeds 0..K-1
-#: and the fitting seed 0, as ``tipcast.safety`` calibrates (benchmarks/safety_bounds.py)
-CAL_SEEDS = tuple(range(100, 105))
-CALIBRATION_FORMAT = "tipcast-calibration-v1"
-CALIBRATION_FILE = "calibration.json"
-
-
 @dataclass
 class Safety:
     """What ``iter_cells`` adds to each cell: the bound's columns (``intervals``) and/or the governor's.
@@ -113,53 +103,6 @@ class Safety:
         if preset is not None and abs(preset.alpha - self.alpha) < 1e-12:
             return preset
         return calibrate_bound(est, split, self.alpha)
-
-
-def reference(split: Split) -> DampedVelocity:
-    """The bound's shadow reference: damped velocity fitted on the training streams, as ``evaluate`` fits it
-    (the same law for every estimator, so the difficulty score does not depend on which one is bounded)."""
-    return DampedVelocity().fit(fit_streams(split.train))
-
-
-def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05) -> ConformalBound:
-    """``tipcast.safety.calibrate`` of ``est`` (fitted) on the validation users' fresh traces of every
-    condition (seeds ``CAL_SEEDS``); never on the test users."""
-    if not split.val:
-        raise ValueError("the bound is calibrated on the validation user, and this split has none")
-    ref = reference(split)
-    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, CAL_SEEDS)]
-    return calibrate(ConformalBound(ref.gain_, ref.tau_, alpha=alpha), cal, est)
-
-
-def save_calibration(path: Path | str, bound: ConformalBound, task: str, split: Split) -> Path:
-    """Write a calibration file (atomically): the bound and where it was calibrated."""
-    doc = {"format": CALIBRATION_FORMAT, "task": task, "calibration_users": list(split.users.val),
-           "conditions": list(CONDITIONS), "seeds": list(CAL_SEEDS), "bound": bound.to_dict()}
-    return write_json(doc, path)
-
-
-def load_calibration(path: Path | str) -> tuple[ConformalBound, dict[str, Any]]:
-    """The bound of a calibration file and its metadata; a bad file raises ValueError naming it."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-        if doc.get("format") != CALIBRATION_FORMAT:
-            raise ValueError(f"format {doc.get('format')!r}, expected {CALIBRATION_FORMAT!r}")
-        return ConformalBound.from_dict(doc["bound"]), doc
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{path}: not a usable calibration file ({e})") from None
-
-
-def checkpoint_calibration(checkpoint: Path | str) -> ConformalBound | None:
-    """The ``calibration.json`` beside a checkpoint (run directory or ``.pt``), or None (one line on stderr:
-    it will be calibrated on the fly)."""
-    ck = Path(checkpoint)
-    path = (ck if ck.is_dir() else ck.parent) / CALIBRATION_FILE
-    if path.is_file():
-        return load_calibration(path)[0]
-    print(f"{ck}: no {CALIBRATION_FILE}; calibrating its bound on the fly on this task's validation user",
-          file=sys.stderr)
-    return None
 
 
 def _receiver_order(streams: Sequence[ReceivedStream]) -> list[int]:
@@ -382,8 +325,7 @@ def report_markdown(results: Sequence[dict], gaps: bool = True) -> str:
 
 
 __all__ = [
-    "CAL_SEEDS", "CALIBRATION_FILE", "Cell", "Safety", "calibrate_bound", "checkpoint_calibration",
-    "evaluate", "gap_table", "iter_cells", "load_calibration", "loss_rate_table", "markdown_table",
+    "Cell", "Safety", "evaluate", "gap_table", "iter_cells", "loss_rate_table", "markdown_table",
     "metrics_from_predictions", "prediction_name", "report_markdown", "safety_columns", "safety_table",
-    "save_calibration", "save_predictions", "summary_table",
+    "save_predictions", "summary_table",
 ]

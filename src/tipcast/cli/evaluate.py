@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from tipcast.benchmark.evaluate import Safety, checkpoint_calibration, iter_cells, report_markdown
+from tipcast.benchmark.evaluate import Safety, iter_cells, report_markdown
 from tipcast.benchmark.evaluate import save_predictions as save_cell_predictions
 from tipcast.cli.app import app
 from tipcast.cli.options import condition_list, estimator_list, load_split, positive
@@ -17,6 +17,7 @@ from tipcast.estimators import make_estimator
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import write_json, write_text
 from tipcast.protocol.streams import FIT_CONDITIONS
+from tipcast.safety.calibration import checkpoint_calibration
 
 ALL_ESTIMATORS = "hold-last,linear,velocity,damped-velocity,kalman-cv,kalman-ca"
 ALL_CONDITIONS = "c1,c2,c3,c4,c5,c6,b1,b2,b3"

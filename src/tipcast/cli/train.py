@@ -7,12 +7,12 @@ from typing import Annotated
 
 import typer
 
-from tipcast.benchmark.evaluate import CALIBRATION_FILE, calibrate_bound, save_calibration
 from tipcast.cli.app import app
 from tipcast.cli.options import load_split, model_name
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import write_json
 from tipcast.protocol.streams import fit_streams
+from tipcast.safety.calibration import CALIBRATION_FILE, calibrate_bound, save_calibration
 from tipcast.training import TrainConfig, train
 
 

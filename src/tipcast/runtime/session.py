@@ -22,9 +22,7 @@ wrong for the surgeon (deadline misses, a crashed process, a miscount), the demo
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
@@ -37,20 +35,21 @@ from tipcast.kinematics.trial import Trial
 from tipcast.network import CONDITIONS, network_features, resolve_condition, simulate_trace
 from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import compute_metrics
-from tipcast.protocol.streams import fit_streams, make_streams, training_stats
+from tipcast.protocol.streams import fit_streams, training_stats
 from tipcast.runtime.loopback import DemoConfig, run_loopback
 from tipcast.runtime.streaming import LiveSafety
-from tipcast.safety import STATES, ConformalBound, Limits, calibrate
+from tipcast.safety import STATES, ConformalBound, Limits
+from tipcast.safety.calibration import (
+    CAL_SEEDS,
+    calibrate_bound,
+    calibration_limits,
+    calibration_path,
+    load_calibration,
+)
 from tipcast.safety.evaluate import SafetyTrace, governor_metrics, interval_metrics
 
 #: The demo's default estimator (the neural checkpoint is used only when passed with ``--checkpoint``).
 DEFAULT_ESTIMATOR = "damped-velocity"
-#: trace seeds of the calibration streams (validation user C, all nine conditions), as in ``tipcast.safety``
-CAL_SEEDS = range(100, 105)
-#: the calibration file beside a checkpoint (``tipcast train`` writes it for the task it trained on)
-CALIBRATION_FILE = "calibration.json"
-
-
 def fit_estimator(name: str | None, checkpoint: str | None, train: list[Trial],
                   backend: str = "eager") -> Estimator:
     streams = fit_streams(train)
@@ -63,23 +62,6 @@ def fit_estimator(name: str | None, checkpoint: str | None, train: list[Trial],
     return make_estimator(name or DEFAULT_ESTIMATOR).fit(streams)
 
 
-def calibration_path(checkpoint: str | Path) -> Path:
-    """``calibration.json`` in a run directory, or beside a checkpoint file."""
-    p = Path(checkpoint)
-    return (p if p.is_dir() else p.parent) / CALIBRATION_FILE
-
-
-def read_calibration(path: Path) -> tuple[ConformalBound, Limits | None]:
-    """The bound (and the limits, if saved) of a calibration file: ``{"bound": ..., "limits": ...}``."""
-    try:
-        doc = json.loads(path.read_text())
-        bound = ConformalBound.from_dict(doc["bound"])
-        limits = Limits.from_dict(doc["limits"]) if doc.get("limits") is not None else None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: not a calibration file ({type(exc).__name__}: {exc})") from exc
-    return bound, limits
-
-
 def calibrate_live(est: Estimator, split: Split, checkpoint: str | None = None,
                    alpha: float = 0.05) -> tuple[ConformalBound, Limits, str]:
     """The bound, the governor's limits and where the calibration came from (for the report).
@@ -89,15 +71,13 @@ def calibrate_live(est: Estimator, split: Split, checkpoint: str | None = None,
     """
     path = None if checkpoint is None else calibration_path(checkpoint)
     if path is not None and path.is_file():
-        bound, limits = read_calibration(path)
+        bound, doc = load_calibration(path)
+        limits = calibration_limits(doc)
         return bound, limits if limits is not None else Limits.from_trials(split.train), str(path)
-    if not split.val:
-        raise ValueError("the data has no validation user to calibrate the error bound on")
-    ref = est if hasattr(est, "tau_") else make_estimator("damped-velocity").fit(fit_streams(split.train))
-    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, CAL_SEEDS)]
-    bound = calibrate(ConformalBound(ref.gain_, ref.tau_, alpha=alpha), cal, est)
+    bound = calibrate_bound(est, split, alpha)
     users = ",".join(sorted({t.user for t in split.val}))
-    source = f"user {users}, {len(cal)} streams (calibrated at start-up)"
+    n = len(CONDITIONS) * len(CAL_SEEDS) * len(split.val)
+    source = f"user {users}, {n} streams (calibrated at start-up)"
     return bound, Limits.from_trials(split.train), source
 
 
@@ -287,6 +267,5 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
     return summary
 
 
-__all__ = ["CALIBRATION_FILE", "CAL_SEEDS", "DEFAULT_ESTIMATOR", "calibrate_live", "calibration_path",
-           "failures", "fit_estimator", "foreign_datagrams", "invariants",
-           "loopback_session", "offline_safety", "pick_trial", "read_calibration", "safety_summary"]
+__all__ = ["DEFAULT_ESTIMATOR", "calibrate_live", "failures", "fit_estimator", "foreign_datagrams",
+           "invariants", "loopback_session", "offline_safety", "pick_trial", "safety_summary"]
