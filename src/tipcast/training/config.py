@@ -52,7 +52,9 @@ class TrainConfig(Params):
     val_traces: int = Field(1, ge=1)
     eval_every: int = Field(250, ge=1)
     patience: int = Field(6, ge=1)  # evaluations without improvement before stopping early
-    # objective terms for tipcast.objectives (empty: position MSE on lost horizon steps only)
+    # objective terms for tipcast.objectives (empty: position MSE on lost horizon steps only); the study's
+    # encoder loss is {"mode": "split", "w_enc": w}: the trainer then passes the encoder latents of each
+    # lossy window and of the same window without loss (informer only)
     objective: dict[str, Any] = Field(default_factory=dict)
     projection: bool = False
     #: sets of training traces (all training conditions each) the closed-form linear stage is fitted on
@@ -80,7 +82,16 @@ class TrainConfig(Params):
         # checkpoints keep the user's overrides, not every default)
         model_params(self.model, self.model_params)
         validated(ObjectiveConfig, self.objective, "objective")
+        if self.uses_encoder_loss and self.model != "informer":
+            raise ValueError(f"objective.w_enc: the encoder loss needs the informer's encoder; model "
+                             f"{self.model!r} has none")
         return self
+
+    @property
+    def uses_encoder_loss(self) -> bool:
+        """The objective has the study's encoder term (split mode, w_enc > 0): training needs the latents."""
+        o = ObjectiveConfig(**self.objective)
+        return o.mode == "split" and o.w_enc > 0
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:

@@ -47,6 +47,7 @@ class ExtraTerms:
         self.objective = TipcastObjective(ObjectiveConfig(**terms))
 
     def __call__(self, pred_m: torch.Tensor, truth_m: torch.Tensor, lost: torch.Tensor,
-                 anchor_m: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
-        total, terms = self.objective(pred_m, truth_m, lost, anchor_m, net)
+                 anchor_m: torch.Tensor, net: torch.Tensor, **latents: torch.Tensor) -> torch.Tensor:
+        """``latents``: ``z_corrupt`` and ``z_clean`` for the encoder loss (split mode, w_enc > 0)."""
+        total, terms = self.objective(pred_m, truth_m, lost, anchor_m, net, **latents)
         return total - terms["pos"]

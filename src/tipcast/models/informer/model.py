@@ -86,10 +86,23 @@ class Informer(nn.Module):
         """x_enc [B, L, c_in], x_dec [B, L_dec ≥ H, c_in], err_enc [B, L, err_dim] -> [B, H, c_out].
 
         Any L ≥ 1 works (the config's seq_len / label_len describe the data, not a hard shape)."""
+        return self.forward_with_latent(x_enc, x_dec, err_enc)[0]
+
+    def encode(self, x_enc: torch.Tensor, err_enc: torch.Tensor | None = None) -> torch.Tensor:
+        """The encoder output ẑ_enc [B, L', d_model] (L' = L halved per distilling layer): the latent the
+        study's encoder loss L_enc aligns between a lossy window and the same window without loss."""
+        return self.encoder(self.enc_embedding(x_enc), err_enc)
+
+    def forward_with_latent(
+        self, x_enc: torch.Tensor, x_dec: torch.Tensor, err_enc: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(forecast [B, H, c_out], encoder output [B, L', d_model]) from one pass: ``forward`` is its
+        first element. The encoder runs before anything else draws random numbers (dropout, ProbSparse's
+        key sample), so ``encode`` on another window under the same RNG state sees the same ones."""
         self._check_inputs(x_enc, x_dec, err_enc)
-        memory = self.encoder(self.enc_embedding(x_enc), err_enc)
+        memory = self.encode(x_enc, err_enc)
         out = self.decoder(self.dec_embedding(x_dec), memory)
-        return self.projection(out[:, -self.cfg.horizon :])
+        return self.projection(out[:, -self.cfg.horizon :]), memory
 
     def _check_inputs(self, x_enc: torch.Tensor, x_dec: torch.Tensor, err_enc: torch.Tensor | None) -> None:
         c_in = self.cfg.c_in
