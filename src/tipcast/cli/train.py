@@ -17,7 +17,9 @@ def train_command(
     model: Annotated[str, typer.Option(help="informer | lstm | gru | rnn | tcn | transformer")] = "informer",
     data: Annotated[Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: built-in "
                                               "synthetic data")] = None,
-    task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
+    task: Annotated[str, typer.Option(help="task folder under --data; several, comma-separated (Knot_Tying,"
+                                      "Needle_Passing): train on each one's training users, validate on "
+                                      "each one's user C")] = "Knot_Tying",
     config: Annotated[Path | None, typer.Option(help="training config, JSON or TOML (TrainConfig fields)")
                       ] = None,
     seed: Annotated[int | None, typer.Option(help="run seed (torch, numpy, training traces)")] = None,
@@ -29,20 +31,21 @@ def train_command(
 ) -> None:
     """Train on users B, D, F, G, H; early stopping and model choice on user C; test users are not touched."""
     from tipcast.io import write_json
-    from tipcast.kinematics import load_or_synthesize, split_by_user
     from tipcast.training import TrainConfig, train
+    from tipcast.training.data import load_tasks, parse_tasks
 
     try:  # a bad config file or option is the user's mistake: one line naming it, exit code 2
         cfg = TrainConfig.load(config) if config is not None else TrainConfig()
         cfg = cfg.with_overrides(source="command-line options", model=model, seed=seed,
                                  max_minutes=max_minutes, max_steps=max_steps, num_threads=threads)
+        tasks = parse_tasks(task)
+        train_trials, val_trials = load_tasks(data, tasks)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from None
-    split = split_by_user(load_or_synthesize(data, task))
     out.mkdir(parents=True, exist_ok=True)
     write_json(cfg.to_dict(), out / "config.json")
-    res = train(cfg, split.train, split.val, out, resume=resume)
+    res = train(cfg, train_trials, val_trials, out, resume=resume)
     write_json(res.history, out / "history.json")
     capped = " (stopped by the wall-clock cap: not reproducible)" if res.stopped_by == "time" else ""
     typer.echo(f"{model}: best validation score {res.best_score:.4f} (model RMSE / prior RMSE on lost "

@@ -19,7 +19,10 @@ Loss: the target is the truth minus the damped-velocity prior on horizon step k,
 training RMS (``FeatureStats.target_scale``): a 1-frame and a 30-frame forecast then weigh alike, so
 the short outages of c1 are not drowned by the long bursts of b3. Only horizon steps that are lost in
 the sampled trace (the run of losses right after the anchor — the steps this forecast will serve) count.
-Extra objective terms come from ``tipcast.objectives`` when the config names them. A model with a linear
+Extra objective terms come from ``tipcast.objectives`` when the config names them; the study's encoder
+loss (``{"mode": "split", "w_enc": w}``) gets the Informer's encoder output on the lossy window (with
+gradient) and on the same window with every packet received (no gradient, the same random numbers:
+``forward_with_latents``). A model with a linear
 stage (the default, ``linear_ticks``) gets it fitted in closed form before the first step
 (``tipcast.training.linear_stage``, a few seconds); a resumed run keeps the fitted stage from ``last.pt``.
 
@@ -28,6 +31,12 @@ of the validation windows — the same numbers the estimator produces at those t
 the forecast of the last received packet — divided by the prior's RMSE on the same steps; the score is the
 mean of these ratios over the conditions (1.0 = the damped-velocity prior, lower is better), because
 the goal is a relative improvement on *every* condition.
+
+Several tasks (documented choice): the training windows of all tasks are pooled (each trial counts alike,
+whatever its task), the statistics, prior and linear stage are fitted on the pooled training trials, and
+the validation score is the mean over tasks of each task's score, i.e. the mean over conditions × tasks:
+a model chosen on the pooled windows would be chosen for the task with the most validation windows.
+The checkpoint records the tasks (``tasks``: those of the training trials, ``Trial.task``).
 """
 
 from __future__ import annotations
@@ -55,7 +64,7 @@ from tipcast.neural.projection import make_projection
 from tipcast.neural.registry import model_params
 from tipcast.neural.windows import WindowSource, build_source
 from tipcast.training.config import TrainConfig
-from tipcast.training.data import epoch_seed, prepare, send
+from tipcast.training.data import by_task, clean_rows, clean_windows, epoch_seed, prepare, send, task_names
 from tipcast.training.linear_stage import fit_linear_stage
 from tipcast.training.objective_terms import ExtraTerms, project_delta, projection_params
 
@@ -76,6 +85,18 @@ def window_metrics(model: nn.Module, source: WindowSource, prior: DampedPrior, s
     """Per-condition RMSE (mm) on lost horizon steps for the model and the prior, and the score."""
     fc, b = predict_source(model, source, prior, stats, proj=proj)
     return forecast_metrics(fc, b, source.groups)
+
+
+def merge_task_metrics(per_task: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """One task's ``window_metrics`` as they are; several tasks' as one: every (task, condition) keyed
+    ``"task/condition"``, the score their mean (conditions × tasks), ``task_score`` each task's own."""
+    if len(per_task) == 1:
+        return next(iter(per_task.values()))
+    out: dict[str, Any] = {k: {f"{task}/{c}": v for task, m in per_task.items() for c, v in m[k].items()}
+                           for k in ("model_mm", "prior_mm", "ratio")}
+    out["score"] = float(np.mean(list(out["ratio"].values()))) if out["ratio"] else float("nan")
+    out["task_score"] = {task: m["score"] for task, m in per_task.items()}
+    return out
 
 
 def forecast_metrics(fc: np.ndarray, b: dict[str, np.ndarray], groups: Sequence[str]) -> dict[str, Any]:
@@ -109,19 +130,40 @@ def lr_lambda(cfg: TrainConfig):
     return f
 
 
+def forward_with_latents(model: nn.Module, t: dict[str, torch.Tensor]
+                         ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """δ as ``forward`` gives it, and the Informer's encoder output on the lossy window (``z_corrupt``, with
+    gradient) and on the clean one (``t["x_enc_clean"]``: ``z_clean``, no gradient).
+
+    The clean encoding replays the RNG state the lossy one started from (and leaves the global state as
+    it was), so dropout masks and ProbSparse's key sample are the same in both: on a window without loss
+    the two latents are equal and the term is exactly 0, whatever the training-mode randomness."""
+    net, stage = (model.net, model.stage) if isinstance(model, WithLinearStage) else (model, None)
+    state = torch.get_rng_state()
+    delta, z_corrupt = net.forward_with_latent(t["x_enc"], t["x_dec"], t["err_enc"])
+    if stage is not None:
+        delta = delta + stage(t["x_enc"])
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        torch.set_rng_state(state)
+        z_clean = net.encode(t["x_enc_clean"], t["err_enc_clean"])
+    return delta, {"z_corrupt": z_corrupt, "z_clean": z_clean}
+
+
 def make_objective(cfg: TrainConfig, stats: FeatureStats, proj=None):
-    """loss(δ, tensors) -> scalar: masked MSE of the (optionally projected) correction, plus the configured
-    ``tipcast.objectives`` terms in metres."""
+    """loss(model, tensors) -> scalar: masked MSE of the model's (optionally projected) correction, plus
+    the configured ``tipcast.objectives`` terms in metres (the encoder loss with the latents)."""
     scale = torch.tensor(stats.target_scale, dtype=torch.float64)
     extra = ExtraTerms(cfg.objective) if cfg.objective else None
+    latents = cfg.uses_encoder_loss
 
-    def loss(delta: torch.Tensor, t: dict[str, torch.Tensor]) -> torch.Tensor:
+    def loss(model: nn.Module, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        delta, z = forward_with_latents(model, t) if latents else (forward(model, t), {})
         if proj is not None:
             delta = project_delta(proj, delta, t["prior"], t["anchor"], scale)
         total = masked_mse(delta, t["target"], t["lost"])
         if extra is not None:
             pred_m = t["prior"] + scale * delta.double()
-            total = total + extra(pred_m, t["truth"], t["lost"], t["anchor"], t["net"]).to(total.dtype)
+            total = total + extra(pred_m, t["truth"], t["lost"], t["anchor"], t["net"], **z).to(total.dtype)
         return total
 
     return loss
@@ -237,20 +279,22 @@ def _restore(ck: dict[str, Any], path: Path, model: nn.Module, opt: torch.optim.
 
 
 def _epoch_order(cfg: TrainConfig, train_trials: Sequence[Trial], setup: _Setup, epoch: int
-                 ) -> tuple[WindowSource, np.ndarray, int]:
-    """One epoch's windows (fresh traces of every training trial under every training condition), their
-    order and the number of batches: a function of (seed, epoch) only, so a resumed run rebuilds them."""
-    src = build_source(send(train_trials, cfg.train_conditions, [epoch_seed(cfg.seed, epoch)]),
-                       setup.prior, setup.stats, cfg.features, groups=cfg.train_conditions)
+                 ) -> tuple[WindowSource, np.ndarray | None, np.ndarray, int]:
+    """One epoch's windows (fresh traces of every training trial under every training condition), the
+    clean rows of the same streams when the encoder loss needs them (else None), the windows' order and
+    the number of batches: a function of (seed, epoch) only, so a resumed run rebuilds them."""
+    streams = send(train_trials, cfg.train_conditions, [epoch_seed(cfg.seed, epoch)])
+    src = build_source(streams, setup.prior, setup.stats, cfg.features, groups=cfg.train_conditions)
     if len(src) == 0:
         raise ValueError("no training window: the training streams have no loss after a received packet")
+    clean = clean_rows(streams, setup.prior, setup.stats, cfg.features) if cfg.uses_encoder_loss else None
     order = np.random.default_rng([cfg.seed, epoch]).permutation(len(src))
-    return src, order, max(1, len(order) // cfg.batch_size)
+    return src, clean, order, max(1, len(order) // cfg.batch_size)
 
 
 def _sgd_step(model: nn.Module, opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler,
               objective, t: dict[str, torch.Tensor], grad_clip: float) -> torch.Tensor:
-    loss = objective(forward(model, t), t)
+    loss = objective(model, t)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     if grad_clip > 0:
@@ -279,9 +323,11 @@ class _Run:
         self.setup = _Setup.from_checkpoint(ck) if ck is not None else _Setup.fit(cfg, train_trials, prior)
         self.proj = make_projection(self.setup.proj_params)
         self.model = build_model(cfg.model, cfg.features, self.params)
-        val_streams = send(val_trials, cfg.val_conditions, range(cfg.val_traces))
-        self.val_src = build_source(val_streams, self.setup.prior, self.setup.stats, cfg.features,
-                                    groups=cfg.val_conditions)
+        self.tasks = task_names(train_trials)
+        if ck is not None and ck.get("tasks", self.tasks) != self.tasks:  # runs before tasks had none
+            raise ValueError(f"{out_dir / LAST} was trained on tasks {ck['tasks']}, not {self.tasks}; train "
+                             f"into a fresh --out directory or delete {LAST} to start over")
+        self.val_src, self.val_srcs = self._val_sources(val_trials)
         self.objective = make_objective(cfg, self.setup.stats, self.proj)
         if ck is None and isinstance(self.model, WithLinearStage):
             self.setup.linear_report = _fit_stage(self.model.stage, cfg, train_trials, self.val_src,
@@ -292,22 +338,39 @@ class _Run:
         self.bar = tqdm(total=cfg.max_steps, initial=self.run.step, disable=not progress,
                         desc=f"train {cfg.model}", dynamic_ncols=True)
 
+    def _val_sources(self, val_trials: Sequence[Trial]) -> tuple[WindowSource, dict[str, WindowSource]]:
+        """The validation windows of all tasks pooled (the linear stage chooses its λ on them) and per task
+        (the score); one task: the same source."""
+        cfg, s = self.cfg, self.setup
+
+        def source(trials: Sequence[Trial]) -> WindowSource:
+            return build_source(send(trials, cfg.val_conditions, range(cfg.val_traces)), s.prior, s.stats,
+                                cfg.features, groups=cfg.val_conditions)
+
+        tasks = by_task(val_trials)
+        pooled = source(val_trials)
+        if len(tasks) <= 1:
+            return pooled, {task: pooled for task in tasks}
+        return pooled, {task: source(trials) for task, trials in tasks.items()}
+
     def save(self, name: str) -> None:
         s = self.setup
         save_checkpoint(self.out_dir / name, {
             "model_name": self.cfg.model, "model_params": self.params, "model_state": self.model.state_dict(),
             "optim_state": self.opt.state_dict(), "sched_state": self.sched.state_dict(),
             **self.run.to_dict(),
-            "rng": rng_state(), "config": self.cfg.to_dict(), "stats": s.stats.to_dict(),
+            "rng": rng_state(), "config": self.cfg.to_dict(), "tasks": self.tasks, "stats": s.stats.to_dict(),
             "prior": s.prior.to_dict(), "projection": s.proj_params, "linear_stage": s.linear_report})
 
     def evaluate(self, loss: torch.Tensor) -> None:
         """Validation score, early-stopping count, ``best.pt`` on improvement, ``last.pt`` always."""
         run, cfg = self.run, self.cfg
-        m = window_metrics(self.model, self.val_src, self.setup.prior, self.setup.stats, self.proj)
+        m = merge_task_metrics({task: window_metrics(self.model, src, self.setup.prior, self.setup.stats,
+                                                     self.proj) for task, src in self.val_srcs.items()})
         run.history.append({"step": run.step, "elapsed_s": run.elapsed, "loss": loss.item(),
                             "lr": self.sched.get_last_lr()[0], "score": m["score"], "val_mm": m["model_mm"],
-                            "prior_mm": m["prior_mm"]})
+                            "prior_mm": m["prior_mm"], **({"task_score": m["task_score"]}
+                                                          if "task_score" in m else {})})
         self.bar.set_postfix(loss=f"{loss.item():.3f}", val=f"{m['score']:.4f}")
         improved = m["score"] < run.best
         if improved:
@@ -326,10 +389,12 @@ class _Run:
         """The rest of the current epoch (from ``run.batch``), or up to the stop."""
         run, cfg, s = self.run, self.cfg, self.setup
         epoch = run.epoch
-        src, order, n_batches = _epoch_order(cfg, self.train_trials, s, epoch)
+        src, clean, order, n_batches = _epoch_order(cfg, self.train_trials, s, epoch)
         while run.epoch == epoch and run.stopped_by is None:
             idx = order[run.batch * cfg.batch_size: (run.batch + 1) * cfg.batch_size]
             t = to_tensors(src.batch(idx, s.prior, s.stats))
+            if clean is not None:
+                t.update({k: torch.from_numpy(v) for k, v in clean_windows(clean, src, idx).items()})
             loss = _sgd_step(self.model, self.opt, self.sched, self.objective, t, cfg.grad_clip)
             run.step, run.batch = run.step + 1, run.batch + 1
             if run.batch == n_batches:
