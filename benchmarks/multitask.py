@@ -15,7 +15,8 @@ training users, every checkpoint on the task's test users E, I with K traces per
 ``tipcast.benchmark.evaluate``; per condition the best classical estimator (computed, not assumed) and
 each run's RMSE on lost steps over it. Printed per task: the ratios (mean ± sd over seeds) of both arms and
 their paired difference mt − kt (per seed, then mean ± sd). ``--score`` one task per process lets two
-processes share the work.
+processes share the work; each estimator's cells are cached under RUNS, so a later call only scores what
+is new.
 """
 
 from __future__ import annotations
@@ -61,18 +62,31 @@ def _finished(run: Path) -> bool:
 
 
 def score_task(data: Path, task: str, runs: Path, seeds: list[int], traces: int) -> dict:
-    """RMSE on lost steps of the classical estimators and of every run on ``task``'s test users."""
+    """RMSE on lost steps of the classical estimators and of every run on ``task``'s test users.
+
+    Each estimator's cells are kept in RUNS/scores_<task>_K<traces>/<name>.json and reused (the traces are
+    a function of (condition, trial, seed), so cells scored by separate calls stay paired); runs not
+    finished yet are skipped, so scoring can start while the last runs train."""
     split = split_by_user(load_task(data, task))
-    specs = [make_estimator(n) for n in CLASSICAL]
-    for arm in ARMS:
-        for seed in seeds:
-            run = runs / f"{arm}_s{seed}"
-            specs.append(NeuralEstimator.from_checkpoint(run, name=f"{arm}_s{seed}"))
-    cells = {(c.metrics["estimator"], c.metrics["condition"]): c.metrics["rmse_lost_mm"]
-             for c in iter_cells(specs, split, CONDS, traces=traces, progress=False)}
+    cache = runs / f"scores_{task}_K{traces}"
+    names = [*CLASSICAL, *(f"{arm}_s{s}" for arm in ARMS for s in seeds)]
+    cells: dict[tuple[str, str], float] = {}
+    for name in names:
+        path = cache / f"{name}.json"
+        if not path.is_file():
+            if name in CLASSICAL:
+                est = make_estimator(name)
+            elif _finished(runs / name):
+                est = NeuralEstimator.from_checkpoint(runs / name, name=name)
+            else:
+                print(f"skip {name}: not trained yet")
+                continue
+            write_json({c.metrics["condition"]: c.metrics["rmse_lost_mm"]
+                        for c in iter_cells(est, split, CONDS, traces=traces, progress=False)}, path)
+        cells.update({(name, c): v for c, v in json.loads(path.read_text()).items()})
     best = {c: min((cells[(n, c)], n) for n in CLASSICAL) for c in CONDS}
-    ratio = {f"{arm}_s{s}": {c: cells[(f"{arm}_s{s}", c)] / best[c][0] for c in CONDS}
-             for arm in ARMS for s in seeds}
+    ratio = {n: {c: cells[(n, c)] / best[c][0] for c in CONDS} for n in names[len(CLASSICAL):]
+             if (n, CONDS[0]) in cells}
     return {"task": task, "traces": traces, "test_users": list(split.users.test),
             "trials": [t.name for t in split.test],
             "rmse_lost_mm": {f"{n}|{c}": v for (n, c), v in cells.items()},
@@ -87,10 +101,12 @@ def table(res: dict, seeds: list[int]) -> str:
 
     rows = [["best classical (mm)", *(f"{best[c]['mm']:.3f} ({best[c]['estimator']})" for c in CONDS)]]
     for arm, tasks in ARMS.items():
-        rows.append([f"{arm}: {'+'.join(tasks)}",
-                     *(ms([ratio[f"{arm}_s{s}"][c] for s in seeds]) for c in CONDS)])
-    rows.append(["mt − kt (paired, per seed)",
-                 *(ms([ratio[f"mt_s{s}"][c] - ratio[f"kt_s{s}"][c] for s in seeds]) for c in CONDS)])
+        have = [s for s in seeds if f"{arm}_s{s}" in ratio]
+        rows.append([f"{arm}: {'+'.join(tasks)} ({len(have)} seeds)",
+                     *(ms([ratio[f"{arm}_s{s}"][c] for s in have]) for c in CONDS)])
+    both = [s for s in seeds if f"kt_s{s}" in ratio and f"mt_s{s}" in ratio]
+    rows.append([f"mt − kt (paired, {len(both)} seeds)",
+                 *(ms([ratio[f"mt_s{s}"][c] - ratio[f"kt_s{s}"][c] for s in both]) for c in CONDS)])
     head = (f"{res['task']}, test users {','.join(res['test_users'])}, K={res['traces']} traces, seeds "
             f"{','.join(map(str, seeds))}: RMSE on lost steps / best classical estimator (mean ± sd, seeds)")
     return head + "\n" + markdown(["", *CONDS], rows)

@@ -114,7 +114,8 @@ def test_latents_leave_the_rng_as_a_plain_forward_does(two_windows) -> None:
 
 def test_trained_with_the_term_loads_and_estimates(tmp_path) -> None:
     trials = short_trials(3, T=250)
-    train(_config(ENC), trials[:2], trials[2:], tmp_path, resume=False, progress=False)
+    cfg = _config(ENC, train_conditions=("c3",), val_conditions=("c3",), linear_traces=1)
+    train(cfg, trials[:2], trials[2:], tmp_path, resume=False, progress=False)
     est = NeuralEstimator.from_checkpoint(tmp_path / LAST)
     stream = random_stream(trials[2], np.random.default_rng(1))
     a = est.estimate(stream)
