@@ -61,7 +61,8 @@ def _finished(run: Path) -> bool:
     return (run / BEST).is_file() and last.is_file() and load_checkpoint(last).get("stopped_by") is not None
 
 
-def score_task(data: Path, task: str, runs: Path, seeds: list[int], traces: int) -> dict:
+def score_task(data: Path, task: str, runs: Path, seeds: list[int], traces: int, reverse: bool = False
+               ) -> dict:
     """RMSE on lost steps of the classical estimators and of every run on ``task``'s test users.
 
     Each estimator's cells are kept in RUNS/scores_<task>_K<traces>/<name>.json and reused (the traces are
@@ -71,7 +72,7 @@ def score_task(data: Path, task: str, runs: Path, seeds: list[int], traces: int)
     cache = runs / f"scores_{task}_K{traces}"
     names = [*CLASSICAL, *(f"{arm}_s{s}" for arm in ARMS for s in seeds)]
     cells: dict[tuple[str, str], float] = {}
-    for name in names:
+    for name in reversed(names) if reverse else names:
         path = cache / f"{name}.json"
         if not path.is_file():
             if name in CLASSICAL:
@@ -122,13 +123,15 @@ def main() -> None:
     ap.add_argument("--traces", type=int, default=5)
     ap.add_argument("--score", default="Knot_Tying,Needle_Passing", help="tasks to score, each separately")
     ap.add_argument("--no-train", action="store_true", help="only score existing runs")
+    ap.add_argument("--reverse", action="store_true", help="score the estimators in reverse order (a second "
+                    "process on the same RUNS then meets the first one halfway)")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",") if s]
     if not a.no_train:
         train_missing(a.data, a.runs, seeds, a.max_steps, a.threads)
     torch.set_num_threads(1)
     for task in [t for t in a.score.split(",") if t]:
-        res = score_task(a.data, task, a.runs, seeds, a.traces)
+        res = score_task(a.data, task, a.runs, seeds, a.traces, a.reverse)
         text = table(res, seeds)
         print(text + "\n")
         write_json(res, a.runs / f"multitask_{task}.json")
