@@ -61,8 +61,8 @@ def _finished(run: Path) -> bool:
     return (run / BEST).is_file() and last.is_file() and load_checkpoint(last).get("stopped_by") is not None
 
 
-def score_task(data: Path, task: str, runs: Path, seeds: list[int], traces: int, reverse: bool = False
-               ) -> dict:
+def score_task(data: Path, task: str, runs: Path, seeds: list[int], traces: int, reverse: bool = False,
+               cached_only: bool = False) -> dict:
     """RMSE on lost steps of the classical estimators and of every run on ``task``'s test users.
 
     Each estimator's cells are kept in RUNS/scores_<task>_K<traces>/<name>.json and reused (the traces are
@@ -75,6 +75,9 @@ def score_task(data: Path, task: str, runs: Path, seeds: list[int], traces: int,
     for name in reversed(names) if reverse else names:
         path = cache / f"{name}.json"
         if not path.is_file():
+            if cached_only:
+                print(f"skip {name}: not scored yet")
+                continue
             if name in CLASSICAL:
                 est = make_estimator(name)
             elif _finished(runs / name):
@@ -125,13 +128,14 @@ def main() -> None:
     ap.add_argument("--no-train", action="store_true", help="only score existing runs")
     ap.add_argument("--reverse", action="store_true", help="score the estimators in reverse order (a second "
                     "process on the same RUNS then meets the first one halfway)")
+    ap.add_argument("--cached-only", action="store_true", help="only print what RUNS holds scores of")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",") if s]
-    if not a.no_train:
+    if not (a.no_train or a.cached_only):
         train_missing(a.data, a.runs, seeds, a.max_steps, a.threads)
     torch.set_num_threads(1)
     for task in [t for t in a.score.split(",") if t]:
-        res = score_task(a.data, task, a.runs, seeds, a.traces, a.reverse)
+        res = score_task(a.data, task, a.runs, seeds, a.traces, a.reverse, a.cached_only)
         text = table(res, seeds)
         print(text + "\n")
         write_json(res, a.runs / f"multitask_{task}.json")
