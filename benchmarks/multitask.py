@@ -101,7 +101,7 @@ def table(res: dict, seeds: list[int]) -> str:
     ratio, best = res["ratio"], res["best_classical"]
 
     def ms(vals: list[float]) -> str:
-        return f"{np.mean(vals):.3f} ± {np.std(vals):.3f}"
+        return f"{np.mean(vals):.3f} ± {np.std(vals):.3f}" if vals else "n/a"
 
     rows = [["best classical (mm)", *(f"{best[c]['mm']:.3f} ({best[c]['estimator']})" for c in CONDS)]]
     for arm, tasks in ARMS.items():
