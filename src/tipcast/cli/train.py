@@ -14,6 +14,7 @@ from tipcast.io import write_json
 from tipcast.protocol.streams import fit_streams
 from tipcast.safety.calibration import CALIBRATION_FILE, calibrate_bound, save_calibration
 from tipcast.training import TrainConfig, train
+from tipcast.training.data import load_tasks, parse_tasks
 
 
 @app.command("train")
@@ -23,7 +24,9 @@ def train_command(
     model: Annotated[str, typer.Option(help="informer | lstm | gru | rnn | tcn | transformer")] = "informer",
     data: Annotated[Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: built-in "
                                               "synthetic data")] = None,
-    task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
+    task: Annotated[str, typer.Option(help="task folder under --data; several, comma-separated (Knot_Tying,"
+                                      "Needle_Passing): train on each one's training users, validate on "
+                                      "each one's user C")] = "Knot_Tying",
     config: Annotated[Path | None, typer.Option(help="training config, JSON or TOML (TrainConfig fields)")
                       ] = None,
     seed: Annotated[int | None, typer.Option(help="run seed (torch, numpy, training traces)")] = None,
@@ -34,22 +37,24 @@ def train_command(
     resume: Annotated[bool, typer.Option(help="continue from OUT/last.pt when it exists")] = True,
 ) -> None:
     """Train on users B, D, F, G, H; early stopping and model choice on user C; test users are not touched."""
-    # a bad config file or option raises a ValueError naming it (one line, exit code 2: cli.errors),
+    # a bad config file, option or task raises a ValueError naming it (one line, exit code 2: cli.errors),
     # before the run directory is touched
     model_name(model)
     cfg = TrainConfig.load(config) if config is not None else TrainConfig()
     cfg = cfg.with_overrides(source="command-line options", model=model, seed=seed,
                              max_minutes=max_minutes, max_steps=max_steps, num_threads=threads)
-    split = load_split(data, task)
+    tasks = parse_tasks(task)
+    train_trials, val_trials = load_tasks(data, tasks)
     out.mkdir(parents=True, exist_ok=True)
     write_json(cfg.to_dict(), out / "config.json")
-    res = train(cfg, split.train, split.val, out, resume=resume)
+    res = train(cfg, train_trials, val_trials, out, resume=resume)
     write_json(res.history, out / "history.json")
-    # the checkpoint carries the error bound of the task it was trained on (user C only), for
-    # `tipcast evaluate --intervals` and the live path
+    # the checkpoint carries the error bound of the (first) task it was trained on, calibrated on that task's
+    # user C only, for `tipcast evaluate --intervals` and the live path
+    split = load_split(data, tasks[0])
     est = NeuralEstimator.from_checkpoint(out).fit(fit_streams(split.train))
     save_calibration(out / CALIBRATION_FILE, calibrate_bound(est, split),
-                     task if data is not None else "synthetic", split)
+                     tasks[0] if data is not None else "synthetic", split)
     capped = " (stopped by the wall-clock cap: not reproducible)" if res.stopped_by == "time" else ""
     typer.echo(f"{model}: best validation score {res.best_score:.4f} (model RMSE / prior RMSE on lost "
                f"steps, mean over conditions) at step {res.best_step}; {res.steps} steps{capped}, "
