@@ -11,6 +11,7 @@ from tipcast.cli.app import app
 from tipcast.cli.options import load_split, model_name
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import write_json
+from tipcast.kinematics import KinematicsError
 from tipcast.protocol.streams import fit_streams
 from tipcast.safety.calibration import CALIBRATION_FILE, calibrate_bound, save_calibration
 from tipcast.training import TrainConfig, train
@@ -44,7 +45,10 @@ def train_command(
     cfg = cfg.with_overrides(source="command-line options", model=model, seed=seed,
                              max_minutes=max_minutes, max_steps=max_steps, num_threads=threads)
     tasks = parse_tasks(task)
-    train_trials, val_trials = load_tasks(data, tasks)
+    try:
+        train_trials, val_trials = load_tasks(data, tasks)
+    except KinematicsError as exc:  # a data folder that is not JIGSAWS: name the option, like every command
+        raise typer.BadParameter(str(exc), param_hint="--data") from None
     out.mkdir(parents=True, exist_ok=True)
     write_json(cfg.to_dict(), out / "config.json")
     res = train(cfg, train_trials, val_trials, out, resume=resume)
