@@ -160,10 +160,12 @@ def _run_dask(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Progr
     try:
         futures, by_key = {}, {}
         ctx = None if context is None else client.scatter(context, broadcast=True)
-        for t in tasks:
+        for i, t in enumerate(tasks):
             deps = [futures[d] for d in t.deps]
+            # plan order as priority: the workers take tasks as the plan lists them (a model's cells one
+            # after another, so a worker's cached fitted estimator serves them), not in Dask's own order
             f = client.submit(_call, t.fn, t.args, ctx, *deps, key=f"tipcast-{t.id}", pure=False,
-                              retries=retries)
+                              retries=retries, priority=len(tasks) - i)
             futures[t.id], by_key[f.key] = f, t.id
         bar.set_cluster(client)
         for f in as_completed(list(futures.values())):

@@ -57,9 +57,11 @@ class GridRun:
 # --- the task functions (run on the workers) ---------------------------------------------------------------
 
 
-#: per worker process: the folds of the configs it has run, and the estimator of the model it scores now
+#: per worker process: the folds of the configs it has run, and the fitted estimators of the last few models
+#: it scored (a model's nine cells may reach a worker interleaved with another model's)
 _FOLDS: dict[str, dict[str, Split]] = {}
 _ESTIMATOR: dict[tuple[str, str, str], Estimator] = {}
+_MAX_ESTIMATORS = 4
 
 
 def _split(cfg: BenchmarkConfig, fold: str, context: dict | None) -> Split:
@@ -93,7 +95,8 @@ def cell_task(cfg: BenchmarkConfig, out: str, key: dict, context: dict | None = 
     with threadpool_limits(limits=1):
         if est is None:
             est, _ = build_estimator(Path(out), cfg, k, split, False)
-            _ESTIMATOR.clear()  # one model at a time per process: a fitted Kalman bank or network is big
+            if len(_ESTIMATOR) >= _MAX_ESTIMATORS:
+                del _ESTIMATOR[next(iter(_ESTIMATOR))]  # the oldest
             _ESTIMATOR[cache_key] = est
         cell = run_cell(cfg, k, est, split)
     CellCache(Path(out) / "cells").write(k, cell)
