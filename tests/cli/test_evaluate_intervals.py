@@ -17,7 +17,7 @@ from tipcast.cli.options import load_split
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.protocol.streams import fit_streams
 from tipcast.safety import ConformalBound
-from tipcast.safety.calibration import CALIBRATION_FILE, load_calibration, reference, save_calibration
+from tipcast.safety.calibration import CALIBRATION_FILE, reference, save_calibration
 
 torch.set_num_threads(1)
 CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "checkpoints" / "informer"
@@ -71,18 +71,3 @@ def test_without_flags_the_table_and_json_are_as_before(tmp_path) -> None:
 def test_bad_flag_is_one_line(args, where) -> None:
     r = CliRunner().invoke(app, [*ARGS, *args])
     assert r.exit_code == 2 and where in r.output and "Traceback" not in r.output
-
-
-@pytest.mark.slow
-def test_train_writes_the_calibration_of_its_task(tmp_path) -> None:
-    cfg = tmp_path / "tiny.toml"
-    cfg.write_text('model_params = { d_model = 8 }\neval_every = 2\nbatch_size = 16\nwarmup_steps = 1\n'
-                   'train_conditions = ["c3"]\nval_conditions = ["c3"]\nnum_threads = 1\n'
-                   '[features]\nseq_len = 12\nlabel_len = 4\nhorizon = 6\n')
-    run = tmp_path / "run"
-    r = CliRunner().invoke(app, ["train", "--model", "gru", "--config", str(cfg), "--max-steps", "2",
-                                 "--out", str(run)])
-    assert r.exit_code == 0, r.output
-    bound, meta = load_calibration(run / CALIBRATION_FILE)
-    assert meta["task"] == "synthetic" and meta["calibration_users"] == ["C"]
-    assert bound.calibrated and all(q > 0 for q in bound.quantiles)

@@ -9,6 +9,7 @@ import torch
 from typer.testing import CliRunner
 
 from tipcast.cli.main import app
+from tipcast.safety.calibration import CALIBRATION_FILE, load_calibration
 
 torch.set_num_threads(1)
 
@@ -26,6 +27,10 @@ def test_train_then_evaluate_checkpoint(tmp_path) -> None:
     assert (run / "best.pt").is_file() and (run / "last.pt").is_file()
     assert json.loads((run / "config.json").read_text())["seed"] == 1
     assert "best validation score" in r.output
+    # the checkpoint carries the error bound of its task, calibrated on user C
+    bound, meta = load_calibration(run / CALIBRATION_FILE)
+    assert meta["task"] == "synthetic" and meta["calibration_users"] == ["C"]
+    assert bound.calibrated and all(q > 0 for q in bound.quantiles)
     r = CliRunner().invoke(app, ["evaluate", "--estimators", "damped-velocity", "--checkpoint", str(run),
                                  "--conditions", "c3", "--traces", "1", "--json", str(tmp_path / "r.json")])
     assert r.exit_code == 0, r.output
