@@ -26,6 +26,7 @@ from pathlib import Path
 
 import torch
 
+from tipcast.benchmark.engine import local_cluster
 from tipcast.benchmark.grid import BenchmarkConfig
 from tipcast.benchmark.profiles import MEDIUM, QUICK
 from tipcast.benchmark.schedule import run_grid
@@ -101,25 +102,29 @@ def scaling(out: Path) -> None:
         folder = _fresh(out / label)
         t0 = time.perf_counter()
         if label == "dask-1":
-            # a LocalCluster of one worker: the same serial work as in-process, through Dask
-            from distributed import LocalCluster
-
-            with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as lc:
+            # a LocalCluster of one worker, as the engine starts it: the same serial work, through Dask
+            with local_cluster(1) as lc:
                 run = run_grid(cfg, folder, scheduler=lc.scheduler_address, progress=False)
         else:
             run = run_grid(cfg, folder, progress=False, **kw)
         times[label], records[label] = time.perf_counter() - t0, run.records
-        print(f"{label}: {times[label]:.1f} s, {len(run.records)} tasks", flush=True)
+        busy = sum(r.elapsed_s for r in run.records)
+        kinds = {k: [r.elapsed_s for r in run.records if r.kind == k] for k in ("train", "cell")}
+        print(f"{label}: {times[label]:.1f} s wall, {len(run.records)} tasks, busy {busy:.1f} s "
+              f"(trainings {sum(kinds['train']):.1f} s, cells {sum(kinds['cell']):.1f} s)", flush=True)
     n = len(records["in-process"])
-    busy = sum(r.elapsed_s for r in records["in-process"])
-    overhead = (times["dask-1"] - times["in-process"]) / n
+    busy = {k: sum(r.elapsed_s for r in v) for k, v in records.items()}
+    # Dask's own overhead: the wall time around the tasks that is not in them, beyond in-process's own
+    idle = {k: times[k] - busy[k] for k in times}
+    overhead = (idle["dask-1"] - idle["in-process"]) / n
     same2, cells = same_results(out / "in-process", out / "dask-2")
     same1, _ = same_results(out / "in-process", out / "dask-1")
-    print(f"medium profile: {n} tasks ({cells} cells), mean task {busy / n:.2f} s")
+    print(f"medium profile: {n} tasks ({cells} cells), mean task {busy['in-process'] / n:.2f} s in-process, "
+          f"{busy['dask-1'] / n:.2f} s in one Dask worker")
     print(f"speed-up with --workers 2: {times['in-process'] / times['dask-2']:.2f}x "
           f"({times['in-process']:.0f} s -> {times['dask-2']:.0f} s)")
-    print(f"Dask overhead per task: {overhead * 1e3:.0f} ms = {100 * overhead / (busy / n):.2f} % of the "
-          f"mean task time (LocalCluster of 1 worker vs in-process)")
+    print(f"Dask overhead per task (wall outside the tasks, LocalCluster of 1 worker minus in-process): "
+          f"{overhead * 1e3:.0f} ms = {100 * overhead / (busy['in-process'] / n):.2f} % of the mean task")
     print(f"identical cells and weights: 2 workers {same2}, 1 Dask worker {same1}")
 
 

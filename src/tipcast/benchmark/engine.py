@@ -13,8 +13,10 @@ same plan runs identically in-process, on a ``LocalCluster`` or on a remote sche
 
 from __future__ import annotations
 
+import ctypes
 import os
 import socket
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -64,8 +66,36 @@ def current_worker() -> str:
         return f"{socket.gethostname()}:{os.getpid()}"
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_allocator_checked = False
+
+
+def _undo_fixed_malloc_thresholds() -> None:
+    """Give this process glibc's large-allocation behaviour back when a Dask nanny has fixed it.
+
+    Why: the nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536`` (to return memory to the OS).
+    Setting any threshold switches off glibc's *dynamic* mmap threshold, so every array above 128 KiB is
+    mmapped and unmapped again, page faults included: trainings ran 30 % slower in a worker than
+    in-process (measured, BENCHMARKS.md). The variable is read once at startup, so a remote ``dask worker``
+    cannot be fixed from the client's side except here, in the task: raise the mmap threshold to glibc's
+    maximum (32 MiB) and the trim threshold with it. Nothing changes where the variable is not set."""
+    global _allocator_checked
+    if _allocator_checked:
+        return
+    _allocator_checked = True
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)
+        libc.mallopt(_M_TRIM_THRESHOLD, 64 << 20)
+    except (OSError, AttributeError):  # not glibc: nothing to undo
+        pass
+
+
 def _call(fn: Callable[..., dict[str, Any]], args: tuple, context: Any, *_deps: Any) -> dict[str, Any]:
     """Run one task on whichever process executes it; ``_deps`` only order it after its dependencies."""
+    _undo_fixed_malloc_thresholds()
     t0, wall = time.perf_counter(), time.time()
     result = fn(*args) if context is None else fn(*args, context=context)
     return {"result": result or {}, "worker": current_worker(), "started": wall,
@@ -146,16 +176,28 @@ def _run_inline(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Pro
         _finish(rec, out, bar, on_done)
 
 
+def local_cluster(workers: int) -> Any:
+    """The engine's ``LocalCluster``: ``workers`` single-threaded worker processes, no dashboard."""
+    import dask
+    from distributed import LocalCluster
+
+    # one thread per worker: the models run with torch.set_num_threads(1), so N workers use N cores. No
+    # sampling profiler (it feeds the dashboard, which is off): it wakes every 10 ms to walk the task
+    # thread's stack, a few per cent on per-tick Python loops.
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None, silence_logs=40)
+
+
 def _run_dask(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Progress,
               on_done: Callable[[TaskRecord], None] | None, workers: int, scheduler: str | None,
               retries: int, fail_fast: bool, context: Any) -> None:
-    from distributed import Client, LocalCluster, as_completed  # heavy: only when a cluster is asked for
+    from distributed import Client, as_completed  # heavy: only when a cluster is asked for
 
     cluster = None
     if scheduler is None:
         # one thread per worker: the models run with torch.set_num_threads(1), so N workers use N cores
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
+        cluster = local_cluster(workers)
     client = Client(cluster if cluster is not None else scheduler)
     try:
         futures, by_key = {}, {}
