@@ -115,8 +115,16 @@ def _training_keys(key: CellKey) -> list[CellKey]:
     return [key]
 
 
+#: relative training time per step of each model at its defaults, one thread (measured on this box: the
+#: ``medium`` profile's trainings, BENCHMARKS.md "The benchmark on Dask"). Only a scheduling hint — the
+#: trainings start longest first, so the last one to finish is not a long one that started late while the
+#: other workers ran out of cells; no number depends on it, an unknown model counts as 1.
+TRAIN_COST = {"transformer": 2.8, "informer": 1.7, "gru": 1.2, "tcn": 1.1, "lstm": 1.0, "rnn": 1.0}
+
+
 def grid_tasks(cfg: BenchmarkConfig, out: Path, todo: list[CellKey], progress: bool = False) -> list[Task]:
-    """Trainings (not yet finished) first, in plan order, then every cell still to compute."""
+    """Trainings (not yet finished) first, the longest first (``TRAIN_COST``), then every cell still to
+    compute, in plan order."""
     trainings: dict[str, Task] = {}
     cells = []
     for key in todo:
@@ -129,7 +137,8 @@ def grid_tasks(cfg: BenchmarkConfig, out: Path, todo: list[CellKey], progress: b
             if tid in trainings:
                 deps.append(tid)
         cells.append(Task(f"cell:{key.id}", cell_task, (cfg, str(out), asdict(key)), deps=tuple(deps)))
-    return list(trainings.values()) + cells
+    first = sorted(trainings.values(), key=lambda t: -TRAIN_COST.get(t.args[2]["estimator"], 1.0))  # stable
+    return first + cells
 
 
 def run_grid(
