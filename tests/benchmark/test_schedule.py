@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from tipcast.benchmark.grid import BenchmarkConfig
+from tipcast.benchmark.grid import BenchmarkConfig, plan
 from tipcast.benchmark.run import run_benchmark
-from tipcast.benchmark.schedule import run_grid
+from tipcast.benchmark.schedule import grid_tasks, run_grid
 from tipcast.io import LockHeldError, run_lock
 
 from .helpers import TINY_TRAIN, micro_folds, micro_profile
@@ -99,7 +99,7 @@ def test_a_second_run_on_the_same_folder_is_refused_naming_the_first(tmp_path, f
 
 _KILL_SCRIPT = """
 import sys
-from tipcast.benchmark.grid import BenchmarkConfig
+from tipcast.benchmark.grid import BenchmarkConfig, plan
 from tipcast.benchmark.run import run_benchmark
 from tests.benchmark.helpers import micro_folds, micro_profile, TINY_TRAIN
 train = dict(TINY_TRAIN, max_steps=40, eval_every=4)
@@ -129,3 +129,16 @@ def test_a_training_killed_with_sigkill_resumes_to_identical_weights(tmp_path) -
     assert _same_weights(_weights(run), _weights(ref))
     assert _cells(run) == _cells(ref)
     assert TINY_TRAIN["num_threads"] == 1
+
+
+def test_trainings_are_planned_longest_first_and_before_every_cell(tmp_path, folds) -> None:
+    neural = ("lstm", "transformer", "informer")
+    cfg = BenchmarkConfig(micro_profile(classical=("damped-velocity",), neural=neural, ablations=()))
+    keys = plan(cfg, list(folds))
+    tasks = grid_tasks(cfg, tmp_path, keys)
+    kinds = [t.kind for t in tasks]
+    assert kinds == sorted(kinds, key=lambda k: k != "train")  # every training before every cell
+    order = [t.args[2]["estimator"] for t in tasks if t.kind == "train"]
+    assert order == ["transformer", "informer", "lstm"]
+    # cells keep the plan's order
+    assert [t.id for t in tasks if t.kind == "cell"] == [f"cell:{k.id}" for k in keys]
