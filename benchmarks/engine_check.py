@@ -2,10 +2,13 @@
 
     .venv/bin/python benchmarks/engine_check.py cluster [--out runs/engine]  # dask scheduler + 2 dask workers
     .venv/bin/python benchmarks/engine_check.py scaling [--out runs/engine]  # medium profile, 1 vs 2 workers
+    .venv/bin/python benchmarks/engine_check.py worker [--out runs/engine]   # per-task time in a Dask worker
 
 ``cluster``: starts ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (1 thread each), runs a
 small profile on built-in synthetic data against ``--scheduler tcp://127.0.0.1:PORT`` and in-process, and
 checks that every cell (less timing fields) and every checkpoint's weights are the same.
+``worker``: a small grid in-process and on a LocalCluster of one worker: the per-task time (a task must not
+run slower inside a worker).
 ``scaling``: the ``medium`` profile with ``--workers 1`` (in-process), ``--workers 1`` on a LocalCluster (the
 same serial work through Dask: the difference is Dask's overhead) and ``--workers 2``; prints wall-clock,
 speed-up, overhead per task relative to the mean task time, and whether the cells are identical.
@@ -128,13 +131,33 @@ def scaling(out: Path) -> None:
     print(f"identical cells and weights: 2 workers {same2}, 1 Dask worker {same1}")
 
 
+def worker(out: Path) -> None:
+    """The same small grid in-process and on the engine's LocalCluster of one worker: per-task time."""
+    prof = replace(QUICK, name="worker-check", classical=("hold-last", "damped-velocity", "kalman-cv"),
+                   neural=("informer",), conditions=("c3", "c6", "b2"), ablations=(),
+                   train={**QUICK.train, "max_steps": 60})
+    cfg = BenchmarkConfig(prof)
+    for label in ("in-process", "dask-worker"):
+        folder = _fresh(out / label)
+        t0 = time.perf_counter()
+        if label == "in-process":
+            run = run_grid(cfg, folder, progress=False, workers=1)
+        else:
+            with local_cluster(1) as lc:
+                run = run_grid(cfg, folder, scheduler=lc.scheduler_address, progress=False)
+        wall = time.perf_counter() - t0
+        tr = sum(r.elapsed_s for r in run.records if r.kind == "train")
+        ce = sum(r.elapsed_s for r in run.records if r.kind == "cell")
+        print(f"{label}: wall {wall:.1f} s; trainings {tr:.1f} s; cells {ce:.1f} s", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("cluster", "scaling"))
+    ap.add_argument("what", choices=("cluster", "scaling", "worker"))
     ap.add_argument("--out", type=Path, default=Path("runs/engine"))
     args = ap.parse_args()
     torch.set_num_threads(1)
-    (cluster if args.what == "cluster" else scaling)(args.out)
+    {"cluster": cluster, "scaling": scaling, "worker": worker}[args.what](args.out)
 
 
 if __name__ == "__main__":
