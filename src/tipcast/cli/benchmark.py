@@ -6,6 +6,7 @@ Thin layer over ``tipcast.benchmark.run.run_benchmark`` (grid, cache and report 
 from __future__ import annotations
 
 import dataclasses
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -51,10 +52,9 @@ def benchmark_command(
         bool, typer.Option("--report-only", help="only render the report from the finished cells")
     ] = False,
     workers: Annotated[
-        int, typer.Option(min=1, help="worker processes of a local Dask cluster, one thread each; 1 (the "
-                          "default, until the Dask workers' slowdown in BENCHMARKS.md is fixed) runs in this "
-                          "process, no cluster")
-    ] = 1,
+        int | None, typer.Option(min=1, help="worker processes of a local Dask cluster, one thread each "
+                                 "(default: the machine's cores); 1 runs in this process, no cluster")
+    ] = None,
     scheduler: Annotated[
         str | None, typer.Option(help="tcp://HOST:PORT of a running Dask scheduler (workers started with "
                                  "`dask worker`); --data must be the path as the workers see it")
@@ -77,7 +77,7 @@ def benchmark_command(
     )
     command = "tipcast " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     run, path = run_benchmark(cfg, out, command=command, report_only=report_only,
-                              workers=workers, scheduler=scheduler)
+                              workers=workers or os.cpu_count() or 1, scheduler=scheduler)
     if run is not None:
         typer.echo(
             f"{len(run.computed)} cell(s) computed, {len(run.cells) - len(run.computed)} cached; "
