@@ -25,8 +25,15 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   on KT C and 93-96 % on NP C): γ = 0.02 and ``carry`` (θ survives ``reset``: a live receiver runs on
   from one trial to the next). Without the update (γ = 0) NP C over-covers (97-98.5 %).
   H_fb = 60 so the open bin 31+ is checked on outages longer than its lower edge.
-  The checks are the *reference's* errors: exact for damped velocity; for another estimator they carry
-  its difficulty, not its own errors (the lead can feed its ``peek_lost`` shadows instead).
+  The checks are the *reference's* shadow errors, so they are checked against the *reference's* own
+  calibrated radii: ``ref_quantiles``, the same conformal quantiles fitted on the damped-velocity
+  reference's errors at the calibration streams' lost ticks (``reference_errors``). θ then measures how
+  much harder this stream is than calibration, *on the reference*, and the same log-multiplier scales the
+  bounded estimator's radius. Checking the reference's errors against the estimator's radii instead (the
+  earlier version) made every estimator better than the reference miss too often, θ grew, and the
+  Informer's bound over-covered (95.0-97.9 %, radius/oracle up to 1.21). For damped velocity itself the
+  two quantile sets coincide. A calibration without ``ref_quantiles`` (older files) checks against
+  ``quantiles``, as before.
 
 Received ticks: the packet is the truth, so r = ‖p̂ − packet‖ (0 for the classical estimators, which
 output the packet). Before the first packet r = ∞ (nothing known; not scored).
@@ -43,8 +50,8 @@ from typing import Any
 import numpy as np
 
 from tipcast.estimators.base import Estimator
-from tipcast.kinematics.schema import SCHEMA
-from tipcast.network.stream import ReceivedStream, frames_since_received
+from tipcast.kinematics.schema import DT, SCHEMA
+from tipcast.network.stream import ReceivedStream, damped_basis, frames_since_received, last_received_index
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.safety.shadow import ShadowReference, arm_norms
 
@@ -78,7 +85,8 @@ class ConformalBound:
     def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.35,
                  power: float | Sequence[float] = DEFAULT_POWER,
                  gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
-                 sigma_default: np.ndarray | Sequence | None = None, carry: bool = True) -> None:
+                 sigma_default: np.ndarray | Sequence | None = None, carry: bool = True,
+                 ref_quantiles: Sequence[float] | None = None) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
@@ -91,6 +99,8 @@ class ConformalBound:
         self.theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
         self.quantiles = None if quantiles is None else np.asarray(quantiles, float)
+        # the reference's own quantiles, what the online update checks its shadow errors against
+        self.ref_quantiles = None if ref_quantiles is None else np.asarray(ref_quantiles, float)
         self.sigma_default = np.full(2, 1e-3) if sigma_default is None else np.asarray(sigma_default, float)
         # one-hot (bin, horizon): which Mondrian bin the shadow of each horizon h = 1..H_fb checks
         h_bins = k_bin(np.arange(1, feedback_horizon + 1))
@@ -144,9 +154,10 @@ class ConformalBound:
         ok = ref.shadow_ok
         H = len(ok)
         sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
-        assert self.quantiles is not None
+        q = self.quantiles if self.ref_quantiles is None else self.ref_quantiles
+        assert q is not None
         hb = k_bin(np.arange(1, H + 1))
-        r = self.quantiles[hb, None] * sig ** self.power[hb, None] * np.exp(self.theta[hb])
+        r = q[hb, None] * sig ** self.power[hb, None] * np.exp(self.theta[hb])
         miss = (ref.shadow_errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
@@ -162,6 +173,8 @@ class ConformalBound:
                 "feedback_horizon": ref.horizon,
                 "bins": [label for label, _, _ in GAP_BINS],
                 "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
+                "ref_quantiles": (None if self.ref_quantiles is None
+                                  else [float(q) for q in self.ref_quantiles]),
                 "sigma_default": self.sigma_default.tolist()}
 
     @classmethod
@@ -171,7 +184,8 @@ class ConformalBound:
         return cls(d["gain"], d["tau"], alpha=d["alpha"], lam=d["lam"],
                    feedback_horizon=d["feedback_horizon"],
                    power=d["power"], gamma=d["gamma"], quantiles=d["quantiles"],
-                   sigma_default=d["sigma_default"], carry=d.get("carry", True))
+                   sigma_default=d["sigma_default"], carry=d.get("carry", True),
+                   ref_quantiles=d.get("ref_quantiles"))  # absent in older files: checks use quantiles
 
 
 def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
@@ -183,19 +197,20 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
 
 
 def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
-                       estimator: Estimator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       estimator: Estimator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per (lost tick, arm) of the calibration streams: k, error ‖p̂ − p‖ and σ (NaN where unscored yet),
     plus the (n_streams, 2) σ at each stream's end (for ``sigma_default``)."""
     ks, errs, sigmas, finals = [], [], [], []
     for s in streams:
         est = estimator.estimate(s)
-        k = frames_since_received(s.received)
+        received = estimator.admitted(s)  # a frame the estimator's gate refuses is a lost tick here too
+        k = frames_since_received(received)
         ref = bound.reference
         ref.reset()
         sig = np.full((len(s), 2), np.nan)
         frames = s.trial.frames
         for t in range(len(s)):
-            ref.step(frames[t] if s.received[t] else None)
+            ref.step(frames[t] if received[t] else None)
             if k[t] >= 1:
                 sig[t] = ref.sigma[0]
         lost = k >= 1
@@ -206,15 +221,46 @@ def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
     return np.concatenate(ks), np.concatenate(errs), np.concatenate(sigmas), np.stack(finals)
 
 
+def reference_errors(bound: ConformalBound, streams: Sequence[ReceivedStream],
+                     estimator: Estimator | None = None) -> np.ndarray:
+    """Per (lost tick, arm), in ``calibration_scores``' order: the error of the bound's damped-velocity
+    reference itself (its forecast from the newest packet, ``ShadowReference.forecast_last``), the errors
+    its online update will meet as shadows. Vectorised: the same float expression as the shadows'."""
+    ref = bound.reference
+    out = []
+    for s in streams:
+        received = s.received if estimator is None else estimator.admitted(s)
+        last = last_received_index(received)
+        k = np.where(last >= 0, np.arange(len(s)) - last, -1)
+        lost = k >= 1
+        anchor = s.trial.frames[last[lost]]
+        coef = ref.gain * DT * damped_basis(k[lost], ref.tau)
+        fc = anchor[:, SCHEMA.psm_position] + coef[:, None] * anchor[:, SCHEMA.psm_velocity]
+        out.append(arm_norms(fc - s.truth[lost]).ravel())
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
               estimator: Estimator) -> ConformalBound:
-    """Fit ``bound.quantiles`` (per k-bin) and ``sigma_default`` on calibration streams (user C only)."""
-    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator))
+    """Fit ``bound.quantiles`` (per k-bin), ``ref_quantiles`` (the same on the reference's own errors)
+    and ``sigma_default`` on calibration streams (user C only)."""
+    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator),
+                         ref_err=reference_errors(bound, streams, estimator))
+
+
+def _bin_quantiles(scores: np.ndarray, bins: np.ndarray, alpha: float) -> np.ndarray:
+    q = np.array([conformal_quantile(scores[bins == b], alpha) for b in range(len(GAP_BINS))])
+    # a bin with too few calibration points to bound at this α borrows the next shorter bin's quantile
+    for b in range(1, len(GAP_BINS)):
+        if not np.isfinite(q[b]):
+            q[b] = q[b - 1]
+    return q
 
 
 def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: np.ndarray,
-                  finals: np.ndarray) -> ConformalBound:
-    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes)."""
+                  finals: np.ndarray, ref_err: np.ndarray | None = None) -> ConformalBound:
+    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes); ``ref_err``
+    (``reference_errors``) fits ``ref_quantiles`` too (None: left None, the checks use ``quantiles``)."""
     if len(k) == 0:
         raise ValueError("calibrate: the calibration streams have no lost tick after a packet")
     with np.errstate(all="ignore"):
@@ -223,11 +269,11 @@ def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: 
     arm = np.tile([0, 1], len(k) // 2)
     sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
     bins = k_bin(k)
-    scores = err / np.maximum(sigma, 1e-9) ** bound.power[bins]
-    bound.quantiles = np.array([conformal_quantile(scores[bins == b], bound.alpha)
-                                for b in range(len(GAP_BINS))])
-    # a bin with too few calibration points to bound at this α borrows the next shorter bin's quantile
-    for b in range(1, len(GAP_BINS)):
-        if not np.isfinite(bound.quantiles[b]):
-            bound.quantiles[b] = bound.quantiles[b - 1]
+    scale = np.maximum(sigma, 1e-9) ** bound.power[bins]
+    bound.quantiles = _bin_quantiles(err / scale, bins, bound.alpha)
+    bound.ref_quantiles = None
+    if ref_err is not None:
+        if len(ref_err) != len(err):
+            raise ValueError(f"fit_quantiles: {len(ref_err)} reference errors for {len(err)} scores")
+        bound.ref_quantiles = _bin_quantiles(ref_err / scale, bins, bound.alpha)
     return bound

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,20 +36,24 @@ def reference(split: Split) -> DampedVelocity:
     return DampedVelocity().fit(fit_streams(split.train))
 
 
-def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05) -> ConformalBound:
+def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05,
+                    seeds: Sequence[int] = CAL_SEEDS) -> ConformalBound:
     """``tipcast.safety.calibrate`` of ``est`` (fitted) on the validation users' fresh traces of every
-    condition (seeds ``CAL_SEEDS``); never on the test users."""
+    condition (trace ``seeds``, default ``CAL_SEEDS``; the benchmark's quick profile uses fewer); never on
+    the test users."""
     if not split.val:
         raise ValueError("the bound is calibrated on the validation user, and this split has none")
     ref = reference(split)
-    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, CAL_SEEDS)]
+    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, seeds)]
     return calibrate(ConformalBound(ref.gain_, ref.tau_, alpha=alpha), cal, est)
 
 
-def save_calibration(path: Path | str, bound: ConformalBound, task: str, split: Split) -> Path:
-    """Write a calibration file (atomically): the bound and where it was calibrated."""
+def save_calibration(path: Path | str, bound: ConformalBound, task: str, split: Split,
+                     seeds: Sequence[int] = CAL_SEEDS) -> Path:
+    """Write a calibration file (atomically): the bound and where it was calibrated (``seeds``: the
+    calibration streams' trace seeds, as given to ``calibrate_bound``)."""
     doc = {"format": CALIBRATION_FORMAT, "task": task, "calibration_users": list(split.users.val),
-           "conditions": list(CONDITIONS), "seeds": list(CAL_SEEDS), "bound": bound.to_dict()}
+           "conditions": list(CONDITIONS), "seeds": list(seeds), "bound": bound.to_dict()}
     return write_json(doc, path)
 
 
