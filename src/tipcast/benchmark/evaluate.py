@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -113,30 +113,48 @@ def _receiver_order(streams: Sequence[ReceivedStream]) -> list[int]:
 
 
 def safety_columns(streams: Sequence[ReceivedStream], estimates: Sequence[np.ndarray], bound: ConformalBound,
-                   safety: Safety, limits: Limits | None) -> tuple[dict, list[SafetyTrace]]:
+                   safety: Safety, limits: Limits | None,
+                   admitted: Sequence[np.ndarray] | None = None) -> tuple[dict, list[SafetyTrace]]:
     """Bound (and governor) through ``streams`` causally, tick by tick; the columns and the traces (in the
-    streams' order). ``estimates`` are the estimator's own (``estimate`` equals stepping it: the contract)."""
+    streams' order). ``estimates`` are the estimator's own (``estimate`` equals stepping it: the contract).
+    ``admitted``: per stream, the ticks whose frame the estimator's gate let through
+    (``Estimator.admitted``; default ``received``): a refused frame is a lost tick for the bound and the
+    governor, as for the estimator, and is scored as one."""
     bound = ConformalBound.from_dict(bound.to_dict())  # the online update restarts for each cell
-    gov = Governor(limits, r_max=safety.r_max) if safety.governor and limits is not None else None
-    traces: list[SafetyTrace | None] = [None] * len(streams)
+    governed = safety.governor and limits is not None
+    receiveds = [s.received for s in streams] if admitted is None else [np.asarray(a, bool) for a in admitted]
+    radii: list[np.ndarray] = [np.empty(0)] * len(streams)
     for i in _receiver_order(streams):
-        s, est = streams[i], estimates[i]
-        rad = bound_stream(bound, s, est)
-        cmd, state = est, np.zeros((len(s), 2), dtype=np.int8)
-        if gov is not None:
-            gov.reset()
-            cmd, state = np.empty_like(est), state.copy()
-            for t in range(len(s)):
-                cmd[t], state[t] = gov.step(est[t], rad[t], bool(s.received[t]))
-        traces[i] = SafetyTrace(est, rad, cmd, state)
-    done = [tr for tr in traces if tr is not None]
-    truths, receiveds = [s.truth for s in streams], [s.received for s in streams]
+        s, rec = streams[i], receiveds[i]
+        radii[i] = bound_stream(bound, s if admitted is None else replace(s, received=rec), estimates[i])
+    if governed:
+        assert limits is not None
+        done = command_traces(estimates, radii, receiveds, limits, safety.r_max)
+    else:
+        done = [SafetyTrace(e, r, e, np.zeros((len(e), 2), dtype=np.int8), rec)
+                for e, r, rec in zip(estimates, radii, receiveds, strict=True)]
+    truths = [s.truth for s in streams]
     out: dict = {}
     if safety.intervals:
         out.update(interval_metrics(truths, done, receiveds, alpha=bound.alpha))
-    if gov is not None:
+    if governed:
         out.update(governor_metrics(truths, done, receiveds, limits))
     return out, done
+
+
+def command_traces(estimates: Sequence[np.ndarray], radii: Sequence[np.ndarray],
+                   receiveds: Sequence[np.ndarray], limits: Limits, r_max: float) -> list[SafetyTrace]:
+    """The governor (``r_max`` metres) on given estimates and radii, one fresh stream each: the traces. The
+    bound is not rerun, so a sweep of ``r_max`` costs only the governor's ticks."""
+    gov = Governor(limits, r_max=r_max)
+    out = []
+    for est, rad, rec in zip(estimates, radii, receiveds, strict=True):
+        gov.reset()
+        cmd, state = np.empty_like(est), np.zeros((len(est), 2), dtype=np.int8)
+        for t in range(len(est)):
+            cmd[t], state[t] = gov.step(est[t], rad[t], bool(rec[t]))
+        out.append(SafetyTrace(est, rad, cmd, state, np.asarray(rec, bool)))
+    return out
 
 
 def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, conditions: Sequence[str],
@@ -182,7 +200,8 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
             metrics = compute_metrics([s.truth for s in streams], estimates, [s.received for s in streams],
                                       train_mean, train_std)
             if bound is not None:
-                metrics.update(safety_columns(streams, estimates, bound, safety, limits)[0])
+                metrics.update(safety_columns(streams, estimates, bound, safety, limits,
+                                              [est.admitted(s) for s in streams])[0])
             preset = CONDITIONS.get(condition)
             yield Cell(
                 metrics={
@@ -325,7 +344,7 @@ def report_markdown(results: Sequence[dict], gaps: bool = True) -> str:
 
 
 __all__ = [
-    "Cell", "Safety", "evaluate", "gap_table", "iter_cells", "loss_rate_table", "markdown_table",
-    "metrics_from_predictions", "prediction_name", "report_markdown", "safety_columns", "safety_table",
-    "save_predictions", "summary_table",
+    "Cell", "Safety", "command_traces", "evaluate", "gap_table", "iter_cells", "loss_rate_table",
+    "markdown_table", "metrics_from_predictions", "prediction_name", "report_markdown", "safety_columns",
+    "safety_table", "save_predictions", "summary_table",
 ]

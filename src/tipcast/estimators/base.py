@@ -157,6 +157,15 @@ class Estimator(ABC):
         code = gate.frame_code(frame)
         return GATE_REASONS[code - 1] if code else None
 
+    def admitted(self, stream: ReceivedStream) -> np.ndarray:
+        """(T,) the ticks whose packet reaches the estimator: ``stream.received`` less the frames its gate
+        refuses (``estimate`` treats those as lost). What the bound and the governor must treat as received
+        offline, as ``step``'s ``last_received`` does live. ``stream.received`` itself without a gate."""
+        gate = self.__dict__.get("gate_")
+        if gate is None:
+            return np.asarray(stream.received, bool)
+        return gate.admit(stream.trial.frames, stream.received)[0]
+
     # -- estimating ---------------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the current stream (call before the first tick of a new stream)."""

@@ -9,6 +9,11 @@ Per (estimator, condition), pooled over the test trials and the K traces:
   ``truth_step_p999_mm``, ``limit_violations``, ``held_fraction``, ``lost_over_5mm`` (command) and
   ``raw_lost_over_5mm`` / ``raw_rmse_lost_mm`` (the estimate, for comparison).
 - ``run_safety``: estimator → bound → governor through one stream, tick by tick (the live order).
+
+A frame the estimator's plausibility gate refuses is a lost tick for the estimator, so it is one for the
+bound and the governor too (``Estimator.last_received``' offline twin, ``Estimator.admitted``): a forged
+packet is neither an anchor for the bound's shadows nor a "received" tick the governor tracks. Scoring
+uses the same mask (``received`` of the metrics below): a refused tick is scored as a lost one.
 """
 
 from __future__ import annotations
@@ -29,20 +34,24 @@ from tipcast.safety.shadow import arm_norms
 @dataclass
 class SafetyTrace:
     """One stream through estimator, bound and governor: (T, 6) estimate and command, (T, 2) radius and
-    per-arm state codes (``tipcast.safety.governor`` STATES)."""
+    per-arm state codes (``tipcast.safety.governor`` STATES); ``received``: (T,) the ticks the bound and
+    the governor saw as received (the gate's refusals removed), where ``run_safety`` made it."""
 
     estimate: np.ndarray
     radius: np.ndarray
     command: np.ndarray
     state: np.ndarray
+    received: np.ndarray | None = None
 
 
 def run_safety(stream: ReceivedStream, estimator: Estimator, bound: ConformalBound,
                governor: Governor | None = None) -> SafetyTrace:
-    """Step estimator, bound and (optionally) governor through ``stream``, causally, as a live loop would."""
+    """Step estimator, bound and (optionally) governor through ``stream``, causally, as a live loop would
+    (a frame the estimator's gate refuses reaches neither bound nor governor)."""
     T = len(stream)
     est, rad = np.empty((T, 6)), np.empty((T, 2))
     cmd, state = np.empty((T, 6)), np.zeros((T, 2), dtype=np.int8)
+    seen = np.zeros(T, dtype=bool)
     estimator.reset()
     bound.reset()
     if governor is not None:
@@ -51,12 +60,15 @@ def run_safety(stream: ReceivedStream, estimator: Estimator, bound: ConformalBou
     for t in range(T):
         frame = frames[t] if received[t] else None
         est[t] = estimator.step(frame)
+        if frame is not None and getattr(estimator, "last_rejected", None) is not None:
+            frame = None  # the gate refused it: lost for the bound and the governor too
+        seen[t] = frame is not None
         rad[t] = bound.step(frame, est[t])
         if governor is not None:
             cmd[t], state[t] = governor.step(est[t], rad[t], frame is not None)
     if governor is None:
         cmd[:], state[:] = est, 0
-    return SafetyTrace(est, rad, cmd, state)
+    return SafetyTrace(est, rad, cmd, state, seen)
 
 
 def _rmse_mm(err: np.ndarray) -> float:
