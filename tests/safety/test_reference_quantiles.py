@@ -19,6 +19,7 @@ from tipcast.safety import Governor, Limits
 from tipcast.safety.bounds import (
     ConformalBound,
     bound_stream,
+    bound_stream_steps,
     calibrate,
     calibration_scores,
     reference_errors,
@@ -183,3 +184,25 @@ def test_refused_frame_is_a_lost_tick_for_bound_and_governor(data, dv):
     # without the mask the forged packet would be "received": the bound's radius there is the 20 cm jump
     _, tr_raw = safety_columns([forged], [dv.estimate(forged)], bound, safety, limits)
     assert tr_raw[0].radius[t].max() > 0.1
+
+
+# --- the vectorised offline path ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("gamma, carry", [(0.0, True), (0.05, False), (0.05, True)])
+def test_bound_stream_equals_stepping(data, dv, gamma, carry):
+    """``bound_stream`` (vectorised) gives the radii of ``reset`` + ``step`` per tick, and leaves the same θ
+    for the next stream; the calibration's σ (offline) is the stepped one."""
+    _, cal, test = data
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=gamma, carry=carry), cal, dv)
+    fast, slow = ConformalBound.from_dict(bound.to_dict()), ConformalBound.from_dict(bound.to_dict())
+    for s in test[:6]:
+        e = dv.estimate(s)
+        np.testing.assert_array_equal(bound_stream(fast, s, e), bound_stream_steps(slow, s, e))
+        np.testing.assert_array_equal(fast.theta, slow.theta)
+    ref = ConformalBound(dv.gain_, dv.tau_).reference
+    s = test[0]
+    _, _, sigma1 = ref.offline(s.trial.frames, s.received)
+    ref.reset()
+    for t in range(len(s)):
+        ref.step(s.trial.frames[t] if s.received[t] else None)
+        np.testing.assert_array_equal(sigma1[t], ref.sigma[0])

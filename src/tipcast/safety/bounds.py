@@ -188,12 +188,73 @@ class ConformalBound:
                    ref_quantiles=d.get("ref_quantiles"))  # absent in older files: checks use quantiles
 
 
-def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
-    """(T, 2) radii of a whole stream, one causal ``step`` per tick."""
+def bound_stream_steps(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
+    """(T, 2) radii of a whole stream, one causal ``step`` per tick (the live path; ``bound_stream`` is
+    its vectorised twin)."""
     bound.reset()
     frames, received = stream.trial.frames, stream.received
     return np.stack([bound.step(frames[t] if received[t] else None, estimates[t])
                      for t in range(len(stream))])
+
+
+def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
+    """(T, 2) radii of a whole stream: the numbers of ``reset`` + one ``step`` per tick (tested equal),
+    with θ left as stepping leaves it (carried to the next stream); the rest of the per-stream state is
+    reset, not advanced. Why vectorised: stepping costs ~30 small numpy calls per tick, which made the
+    bound the slowest part of offline scoring. Only the online update (θ) is a tick-by-tick loop, over
+    the received ticks, on precomputed arrays; the shadows and σ_1 are ``ShadowReference.offline``."""
+    bound.reset()
+    T = len(stream)
+    received = np.asarray(stream.received, bool)
+    pos = stream.trial.frames[:, SCHEMA.psm_position]
+    err, ok, sigma1 = bound.reference.offline(stream.trial.frames, received)
+    out = np.full((T, 2), np.inf)
+    out[received] = arm_norms(estimates[received] - pos[received])
+    last = last_received_index(received)
+    lost = ~received & (last >= 0)
+    if not bound.calibrated:
+        out[lost] = np.nan
+        return out
+    assert bound.quantiles is not None
+    theta_at = np.empty((T, len(GAP_BINS), 2))  # θ after each tick's update (read at the lost ticks)
+    theta_at[:] = bound.theta
+    if bound.gamma > 0:
+        _adapt_offline(bound, err, ok, sigma1, theta_at)
+    k = np.arange(T) - last
+    b = k_bin(np.maximum(k[lost], 1))
+    sig = np.where(np.isnan(sigma1[lost]), bound.sigma_default, sigma1[lost])
+    th = theta_at[last[lost], b]
+    out[lost] = bound.quantiles[b, None] * sig ** bound.power[b, None] * np.exp(th)
+    return out
+
+
+def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma1: np.ndarray,
+                   theta_at: np.ndarray) -> None:
+    """``ConformalBound._adapt`` at every received tick with a shadow, in order, on the whole stream's
+    arrays; fills ``theta_at`` (θ after each tick) and leaves ``bound.theta`` at the stream's end."""
+    T, H = ok.shape
+    hb = k_bin(np.arange(1, H + 1))
+    q = bound.quantiles if bound.ref_quantiles is None else bound.ref_quantiles
+    # σ_1 right after each anchor, row h−1 for the anchor h ticks back (``anchor_sigma``), NaN → default
+    src = np.arange(T)[:, None] - np.arange(1, H + 1)[None, :]
+    sig = np.where((src >= 0)[:, :, None], sigma1[np.maximum(src, 0)], np.nan)
+    sig = np.where(np.isnan(sig), bound.sigma_default, sig)
+    ticks = np.flatnonzero(ok.any(axis=1))
+    base = q[hb, None] * sig[ticks] ** bound.power[hb, None]  # (n, H, 2): r before the e^θ factor
+    okf = ok[ticks].astype(float)
+    counts = okf @ bound._bin_of_h.T  # (n, bins)
+    theta = bound.theta
+    gamma, alpha = bound.gamma, bound.alpha
+    prev = 0
+    for j, t in enumerate(ticks):
+        theta_at[prev:t] = theta
+        r = base[j] * np.exp(theta[hb])
+        miss = (err[t] > r) & ok[t][:, None]
+        misses = bound._bin_of_h @ miss.astype(float)
+        seen = counts[j] > 0
+        theta[seen] += gamma * (misses[seen] / counts[j, seen, None] - alpha)
+        prev = t
+    theta_at[prev:] = theta
 
 
 def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
@@ -205,19 +266,12 @@ def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
         est = estimator.estimate(s)
         received = estimator.admitted(s)  # a frame the estimator's gate refuses is a lost tick here too
         k = frames_since_received(received)
-        ref = bound.reference
-        ref.reset()
-        sig = np.full((len(s), 2), np.nan)
-        frames = s.trial.frames
-        for t in range(len(s)):
-            ref.step(frames[t] if received[t] else None)
-            if k[t] >= 1:
-                sig[t] = ref.sigma[0]
+        _, _, sig = bound.reference.offline(s.trial.frames, received)  # σ_1 after each tick, as stepped
         lost = k >= 1
         ks.append(np.repeat(k[lost], 2))
         errs.append(arm_norms(est - s.truth)[lost].ravel())
         sigmas.append(sig[lost].ravel())
-        finals.append(ref.sigma[0].copy())
+        finals.append(sig[-1].copy() if len(s) else np.full(2, np.nan))
     return np.concatenate(ks), np.concatenate(errs), np.concatenate(sigmas), np.stack(finals)
 
 

@@ -15,6 +15,7 @@ task and the network, which is what a calibrated bound needs to know at run time
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 
@@ -108,6 +109,40 @@ class ShadowReference:
             self._ok[0] = False
         else:
             self._P[0], self._V[0], self._ok[0] = frame[SCHEMA.psm_position], frame[SCHEMA.psm_velocity], True
+
+    def offline(self, frames: np.ndarray, received: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A whole stream at once, from a reset: what ``step`` would have computed tick by tick.
+
+        Returns ``errors`` (T, H, 2): at received tick t, row h−1 is the shadow error of the anchor h ticks
+        back (``shadow_errors``; 0 where ``ok`` is False), ``ok`` (T, H) (``shadow_ok``, False at lost
+        ticks), and ``sigma1`` (T, 2): σ_1 right after each tick (``sigma[0]``). The errors are the same float
+        expressions as ``step``'s; σ_1 is the same recurrence on the same floats. For offline scoring
+        (``bounds.bound_stream``), where stepping ~60-row numpy arrays per tick dominated the cost."""
+        T, H = len(received), self.horizon
+        received = np.asarray(received, bool)
+        pos, vel = frames[:, SCHEMA.psm_position], frames[:, SCHEMA.psm_velocity]
+        src = np.arange(T)[:, None] - np.arange(1, H + 1)[None, :]  # (T, H): the anchor's tick t − h
+        ok = received[:, None] & (src >= 0) & received[np.maximum(src, 0)]
+        safe = np.maximum(src, 0)
+        err = arm_norms(pos[safe] + self._coef[None, :, None] * vel[safe] - pos[:, None, :])
+        err = np.where(ok[:, :, None], err, 0.0)
+        sigma1 = np.full((T, 2), np.nan)
+        s0, s1 = math.nan, math.nan
+        lam = self.lam
+        upd = np.flatnonzero(ok[:, 0])
+        e1 = err[upd, 0].tolist()
+        out = []
+        for a, b in e1:  # σ_1's EWMA, as ``step`` updates it (the same float operations)
+            s0 = a if s0 != s0 else s0 + lam * (a - s0)
+            s1 = b if s1 != s1 else s1 + lam * (b - s1)
+            out.append((s0, s1))
+        if len(upd):
+            sigma1[upd] = np.array(out)
+            # carried forward between updates (a tick without an update leaves σ_1 as it was)
+            idx = np.where(np.isin(np.arange(T), upd), np.arange(T), -1)
+            idx = np.maximum.accumulate(idx)
+            sigma1 = np.where((idx >= 0)[:, None], sigma1[np.maximum(idx, 0)], np.nan)
+        return err, ok, sigma1
 
     @property
     def anchor_sigma(self) -> np.ndarray:
