@@ -111,10 +111,80 @@ def test_numbers_equal_evaluate(done, folds):
     assert t1["hold-last"]["rmse_lost_mm"] == pytest.approx(table["hold-last"]["c3"], rel=1e-12)
 
 
+def test_report_has_the_bound_and_the_governor(done):
+    """The safe-output section: its four tables (with rows), both figures, for damped velocity and the
+    proposed model; the r_max sweep holds less as r_max grows and never at ∞; nothing breaks a limit."""
+    cfg, out, _, report = done
+    text = report.read_text()
+    assert "## Safe output: the error bound and the governor" in text
+    for title in ("Error bound (95 %) per condition", "by frames since the last received packet, pooled",
+                  "Governor per condition", "hold threshold r_max under b2"):
+        assert title in text, title
+    for png in ("safety_burst", "safety_r_max"):
+        path = out / "figures" / f"{png}.png"
+        assert path.stat().st_size > 10_000 and f"figures/{png}.png" in text
+    cov = json.loads((out / "tables" / "safety_coverage.json").read_text())["rows"]
+    assert {(r["estimator"], r["condition"]) for r in cov} >= {
+        (e, c) for e in ("damped-velocity", "informer") for c in CONDITIONS}
+    for r in cov:
+        assert 0 <= r["coverage_lost_pct"] <= 100 and r["radius_mean_mm"] > 0
+        assert r["radius_over_oracle"] == pytest.approx(r["radius_mean_mm"] / r["oracle_radius_mm"], rel=1e-9)
+    gap = json.loads((out / "tables" / "safety_coverage_by_gap.json").read_text())["rows"]
+    assert {r["estimator"] for r in gap} >= {"damped-velocity", "informer"}
+    gov = json.loads((out / "tables" / "safety_governor.json").read_text())["rows"]
+    assert gov and all(r["limit_violations"] == 0 for r in gov)
+    sweep = json.loads((out / "tables" / "safety_r_max.json").read_text())["rows"]
+    for est in ("damped-velocity", "informer"):
+        held = [r["held_fraction"] for r in sweep if r["estimator"] == est]
+        assert len(held) == len(grid.R_MAX_SWEEP_MM)
+        assert all(a >= b for a, b in zip(held, held[1:], strict=False)) and held[-1] == 0.0
+    # one calibration per model (not per cell), beside the cells; none for the ablation variants
+    cals = sorted(p.name for p in (out / "calibrations").glob("*.json"))
+    assert "damped-velocity.base.s-.protocol.json" in cals and "informer.base.s0.protocol.json" in cals
+    assert not any("no-netfeat" in c or "prior-alone" in c for c in cals)
+
+
+def test_safety_numbers_equal_evaluate_intervals_governor(done, folds):
+    """A cell's bound and governor columns are ``evaluate --intervals 0.95 --governor``'s on the same
+    estimator, calibrated on the validation user with the profile's calibration seeds."""
+    from tipcast.benchmark.evaluate import Safety
+    from tipcast.protocol.streams import fit_streams
+    from tipcast.safety.calibration import calibrate_bound
+
+    cfg, out, _, _ = done
+    split = folds["protocol"]
+    dv = make_estimator("damped-velocity").fit(fit_streams(split.train))
+    bound = calibrate_bound(dv, split, seeds=grid.calibration_seeds(cfg.profile))
+    safety = Safety(governor=True, preset={id(dv): bound})
+    for cell in evaluate(dv, split, list(CONDITIONS), traces=1, fit=False, progress=False, safety=safety):
+        m = cell.metrics
+        stored = CellCache(out / "cells").load(
+            grid.CellKey("damped-velocity", grid.BASE, None, m["condition"], "protocol"))["safety"]["metrics"]
+        for key in ("coverage_lost", "radius_mean_mm", "oracle_radius_mm", "cmd_rmse_lost_mm",
+                    "held_fraction", "limit_violations"):
+            assert stored[key] == pytest.approx(m[key], rel=1e-9), (m["condition"], key)
+
+
+def test_a_cell_without_safety_is_recomputed(done, tmp_path):
+    """A cell cached before the bound was scored is not finished (so a rerun adds the bound), but an
+    ablation variant's cell, or one of an estimator outside ``SAFETY_ESTIMATORS``, never needs one."""
+    _, out, _, _ = done
+    cache = CellCache(out / "cells")
+    key = grid.CellKey("damped-velocity", grid.BASE, None, "c3", "protocol")
+    cell = cache.load(key)
+    assert cell is not None and "safety" in cell
+    old = CellCache(tmp_path)
+    old.path(key).write_text(json.dumps({k: v for k, v in cell.items() if k != "safety"}))
+    assert not old.done(key)
+    for other in (grid.CellKey("informer", "no-netfeat", 0, "c3", "protocol"),
+                  grid.CellKey("hold-last", grid.BASE, None, "c3", "protocol")):
+        assert cache.load(other) is not None and "safety" not in cache.load(other)
+
+
 def _mtimes(out):
     return {
         p: p.stat().st_mtime_ns
-        for sub in ("cells", "checkpoints")
+        for sub in ("cells", "checkpoints", "calibrations")
         for p in (out / sub).rglob("*")
         if p.is_file()
     }
@@ -125,9 +195,9 @@ def _count_cells(monkeypatch) -> list[str]:
     calls: list[str] = []
     real = schedule.run_cell
 
-    def counting(cfg, key, est, split):
+    def counting(cfg, key, est, split, *rest):
         calls.append(key.id)
-        return real(cfg, key, est, split)
+        return real(cfg, key, est, split, *rest)
 
     monkeypatch.setattr(schedule, "run_cell", counting)
     return calls

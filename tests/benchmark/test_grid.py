@@ -72,6 +72,17 @@ def test_a_cell_equals_evaluate_on_the_same_estimator():
     np.testing.assert_array_equal(fig["estimate"], est.estimate(stream))
     other = grid.run_cell(cfg, CellKey("velocity", grid.BASE, None, "c3", "protocol"), est, split)
     assert "figure" not in other  # only the figure condition carries arrays
+    assert "safety" not in cell  # velocity is not among SAFETY_ESTIMATORS
+    # damped velocity: the bound's and the governor's metrics, the r_max sweep on the figure condition
+    # only, and the figure trace's radius and command
+    dv = make_estimator("damped-velocity").fit(fit_streams(split.train))
+    cell = grid.run_cell(cfg, CellKey("damped-velocity", grid.BASE, None, "b2", "protocol"), dv, split)
+    other = grid.run_cell(cfg, CellKey("damped-velocity", grid.BASE, None, "c3", "protocol"), dv, split)
+    assert {"coverage_lost", "radius_mean_mm", "cmd_rmse_lost_mm"} <= set(cell["safety"]["metrics"])
+    assert set(cell["safety"]["r_max_sweep"]) == {str(float(r)) for r in grid.R_MAX_SWEEP_MM}
+    assert "r_max_sweep" not in other["safety"]
+    fig = cell["figure"]
+    assert fig["radius"].shape == (len(stream), 2) and fig["command"].shape == (len(stream), 6)
 
 
 def test_unfinished_training_is_resumed(tmp_path, monkeypatch):

@@ -3,7 +3,9 @@
 - ``fig2_loss_channel.png``: Fig. 2 analogue — loss pattern over 1000 steps, original vs received x/y/z;
 - ``fig4_predictions.png``: Fig. 4 analogue — predicted vs true x/y/z over 200 steps under bursty loss;
 - ``error_vs_gap.png``: RMSE (mm, log) by frames since the last packet, one line per estimator;
-- ``playout_delay.png``: RMSE (mm) on lost steps vs playout delay D.
+- ``playout_delay.png``: RMSE (mm) on lost steps vs playout delay D;
+- ``safety_burst.png``: estimate, error bound (shaded radius), governor command and truth through a burst;
+- ``safety_r_max.png``: the governor's hold threshold r_max: time held against the command's error.
 """
 
 from __future__ import annotations
@@ -183,8 +185,113 @@ def fig_playout(res: Results, path: Path) -> Path:
     return _save(fig, path)
 
 
+def _burst_window(received: np.ndarray, width: int) -> tuple[int, int]:
+    """``width`` ticks around the longest outage after the first packet (it starts a quarter in)."""
+    first = int(np.argmax(received)) if received.any() else 0
+    starts, lengths = runs(~np.asarray(received, bool))
+    keep = starts > first
+    if not keep.any():
+        return 0, min(len(received), width)
+    j = int(np.argmax(np.where(keep, lengths, -1)))
+    s = max(0, int(starts[j]) - width // 4)
+    return s, min(len(received), s + max(width, int(lengths[j]) + width // 2))
+
+
+def fig_safety_burst(preds: list[tuple[str, dict]], condition: str, path: Path, width: int = 150) -> Path:
+    """Per estimator (columns): left-PSM x with the estimate's bound (± the 3-D radius, a conservative band
+    on one axis), the governor's command and the truth (top); the left arm's 3-D error of estimate and
+    command against the radius, held ticks marked (bottom). ``preds``: [(label, fig.npz arrays)]."""
+    from tipcast.safety.governor import HOLDING  # local: only this figure needs the state codes
+
+    fig, axes = plt.subplots(2, len(preds), figsize=(6.5 * len(preds), 7), squeeze=False, sharex="col")
+    for j, (label, d) in enumerate(preds):
+        rec = d["received"]
+        s, e = _burst_window(rec, width)
+        t = np.arange(s, e)
+        est, cmd, truth = 1e3 * d["estimate"][s:e], 1e3 * d["command"][s:e], 1e3 * d["truth"][s:e]
+        r = 1e3 * d["radius"][s:e, 0]
+        r_plot = np.where(np.isfinite(r), r, np.nan)
+        ax, eax = axes[0][j], axes[1][j]
+        ax.fill_between(t, est[:, 0] - r_plot, est[:, 0] + r_plot, color="tab:blue", alpha=0.18, lw=0,
+                        label="estimate ± radius (95 %)")
+        ax.plot(t, truth[:, 0], color="k", lw=1.5, label="true")
+        ax.plot(t, est[:, 0], color="tab:blue", lw=1.1, label="estimate")
+        ax.plot(t, cmd[:, 0], color="tab:orange", lw=1.3, ls="--", label="command (governor)")
+        _shade_lost(ax, rec[s:e], t0=s, label="lost")
+        ax.set_ylabel("left PSM x (mm)")
+        ax.set_title(f"{label}: {condition}, trial {str(d['trial'])}, trace 0", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+        eax.plot(t, r_plot, color="tab:blue", lw=1.0, ls=":", label="radius r(t)")
+        eax.plot(t, np.linalg.norm(est[:, :3] - truth[:, :3], axis=1), color="tab:blue", lw=1.1,
+                 label="‖estimate − truth‖")
+        eax.plot(t, np.linalg.norm(cmd[:, :3] - truth[:, :3], axis=1), color="tab:orange", lw=1.1, ls="--",
+                 label="‖command − truth‖")
+        held = d["state"][s:e, 0] == HOLDING
+        if held.any():
+            eax.plot(t[held], np.zeros(held.sum()), "|", color="tab:red", ms=8, label="holding (r > r_max)")
+        _shade_lost(eax, rec[s:e], t0=s, label=None)
+        eax.set_ylabel("left arm 3-D error (mm)")
+        eax.set_xlabel("time step (1/30 s)")
+        eax.grid(alpha=0.3)
+        eax.legend(fontsize=7, loc="upper left")
+    fig.suptitle("Error bound and governor through the longest burst of the first test trial")
+    return _save(fig, path)
+
+
+def fig_r_max(points: dict[str, list[tuple[float, dict]]], condition: str, path: Path) -> Path:
+    """Per estimator, one point per r_max (labelled): held fraction of lost steps against the command's
+    lost-step RMSE (left) and its share of lost steps more than 5 mm off (right). ``points``:
+    {label: [(r_max mm, {held_fraction, cmd_rmse_lost_mm, lost_over_5mm}), ...]}."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    for label, pts in points.items():
+        held = [100 * m["held_fraction"] for _, m in pts]
+        for ax, key, scale in ((axes[0], "cmd_rmse_lost_mm", 1.0), (axes[1], "lost_over_5mm", 100.0)):
+            y = [scale * m[key] for _, m in pts]
+            ax.plot(held, y, marker="o", ms=5, color=COLORS.get(label.split(" ")[0]), label=label)
+            for (r, _), x, yy in zip(pts, held, y, strict=True):
+                ax.annotate("∞" if np.isinf(r) else f"{r:g}", (x, yy), textcoords="offset points",
+                            xytext=(4, 4), fontsize=7)
+    axes[0].set_ylabel("command RMSE on lost steps (mm)")
+    axes[1].set_ylabel("lost steps with the command > 5 mm off (%)")
+    for ax in axes:
+        ax.set_xlabel("held (% of lost steps)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"The governor's hold threshold r_max (mm, at each point) under {condition}")
+    return _save(fig, path)
+
+
+def _safety_preds(res: Results, cache: CellCache, rows: list[Row], cond: str, fold: str) -> list:
+    preds = []
+    for row in rows:
+        key = CellKey(row.estimator, row.variant, 0 if row.neural else None, cond, fold)
+        fp = cache.fig_path(key)
+        if key in res.cells and fp.is_file():
+            with np.load(fp, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+            if "radius" in arrays:
+                preds.append((row.label + (" (seed 0)" if row.neural else ""), arrays))
+    return preds
+
+
+def _r_max_points(res: Results, rows: list[Row], cond: str) -> dict[str, list[tuple[float, dict]]]:
+    """Per row, seed 0's (or the classical row's) r_max sweep on the figure condition, first fold."""
+    from tipcast.benchmark.grid import R_MAX_SWEEP_MM
+
+    points = {}
+    for row in rows:
+        blocks = res.safety(row, 0 if row.neural else None, [cond])
+        sweep = next((b["r_max_sweep"] for b in blocks if "r_max_sweep" in b), None)
+        if sweep is not None:
+            label = row.label + (" (seed 0)" if row.neural else "")
+            points[label] = [(r, sweep[str(float(r))]) for r in R_MAX_SWEEP_MM]
+    return points
+
+
 def write_all(
-    res: Results, split: Split, out: Path, prop: Row | None, base: Row | None
+    res: Results, split: Split, out: Path, prop: Row | None, base: Row | None,
+    safety_rows: list[Row] | None = None,
 ) -> dict[str, Path | None]:
     """Every figure the report links; a figure whose inputs are missing is skipped (None)."""
     fig_dir = out / "figures"
@@ -203,6 +310,11 @@ def write_all(
     paths["fig4"] = fig4_predictions(preds, cond, fig_dir / "fig4_predictions.png") if preds else None
     paths["gap"] = fig_error_vs_gap(res, fig_dir / "error_vs_gap.png")
     paths["playout"] = fig_playout(res, fig_dir / "playout_delay.png")
+    rows = (safety_rows or [])[:2]  # the default estimator and the proposed model: two panels stay legible
+    spreds = _safety_preds(res, cache, rows, cond, fold)
+    paths["safety_burst"] = fig_safety_burst(spreds, cond, fig_dir / "safety_burst.png") if spreds else None
+    points = _r_max_points(res, safety_rows or [], cond)
+    paths["safety_r_max"] = fig_r_max(points, cond, fig_dir / "safety_r_max.png") if points else None
     return paths
 
 

@@ -20,11 +20,21 @@ of (config, key, fitted estimator, fold) that returns the cell dict, with the es
 Numbers: each cell calls ``evaluate(estimator, split, [condition], traces=K, fit=False)`` on an estimator
 fitted exactly as ``evaluate`` fits it (training users, ``FIT_CONDITIONS``, trace seed ``FIT_SEED``), so a
 cell equals what ``tipcast evaluate`` prints for the same estimator / checkpoint and condition (tested).
+
+Safe output (issue 11): every cell of an un-ablated estimator of ``SAFETY_ESTIMATORS`` also carries
+``safety``: the error bound's and the governor's metrics (``tipcast.benchmark.evaluate.safety_columns``,
+what ``evaluate --intervals 0.95 --governor`` adds), computed on the same streams and estimates. The bound
+is calibrated once per model on the validation user only (``calibrate_bound``: every condition, the first
+``calibration_seeds`` of ``CAL_SEEDS``: as many fresh traces as the profile scores test traces, at most
+five) and kept beside the cells (``DIR/calibrations/<model id>.json``, written by ``schedule.cell_task``).
+The figure condition's cell also sweeps the governor's hold threshold over ``R_MAX_SWEEP_MM`` on the same
+radii. A cached cell without ``safety`` (made before it existed) counts as not finished and is recomputed.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -33,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.benchmark.evaluate import evaluate
+from tipcast.benchmark.evaluate import Safety, command_traces, evaluate, safety_columns
 from tipcast.benchmark.playout import fixed_lag
 from tipcast.benchmark.profiles import PROPOSED, Ablation, Profile
 from tipcast.estimators import DampedVelocity, Estimator, make_estimator
@@ -42,11 +52,21 @@ from tipcast.kinematics.splits import Split
 from tipcast.protocol.folds import load_folds as protocol_folds
 from tipcast.protocol.metrics import compute_metrics
 from tipcast.protocol.streams import fit_streams
+from tipcast.safety import ConformalBound, Limits
+from tipcast.safety.calibration import CAL_SEEDS, calibrate_bound
+from tipcast.safety.evaluate import governor_metrics
 
 BASE = "base"  # variant name of the un-ablated models
 #: ablation variant: the base Informer's own damped-velocity prior (g, τ from its checkpoint), no network
 PRIOR = "prior-alone"
 FORMAT = "tipcast-benchmark-v1"
+#: the governor's hold threshold r_max (mm; ∞: never hold) swept on the figure condition's cells
+R_MAX_SWEEP_MM = (5.0, 10.0, 25.0, 50.0, math.inf)
+#: the estimators whose cells score the bound and the governor: the live path's default (damped velocity)
+#: and the proposed model. Not every estimator: the governor is a tick-by-tick loop (~60 µs a tick on one
+#: core) and the bound's online update another, so all twelve would add about half to ``make run``;
+#: ``tipcast evaluate --intervals 0.95 --governor`` scores any other estimator the same way.
+SAFETY_ESTIMATORS = ("damped-velocity", PROPOSED)
 
 
 class BenchmarkConfigError(ValueError):
@@ -167,6 +187,8 @@ class CellCache:
             cell = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             return None  # unreadable: recompute it (atomic writes make this a disk problem, not ours)
+        if wants_safety(key) and "safety" not in cell:
+            return None  # made before the bound and the governor were scored: recompute it
         return cell if cell.get("key") == asdict(key) else None
 
     def done(self, key: CellKey) -> bool:
@@ -276,15 +298,60 @@ def _with_mean_accuracy(m: dict) -> dict:
     return {**m, "accuracy_mean": float(np.mean(list(m["accuracy_axis"].values())))}
 
 
-def run_cell(cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split) -> dict:
-    """The cell dict of ``key``: ``evaluate``'s metrics and their fixed-lag (playout) variants. No I/O.
+def wants_safety(key: CellKey) -> bool:
+    """Whether the cell scores the bound and the governor: the un-ablated cells of ``SAFETY_ESTIMATORS``."""
+    return key.variant == BASE and key.estimator in SAFETY_ESTIMATORS
+
+
+def calibration_seeds(profile: Profile) -> tuple[int, ...]:
+    """Trace seeds of the bound's calibration streams (validation user, every condition): as many fresh
+    traces as the profile scores test traces, at most ``CAL_SEEDS`` (five, what ``evaluate`` uses)."""
+    return tuple(CAL_SEEDS[: max(1, min(len(CAL_SEEDS), profile.traces))])
+
+
+def calibrate_cell_bound(cfg: BenchmarkConfig, est: Estimator, split: Split) -> ConformalBound:
+    """The bound of one model's cells, calibrated as ``evaluate --intervals 0.95`` does (validation user)."""
+    return calibrate_bound(est, split, seeds=calibration_seeds(cfg.profile))
+
+
+def _safety(cfg: BenchmarkConfig, key: CellKey, cell, est: Estimator, split: Split,
+            bound: ConformalBound) -> tuple[dict, list]:
+    """The cell's ``safety`` block (bound and governor metrics; the r_max sweep on the figure condition)
+    and its traces."""
+    limits = Limits.from_trials(split.train)
+    admitted = [est.admitted(s) for s in cell.streams]
+    safety = Safety(alpha=bound.alpha, governor=True)
+    cols, traces = safety_columns(cell.streams, cell.estimates, bound, safety, limits, admitted)
+    out: dict[str, Any] = {"metrics": cols, "calibration_seeds": list(calibration_seeds(cfg.profile))}
+    if key.condition == cfg.profile.figure_condition:
+        truths = [s.truth for s in cell.streams]
+        radii = [tr.radius for tr in traces]
+        sweep = {}
+        for r_mm in R_MAX_SWEEP_MM:
+            trs = command_traces(cell.estimates, radii, admitted, limits, r_mm / 1e3)
+            sweep[str(r_mm)] = governor_metrics(truths, trs, admitted, limits)
+        out["r_max_sweep"] = sweep
+    return out, traces
+
+
+def run_cell(cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split,
+             bound: ConformalBound | None = None) -> dict:
+    """The cell dict of ``key``: ``evaluate``'s metrics and their fixed-lag (playout) variants, and (an
+    un-ablated estimator) ``safety``, the bound's and the governor's. No I/O.
 
     A function of (config, key, the key's fitted estimator, its fold) alone, so that a scheduler can run it
-    anywhere; ``CellCache.write`` stores what it returns. The figure condition's cell also carries
-    ``figure``: the first test trial's trace-0 arrays, for Fig. 4 (kept beside the cell, not in its JSON).
+    anywhere; ``CellCache.write`` stores what it returns. ``bound``: the model's calibrated bound, if the
+    caller has it (``calibrate_cell_bound`` otherwise). The figure condition's cell also carries
+    ``figure``: the first test trial's trace-0 arrays, for Fig. 4 and the bound's figure (kept beside the
+    cell, not in its JSON).
     """
     t0 = time.perf_counter()
     [cell] = evaluate(est, split, [key.condition], traces=cfg.profile.traces, fit=False, progress=False)
+    traces = None
+    safety = None
+    if wants_safety(key):
+        safety, traces = _safety(cfg, key, cell, est, split,
+                                 calibrate_cell_bound(cfg, est, split) if bound is None else bound)
     truths = [s.truth for s in cell.streams]
     received = [s.received for s in cell.streams]
     playout = {}
@@ -295,6 +362,8 @@ def run_cell(cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split) -
             compute_metrics(truths, lagged, received, cell.train_mean, cell.train_std)
         )
     out: dict[str, Any] = {"metrics": cell.metrics, "playout": playout}
+    if safety is not None:
+        out["safety"] = safety
     if key.condition == cfg.profile.figure_condition:
         i = next(
             i for i, s in enumerate(cell.streams) if s.trial.name == split.test[0].name and s.seed == 0
@@ -306,6 +375,8 @@ def run_cell(cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split) -
             "received": s.received,
             "trial": np.str_(s.trial.name),
         }
+        if traces is not None:
+            out["figure"].update(radius=traces[i].radius, command=traces[i].command, state=traces[i].state)
     out["elapsed_s"] = time.perf_counter() - t0
     return out
 

@@ -13,8 +13,9 @@ import time
 from pathlib import Path
 
 from tipcast.benchmark import figures
-from tipcast.benchmark.grid import BenchmarkConfig, load_cells, plan
+from tipcast.benchmark.grid import BenchmarkConfig, calibration_seeds, load_cells, plan
 from tipcast.benchmark.profiles import ALL_ABLATIONS, PROPOSED
+from tipcast.benchmark.report_safety import safety_rows
 from tipcast.benchmark.report_tables import ReportTables, compute_tables
 from tipcast.benchmark.results import Results, Row
 from tipcast.benchmark.tables import Table, fmt
@@ -181,6 +182,47 @@ def section_figures(
     return [*L, gap.markdown(), ""]
 
 
+def section_safety(cfg: BenchmarkConfig, tables: ReportTables, paths: FigurePaths) -> list[str]:
+    """The error bound's coverage and the governor's command (issue 11): four tables and two figures."""
+    if not any(t.rows for t in tables.safety):
+        return []
+    p = cfg.profile
+    seeds = ", ".join(str(s) for s in calibration_seeds(p))
+    L = ["## Safe output: the error bound and the governor\n"]
+    L.append(
+        "Every estimate gets a radius per arm (`tipcast.safety`: split conformal per band of frames since "
+        "the last packet, normalised by the recent shadow error of a damped-velocity reference, with an "
+        "online update from the shadows of received ticks). It is calibrated for 95 % on the validation "
+        f"user only (every condition, trace seeds {seeds}) — never on the test users — and scored here on "
+        "the same test streams as the tables above, exactly as `tipcast evaluate --intervals 0.95 "
+        "--governor` scores it. The governor turns (estimate, radius) into the command sent to the robot: "
+        "it never breaks the step, speed, acceleration and workspace limits learned from the training users, "
+        "and holds (brakes to rest) while the radius exceeds r_max. The target of the issue: coverage "
+        "94–96 % on every condition, radius ≤ 1.1 × the oracle's.\n"
+    )
+    if p.name in ("quick",):
+        L.append(f"(Profile `{p.name}`: K = {p.traces} trace(s), so one trial's bursts move these numbers by "
+                 "points; the calibration has few streams per band.)\n")
+    for t in tables.safety[:3]:
+        L += _table(t, "###")
+    L += _figure(
+        paths,
+        "safety_burst",
+        f"Through the longest burst of the first test trial under {p.figure_condition} (trace 0): the "
+        "estimate with its 95 % bound (shaded: ± the 3-D radius on one axis, a conservative band), the "
+        "governor's command and the truth (top); the left arm's 3-D error of estimate and command against "
+        "the radius, ticks held marked (bottom).",
+    )
+    L += _table(tables.safety[3], "###")
+    L += _figure(
+        paths,
+        "safety_r_max",
+        f"r_max trade-off under {p.figure_condition}: holding more of the outage (smaller r_max) against the "
+        "command's lost-step error and its share of lost steps more than 5 mm off.",
+    )
+    return L
+
+
 def section_playout(tables: ReportTables, paths: FigurePaths) -> list[str]:
     """Accuracy vs playout delay D: what the fixed-lag wrapper does, its two tables and figure."""
     L = ["## Accuracy vs playout delay D\n"]
@@ -243,12 +285,13 @@ def write_report(
     prop, base = res.proposed(), res.best_baseline()
     paths: FigurePaths = {}
     if figures_on:
-        paths = figures.write_all(res, next(iter(folds.values())), out, prop, base)
+        paths = figures.write_all(res, next(iter(folds.values())), out, prop, base, safety_rows(res))
 
     L = section_title(cfg, res, command)
     L += section_how_to_read(cfg, out, folds, tables.totals)
     L += section_tables_one_and_conditions(tables)
     L += section_figures(cfg, folds, paths, base, tables.gap)
+    L += section_safety(cfg, tables, paths)
     L += section_playout(tables, paths)
     L += section_ablation(cfg, tables)
     L += _table(tables.timings)

@@ -18,6 +18,7 @@ import numpy as np
 
 from tipcast.benchmark.grid import BASE
 from tipcast.benchmark.profiles import PROPOSED
+from tipcast.benchmark.report_safety import safety_tables
 from tipcast.benchmark.results import Results, condition_sets
 from tipcast.benchmark.tables import Table, fmt, fmt_pm, mean_std, pool
 from tipcast.kinematics.schema import TARGET_NAMES
@@ -312,10 +313,12 @@ class ReportTables:
     timings: Table
     workers: Table
     totals: dict[str, float] = field(default_factory=dict)
+    #: the safe-output tables (``report_safety``): coverage, coverage by gap, governor, r_max
+    safety: list[Table] = field(default_factory=list)
 
     def all(self) -> list[Table]:
-        return [*self.table_one, self.per_condition, self.table_two, self.gap, self.playout_rmse,
-                self.playout_accuracy, self.ablation, self.timings, self.workers]
+        return [*self.table_one, self.per_condition, self.table_two, self.gap, *self.safety,
+                self.playout_rmse, self.playout_accuracy, self.ablation, self.timings, self.workers]
 
 
 def compute_tables(res: Results, out: Path) -> ReportTables:
@@ -326,4 +329,4 @@ def compute_tables(res: Results, out: Path) -> ReportTables:
     play_rmse, play_acc = table_playout(res)
     timings, totals = table_timings(out, res)
     return ReportTables(t1, table_per_condition(res), table_two(res), table_gap(res), play_rmse, play_acc,
-                        table_ablation(res), timings, table_workers(out), totals)
+                        table_ablation(res), timings, table_workers(out), totals, safety_tables(res))

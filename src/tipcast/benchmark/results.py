@@ -64,6 +64,13 @@ class Results:
                 out.append(c["metrics"] if playout is None else c["playout"][str(playout)])
         return out
 
+    def safety(self, row: Row, seed: int | None, conditions: Sequence[str]) -> list[dict]:
+        """The ``safety`` blocks (bound and governor, ``grid.run_cell``) of the row's finished cells of
+        ``seed`` over ``conditions``, every fold; cells without one are left out."""
+        return [c["safety"] for k, c in self.cells.items()
+                if (k.estimator, k.variant, k.seed) == (row.estimator, row.variant, seed)
+                and k.condition in conditions and "safety" in c]
+
     def seeds(self, row: Row) -> list[int | None]:
         return sorted(
             {k.seed for k in self.cells if (k.estimator, k.variant) == (row.estimator, row.variant)},

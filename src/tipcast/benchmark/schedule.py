@@ -8,7 +8,10 @@ function of (config, output folder, key) and the data alone, so ``--workers 1``,
 resumed run compute the same cells and checkpoints.
 
 Worker processes keep the loaded folds and the fitted estimators of the models they have scored in a
-small per-process cache: nine cells of one model on one worker fit it once.
+small per-process cache: nine cells of one model on one worker fit it once. The model's calibrated error
+bound rides along in the same cache, and on disk (``DIR/calibrations/<model id>.json``, written atomically),
+so a model is calibrated once per benchmark, whichever worker scores its cells and however often the run
+is resumed.
 """
 
 from __future__ import annotations
@@ -30,16 +33,21 @@ from tipcast.benchmark.grid import (
     CellCache,
     CellKey,
     build_estimator,
+    calibrate_cell_bound,
+    calibration_seeds,
     check_config,
     ensure_trained,
     load_folds,
     plan,
     run_cell,
+    wants_safety,
 )
 from tipcast.estimators.base import Estimator
 from tipcast.io import write_json
 from tipcast.kinematics.splits import Split
 from tipcast.protocol.folds import data_fingerprint
+from tipcast.safety import ConformalBound
+from tipcast.safety.calibration import load_calibration, save_calibration
 
 
 @dataclass
@@ -61,6 +69,7 @@ class GridRun:
 #: it scored (a model's nine cells may reach a worker interleaved with another model's)
 _FOLDS: dict[str, dict[str, Split]] = {}
 _ESTIMATOR: dict[tuple[str, str, str], Estimator] = {}
+_BOUND: dict[tuple[str, str, str], ConformalBound] = {}  # same keys: the model's calibrated bound
 _MAX_ESTIMATORS = 4
 
 
@@ -96,11 +105,36 @@ def cell_task(cfg: BenchmarkConfig, out: str, key: dict, context: dict | None = 
         if est is None:
             est, _ = build_estimator(Path(out), cfg, k, split, False)
             if len(_ESTIMATOR) >= _MAX_ESTIMATORS:
-                del _ESTIMATOR[next(iter(_ESTIMATOR))]  # the oldest
+                oldest = next(iter(_ESTIMATOR))
+                del _ESTIMATOR[oldest]
+                _BOUND.pop(oldest, None)
             _ESTIMATOR[cache_key] = est
-        cell = run_cell(cfg, k, est, split)
+        bound = None
+        if wants_safety(k):
+            bound = _BOUND.get(cache_key)
+            if bound is None:
+                bound = _BOUND[cache_key] = model_bound(cfg, Path(out), k, est, split)
+        cell = run_cell(cfg, k, est, split, bound)
     CellCache(Path(out) / "cells").write(k, cell)
     return {"elapsed_s": cell["elapsed_s"]}
+
+
+def calibration_file(out: Path, key: CellKey) -> Path:
+    return out / "calibrations" / f"{key.model_id}.json"
+
+
+def model_bound(cfg: BenchmarkConfig, out: Path, key: CellKey, est: Estimator,
+                split: Split) -> ConformalBound:
+    """The model's bound from ``DIR/calibrations/`` or, the first time, calibrated and written there."""
+    path = calibration_file(out, key)
+    if path.is_file():
+        try:
+            return load_calibration(path)[0]
+        except ValueError:
+            pass  # unreadable: calibrate again (atomic writes make this a disk problem, not ours)
+    bound = calibrate_cell_bound(cfg, est, split)
+    save_calibration(path, bound, cfg.train_task or cfg.task, split, calibration_seeds(cfg.profile))
+    return bound
 
 
 # --- the plan as tasks -------------------------------------------------------------------------------------
