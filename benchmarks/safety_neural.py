@@ -106,10 +106,12 @@ def main() -> None:
     ap.add_argument("--traces", type=int, default=5)
     ap.add_argument("--subset-traces", type=int, default=2)
     ap.add_argument("--no-needle", action="store_true", help="skip Needle_Passing for the subset checkpoints")
+    ap.add_argument("--subset-only", action="store_true", help="the first checkpoint on the subset too")
+    ap.add_argument("--no-dv-check", action="store_true", help="skip the damped-velocity check")
     args = ap.parse_args()
     kt = split_by_user(load_task(args.root, "Knot_Tying"))
     np_test = split_by_user(load_task(args.root, "Needle_Passing")).test
-    results: dict = {"damped_velocity_check": check_damped_velocity(kt)}
+    results: dict = {} if args.no_dv_check else {"damped_velocity_check": check_damped_velocity(kt)}
     for i, ckpt in enumerate(args.ckpts):
         if not Path(ckpt).is_dir():
             print(f"{ckpt}: not a directory, skipped", flush=True)
@@ -124,7 +126,7 @@ def main() -> None:
               flush=True)
         static = ConformalBound.from_dict({**after.to_dict(), "gamma": 0.0})
         bounds = {"static": static, "before": before, "after": after}
-        full = i == 0
+        full = i == 0 and not args.subset_only
         conds = list(CONDITIONS) if full else args.subset.split(",")
         seeds = range(args.traces) if full else range(args.subset_traces)
         res = {"bound_after": after.to_dict(), "bound_before": before.to_dict(), "file_quantiles_equal": same,
