@@ -25,8 +25,15 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   on KT C and 93-96 % on NP C): γ = 0.02 and ``carry`` (θ survives ``reset``: a live receiver runs on
   from one trial to the next). Without the update (γ = 0) NP C over-covers (97-98.5 %).
   H_fb = 60 so the open bin 31+ is checked on outages longer than its lower edge.
-  The checks are the *reference's* errors: exact for damped velocity; for another estimator they carry
-  its difficulty, not its own errors (the lead can feed its ``peek_lost`` shadows instead).
+  The checks are the *reference's* shadow errors, so they are checked against the *reference's* own
+  calibrated radii: ``ref_quantiles``, the same conformal quantiles fitted on the damped-velocity
+  reference's errors at the calibration streams' lost ticks (``reference_errors``). θ then measures how
+  much harder this stream is than calibration, *on the reference*, and the same log-multiplier scales the
+  bounded estimator's radius. Checking the reference's errors against the estimator's radii instead (the
+  earlier version) made every estimator better than the reference miss too often, θ grew, and the
+  Informer's bound over-covered (95.0-97.9 %, radius/oracle up to 1.21). For damped velocity itself the
+  two quantile sets coincide. A calibration without ``ref_quantiles`` (older files) checks against
+  ``quantiles``, as before.
 
 Received ticks: the packet is the truth, so r = ‖p̂ − packet‖ (0 for the classical estimators, which
 output the packet). Before the first packet r = ∞ (nothing known; not scored).
@@ -43,8 +50,8 @@ from typing import Any
 import numpy as np
 
 from tipcast.estimators.base import Estimator
-from tipcast.kinematics.schema import SCHEMA
-from tipcast.network.stream import ReceivedStream, frames_since_received
+from tipcast.kinematics.schema import DT, SCHEMA
+from tipcast.network.stream import ReceivedStream, damped_basis, frames_since_received, last_received_index
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.safety.shadow import ShadowReference, arm_norms
 
@@ -78,7 +85,8 @@ class ConformalBound:
     def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.35,
                  power: float | Sequence[float] = DEFAULT_POWER,
                  gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
-                 sigma_default: np.ndarray | Sequence | None = None, carry: bool = True) -> None:
+                 sigma_default: np.ndarray | Sequence | None = None, carry: bool = True,
+                 ref_quantiles: Sequence[float] | None = None) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
@@ -91,6 +99,8 @@ class ConformalBound:
         self.theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
         self.quantiles = None if quantiles is None else np.asarray(quantiles, float)
+        # the reference's own quantiles, what the online update checks its shadow errors against
+        self.ref_quantiles = None if ref_quantiles is None else np.asarray(ref_quantiles, float)
         self.sigma_default = np.full(2, 1e-3) if sigma_default is None else np.asarray(sigma_default, float)
         # one-hot (bin, horizon): which Mondrian bin the shadow of each horizon h = 1..H_fb checks
         h_bins = k_bin(np.arange(1, feedback_horizon + 1))
@@ -144,9 +154,10 @@ class ConformalBound:
         ok = ref.shadow_ok
         H = len(ok)
         sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
-        assert self.quantiles is not None
+        q = self.quantiles if self.ref_quantiles is None else self.ref_quantiles
+        assert q is not None
         hb = k_bin(np.arange(1, H + 1))
-        r = self.quantiles[hb, None] * sig ** self.power[hb, None] * np.exp(self.theta[hb])
+        r = q[hb, None] * sig ** self.power[hb, None] * np.exp(self.theta[hb])
         miss = (ref.shadow_errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
@@ -162,6 +173,8 @@ class ConformalBound:
                 "feedback_horizon": ref.horizon,
                 "bins": [label for label, _, _ in GAP_BINS],
                 "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
+                "ref_quantiles": (None if self.ref_quantiles is None
+                                  else [float(q) for q in self.ref_quantiles]),
                 "sigma_default": self.sigma_default.tolist()}
 
     @classmethod
@@ -171,50 +184,137 @@ class ConformalBound:
         return cls(d["gain"], d["tau"], alpha=d["alpha"], lam=d["lam"],
                    feedback_horizon=d["feedback_horizon"],
                    power=d["power"], gamma=d["gamma"], quantiles=d["quantiles"],
-                   sigma_default=d["sigma_default"], carry=d.get("carry", True))
+                   sigma_default=d["sigma_default"], carry=d.get("carry", True),
+                   ref_quantiles=d.get("ref_quantiles"))  # absent in older files: checks use quantiles
 
 
-def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
-    """(T, 2) radii of a whole stream, one causal ``step`` per tick."""
+def bound_stream_steps(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
+    """(T, 2) radii of a whole stream, one causal ``step`` per tick (the live path; ``bound_stream`` is
+    its vectorised twin)."""
     bound.reset()
     frames, received = stream.trial.frames, stream.received
     return np.stack([bound.step(frames[t] if received[t] else None, estimates[t])
                      for t in range(len(stream))])
 
 
+def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
+    """(T, 2) radii of a whole stream: the numbers of ``reset`` + one ``step`` per tick (tested equal),
+    with θ left as stepping leaves it (carried to the next stream); the rest of the per-stream state is
+    reset, not advanced. Why vectorised: stepping costs ~30 small numpy calls per tick, which made the
+    bound the slowest part of offline scoring. Only the online update (θ) is a tick-by-tick loop, over
+    the received ticks, on precomputed arrays; the shadows and σ_1 are ``ShadowReference.offline``."""
+    bound.reset()
+    T = len(stream)
+    received = np.asarray(stream.received, bool)
+    pos = stream.trial.frames[:, SCHEMA.psm_position]
+    err, ok, sigma1 = bound.reference.offline(stream.trial.frames, received)
+    out = np.full((T, 2), np.inf)
+    out[received] = arm_norms(estimates[received] - pos[received])
+    last = last_received_index(received)
+    lost = ~received & (last >= 0)
+    if not bound.calibrated:
+        out[lost] = np.nan
+        return out
+    assert bound.quantiles is not None
+    theta_at = np.empty((T, len(GAP_BINS), 2))  # θ after each tick's update (read at the lost ticks)
+    theta_at[:] = bound.theta
+    if bound.gamma > 0:
+        _adapt_offline(bound, err, ok, sigma1, theta_at)
+    k = np.arange(T) - last
+    b = k_bin(np.maximum(k[lost], 1))
+    sig = np.where(np.isnan(sigma1[lost]), bound.sigma_default, sigma1[lost])
+    th = theta_at[last[lost], b]
+    out[lost] = bound.quantiles[b, None] * sig ** bound.power[b, None] * np.exp(th)
+    return out
+
+
+def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma1: np.ndarray,
+                   theta_at: np.ndarray) -> None:
+    """``ConformalBound._adapt`` at every received tick with a shadow, in order, on the whole stream's
+    arrays; fills ``theta_at`` (θ after each tick) and leaves ``bound.theta`` at the stream's end."""
+    T, H = ok.shape
+    hb = k_bin(np.arange(1, H + 1))
+    q = bound.quantiles if bound.ref_quantiles is None else bound.ref_quantiles
+    # σ_1 right after each anchor, row h−1 for the anchor h ticks back (``anchor_sigma``), NaN → default
+    src = np.arange(T)[:, None] - np.arange(1, H + 1)[None, :]
+    sig = np.where((src >= 0)[:, :, None], sigma1[np.maximum(src, 0)], np.nan)
+    sig = np.where(np.isnan(sig), bound.sigma_default, sig)
+    ticks = np.flatnonzero(ok.any(axis=1))
+    base = q[hb, None] * sig[ticks] ** bound.power[hb, None]  # (n, H, 2): r before the e^θ factor
+    okf = ok[ticks].astype(float)
+    counts = okf @ bound._bin_of_h.T  # (n, bins)
+    theta = bound.theta
+    gamma, alpha = bound.gamma, bound.alpha
+    prev = 0
+    for j, t in enumerate(ticks):
+        theta_at[prev:t] = theta
+        r = base[j] * np.exp(theta[hb])
+        miss = (err[t] > r) & ok[t][:, None]
+        misses = bound._bin_of_h @ miss.astype(float)
+        seen = counts[j] > 0
+        theta[seen] += gamma * (misses[seen] / counts[j, seen, None] - alpha)
+        prev = t
+    theta_at[prev:] = theta
+
+
 def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
-                       estimator: Estimator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       estimator: Estimator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per (lost tick, arm) of the calibration streams: k, error ‖p̂ − p‖ and σ (NaN where unscored yet),
     plus the (n_streams, 2) σ at each stream's end (for ``sigma_default``)."""
     ks, errs, sigmas, finals = [], [], [], []
     for s in streams:
         est = estimator.estimate(s)
-        k = frames_since_received(s.received)
-        ref = bound.reference
-        ref.reset()
-        sig = np.full((len(s), 2), np.nan)
-        frames = s.trial.frames
-        for t in range(len(s)):
-            ref.step(frames[t] if s.received[t] else None)
-            if k[t] >= 1:
-                sig[t] = ref.sigma[0]
+        received = estimator.admitted(s)  # a frame the estimator's gate refuses is a lost tick here too
+        k = frames_since_received(received)
+        _, _, sig = bound.reference.offline(s.trial.frames, received)  # σ_1 after each tick, as stepped
         lost = k >= 1
         ks.append(np.repeat(k[lost], 2))
         errs.append(arm_norms(est - s.truth)[lost].ravel())
         sigmas.append(sig[lost].ravel())
-        finals.append(ref.sigma[0].copy())
+        finals.append(sig[-1].copy() if len(s) else np.full(2, np.nan))
     return np.concatenate(ks), np.concatenate(errs), np.concatenate(sigmas), np.stack(finals)
+
+
+def reference_errors(bound: ConformalBound, streams: Sequence[ReceivedStream],
+                     estimator: Estimator | None = None) -> np.ndarray:
+    """Per (lost tick, arm), in ``calibration_scores``' order: the error of the bound's damped-velocity
+    reference itself (its forecast from the newest packet, ``ShadowReference.forecast_last``), the errors
+    its online update will meet as shadows. Vectorised: the same float expression as the shadows'."""
+    ref = bound.reference
+    out = []
+    for s in streams:
+        received = s.received if estimator is None else estimator.admitted(s)
+        last = last_received_index(received)
+        k = np.where(last >= 0, np.arange(len(s)) - last, -1)
+        lost = k >= 1
+        anchor = s.trial.frames[last[lost]]
+        coef = ref.gain * DT * damped_basis(k[lost], ref.tau)
+        fc = anchor[:, SCHEMA.psm_position] + coef[:, None] * anchor[:, SCHEMA.psm_velocity]
+        out.append(arm_norms(fc - s.truth[lost]).ravel())
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
               estimator: Estimator) -> ConformalBound:
-    """Fit ``bound.quantiles`` (per k-bin) and ``sigma_default`` on calibration streams (user C only)."""
-    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator))
+    """Fit ``bound.quantiles`` (per k-bin), ``ref_quantiles`` (the same on the reference's own errors)
+    and ``sigma_default`` on calibration streams (user C only)."""
+    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator),
+                         ref_err=reference_errors(bound, streams, estimator))
+
+
+def _bin_quantiles(scores: np.ndarray, bins: np.ndarray, alpha: float) -> np.ndarray:
+    q = np.array([conformal_quantile(scores[bins == b], alpha) for b in range(len(GAP_BINS))])
+    # a bin with too few calibration points to bound at this α borrows the next shorter bin's quantile
+    for b in range(1, len(GAP_BINS)):
+        if not np.isfinite(q[b]):
+            q[b] = q[b - 1]
+    return q
 
 
 def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: np.ndarray,
-                  finals: np.ndarray) -> ConformalBound:
-    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes)."""
+                  finals: np.ndarray, ref_err: np.ndarray | None = None) -> ConformalBound:
+    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes); ``ref_err``
+    (``reference_errors``) fits ``ref_quantiles`` too (None: left None, the checks use ``quantiles``)."""
     if len(k) == 0:
         raise ValueError("calibrate: the calibration streams have no lost tick after a packet")
     with np.errstate(all="ignore"):
@@ -223,11 +323,11 @@ def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: 
     arm = np.tile([0, 1], len(k) // 2)
     sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
     bins = k_bin(k)
-    scores = err / np.maximum(sigma, 1e-9) ** bound.power[bins]
-    bound.quantiles = np.array([conformal_quantile(scores[bins == b], bound.alpha)
-                                for b in range(len(GAP_BINS))])
-    # a bin with too few calibration points to bound at this α borrows the next shorter bin's quantile
-    for b in range(1, len(GAP_BINS)):
-        if not np.isfinite(bound.quantiles[b]):
-            bound.quantiles[b] = bound.quantiles[b - 1]
+    scale = np.maximum(sigma, 1e-9) ** bound.power[bins]
+    bound.quantiles = _bin_quantiles(err / scale, bins, bound.alpha)
+    bound.ref_quantiles = None
+    if ref_err is not None:
+        if len(ref_err) != len(err):
+            raise ValueError(f"fit_quantiles: {len(ref_err)} reference errors for {len(err)} scores")
+        bound.ref_quantiles = _bin_quantiles(ref_err / scale, bins, bound.alpha)
     return bound
