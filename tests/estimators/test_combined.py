@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
 from tests.estimators.helpers import bursty_received, make_stream, make_trial, random_walk_trial
 from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stats_for
 
+from tipcast.estimators import ESTIMATORS, NAMES, make_estimator
 from tipcast.estimators.base import NotFittedError
-from tipcast.estimators.combined import CombinedEstimator, combination_bins
+from tipcast.estimators.combined import CLASSICAL, LEVELING, CombinedEstimator, combination_bins
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.schema import DT
+from tipcast.kinematics.splits import split_by_user
+from tipcast.kinematics.synthetic import synthetic_task
 from tipcast.neural.models import build_model
+from tipcast.protocol.streams import fit_streams
+from tipcast.safety.calibration import calibrate_bound
+from tipcast.safety.shadow import peek_lost
 
 torch.set_num_threads(1)
 
@@ -34,7 +42,9 @@ def fitted() -> tuple[CombinedEstimator, list]:
     rng = np.random.default_rng(0)
     train = [random_stream(t, rng) for t in trials[:2]]
     val = [random_stream(t, rng) for t in trials[2:3]]
-    ce = CombinedEstimator(neural=_neural(), k_max=12, shadow_every=3).fit(train, weight_streams=val)
+    # every classical candidate (not the default's two): each shadow law is exercised
+    ce = CombinedEstimator(neural=_neural(), classical=CLASSICAL, k_max=12, shadow_every=3).fit(
+        train, weight_streams=val)
     return ce, [random_stream(trials[3], rng, condition="t") for _ in range(2)]
 
 
@@ -146,3 +156,59 @@ def test_contract() -> None:
     assert set(ce.fitted_params()) >= {"eta_1-1", "discount_1-1"}
     ce.set_params(k_max=6)
     assert not hasattr(ce, "eta_")
+
+
+def test_peek_lost_is_the_next_lost_step_and_changes_nothing(fitted) -> None:
+    """What the safe output asks of any estimator: the estimate ``step(None)`` would give, without a copy
+    of the state, and without changing what the stream then produces."""
+    ce, streams = fitted
+    s = streams[0]
+    ce.reset()
+    lost_peeks = 0
+    for t in range(len(s)):
+        before = copy.deepcopy(ce)
+        peek = peek_lost(ce)
+        np.testing.assert_allclose(peek, copy.deepcopy(ce).step(None, s.features[t]), rtol=0, atol=1e-12)
+        frame = s.observed_frame(t)
+        np.testing.assert_array_equal(ce.step(frame, s.features[t]), before.step(frame, s.features[t]))
+        lost_peeks += frame is None
+    assert lost_peeks > 10
+
+
+def test_with_model_runs_the_neural_candidate_on_another_model(fitted) -> None:
+    """The same network: the same numbers and every fitted setting; a perturbed one: other numbers."""
+    ce, streams = fitted
+    s = streams[1]
+    same = ce.with_model(ce.candidates_[0].model, name="gru[copy]")
+    assert same.names_[0] == "gru[copy]" and same.names_[1:] == ce.names_[1:]
+    assert same.candidates_[1] is not ce.candidates_[1]  # own per-stream state
+    np.testing.assert_array_equal(same.eta_, ce.eta_)
+    np.testing.assert_allclose(same.estimate(s), ce.estimate(s), rtol=0, atol=1e-12)
+    other = copy.deepcopy(ce.candidates_[0].model)
+    with torch.no_grad():
+        next(other.parameters()).add_(0.5)
+    lost = ~s.received
+    assert np.abs(ce.with_model(other).estimate(s)[lost] - ce.estimate(s)[lost]).max() > 1e-6
+
+
+def test_registry_name_and_default_candidates() -> None:
+    assert "combined" in NAMES and "combined" not in ESTIMATORS  # not in the classical benchmark grid
+    made = make_estimator("combined")
+    assert isinstance(made, CombinedEstimator) and made.classical == LEVELING and made.neural is None
+    # the default: the model and the candidates that level off, every one allowed past k_max
+    trials = short_trials(3, T=160)
+    rng = np.random.default_rng(2)
+    ce = make_estimator("combined", neural=_neural(), k_max=12).fit(
+        [random_stream(t, rng) for t in trials[:2]], weight_streams=[random_stream(trials[2], rng)])
+    assert ce.names_ == ("neural", "hold-last", "damped-velocity") and ce.bounded_.all()
+    with pytest.raises(KeyError, match="combined"):
+        make_estimator("combind")
+
+
+def test_calibrate_bound_works_on_it() -> None:
+    """The safe-output machinery on the combination (classical candidates: the calibration runs user C's 45
+    streams), its radius finite on lost ticks."""
+    split = split_by_user(synthetic_task(seed=0, trials_per_user=1))
+    ce = make_estimator("combined").fit(fit_streams(split.train), weight_streams=fit_streams(split.val))
+    bound = calibrate_bound(ce, split)
+    assert bound.calibrated and np.isfinite(bound.quantiles).all() and (bound.quantiles > 0).all()

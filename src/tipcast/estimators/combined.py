@@ -26,6 +26,17 @@ errors in the bins > H grow and the weights move to the best classical candidate
 shadow vouches for anything, so only the candidates whose extrapolation saturates (hold-last, damped
 velocity, the neural one) keep their weight (``bounded_``): linear, velocity and Kalman run away there.
 
+Candidates: by default the neural model, hold-last and damped velocity (``LEVELING``: the ones whose output
+levels off during an outage). With all six classical ones (``classical=CLASSICAL``) an outage runs on the
+weights the shadow errors gave just before it, which sit partly on linear / velocity / Kalman, and those run
+away on a long burst (BENCHMARKS.md, issue 12: worse than the bare model on b1..b3); the set was chosen on
+user C (``benchmarks/combined.py --select``).
+
+Wiring: registry name ``combined`` (``make_estimator("combined", neural=...)``); ``tipcast evaluate
+--checkpoint`` scores it beside the bare model; the live path (``tipcast demo --checkpoint``) runs it by
+default (``--bare``: the model alone). ``with_model`` (and ``tipcast.runtime.export.with_backend``) runs the
+neural candidate on an exported model; ``peek_lost`` gives the next lost tick's estimate for the safe output.
+
 Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every``) plus the
 candidates' own O(1) steps; a lost tick is one weighted sum. ``step`` is the reference; ``estimate`` gives the
 same numbers with the neural forecasts batched. Fitted attributes: ``candidates_`` (fitted estimators, the
@@ -35,6 +46,7 @@ neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``init_loss_``
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Sequence
 from typing import Any, Self
@@ -43,6 +55,7 @@ import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.estimators.gate import PlausibilityGate
 from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.registry import make_estimator
@@ -53,6 +66,10 @@ from tipcast.neural.windows import build_source
 from tipcast.protocol.metrics import GAP_BINS
 
 CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
+#: the default classical candidates: the ones whose lost-tick output levels off (selected on user C,
+#: ``benchmarks/combined_select.py``): during an outage the weights are the ones the shadow errors gave before
+#: it, and a candidate that extrapolates without bound (linear, velocity, Kalman) ruins a long burst
+LEVELING = ("hold-last", "damped-velocity")
 ETA_GRID = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 DISCOUNT_GRID = (0.9, 0.97, 0.99, 0.997, 0.999)
 
@@ -115,7 +132,7 @@ class CombinedEstimator(Estimator):
 
     name = "combined"
 
-    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = CLASSICAL,
+    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = LEVELING,
                  eta: float | None = None, discount: float | None = None, k_max: int = 60,
                  shadow_every: int = 8, loss_scale: float = 2.0) -> None:
         if k_max < 1 or shadow_every < 1 or loss_scale <= 0:
@@ -190,6 +207,30 @@ class CombinedEstimator(Estimator):
         return {**{f"eta_{lo}-{hi}": float(e) for (lo, hi), e in zip(self.bins_, self.eta_, strict=True)},
                 **{f"discount_{lo}-{hi}": float(g) for (lo, hi), g in zip(self.bins_, self.discount_,
                                                                            strict=True)}}
+
+    def set_gate(self, gate: PlausibilityGate | None) -> Self:
+        """Guard the combination and each candidate with ``gate``: the candidates then see the frames the
+        combination admits (each fits its own gate, from the same training trials, in ``fit``)."""
+        super().set_gate(gate)
+        for c in self.candidates_:
+            c.set_gate(gate)
+        self.reset()
+        return self
+
+    def with_model(self, model: Any, **params: Any) -> CombinedEstimator:
+        """A copy whose neural candidate runs ``model`` (e.g. its ONNX or TorchScript export; ``params`` go to
+        that candidate's ``NeuralEstimator.with_model``) with everything else of this one: the fitted scales,
+        starting losses, η, γ, the gate and (copies of) the classical candidates."""
+        self._check_fitted("with_model")
+        if not isinstance(self.candidates_[0], NeuralEstimator):
+            raise ValueError("combined: with_model needs a neural candidate (built with neural=...)")
+        neural = self.candidates_[0].with_model(model, **params)
+        out = type(self)(**{**self.get_params(), "neural": neural})
+        fitted = {k: v for k, v in self.__dict__.items() if k.endswith("_") and not k.startswith("_")}
+        cands = [neural, *(copy.deepcopy(c) for c in self.candidates_[1:])]
+        out.__dict__.update({**fitted, "candidates_": cands, "names_": tuple(c.name for c in cands)})
+        out.reset()
+        return out
 
     # -- the whole stream, batched ------------------------------------------------------------------------
     def _pieces(self, f: dict[str, Any], stream: ReceivedStream) -> dict[str, np.ndarray]:
@@ -318,12 +359,7 @@ class CombinedEstimator(Estimator):
             if self._k < 0:
                 return self.mean_position_.copy()
             self._k += 1
-            b = self._bin[min(self._k, self.k_max)]
-            z = -self.eta_[b] * self._L[b]
-            w = np.exp(z - z.max())
-            if self._k > self.k_max:
-                w = np.where(self.bounded_, w, 0.0) + 1e-300 * self.bounded_
-            return (w / w.sum()) @ outs
+            return self._weights_at(self._k) @ outs
         for c in cands:
             c.step(frame, features)
         p = frame[SCHEMA.psm_position]
@@ -332,6 +368,26 @@ class CombinedEstimator(Estimator):
         if t % self.shadow_every == 0:
             self._store(t, frame)
         return p.copy()
+
+    def _weights_at(self, k: int) -> np.ndarray:
+        """(J,) the weights a lost tick k frames after the last packet uses (past k_max: the bounded ones)."""
+        b = self._bin[min(k, self.k_max)]
+        z = -self.eta_[b] * self._L[b]
+        w = np.exp(z - z.max())
+        if k > self.k_max:
+            w = np.where(self.bounded_, w, 0.0) + 1e-300 * self.bounded_
+        return w / w.sum()
+
+    def peek_lost(self) -> np.ndarray:
+        """The estimate ``step(None)`` would return now, without consuming the tick: the next k's weights on
+        the candidates' own ``peek_lost`` (what the safe-output machinery asks of any estimator). It may run
+        the deferred shadow table and neural forecast (``prepare``), which changes no number."""
+        self._check_fitted("peek_lost")
+        if self._k < 0:
+            return self.mean_position_.copy()
+        self._fill()
+        outs = np.stack([c.peek_lost() for c in self.candidates_])
+        return self._weights_at(self._k + 1) @ outs
 
     def _shadow(self, t: int, p: np.ndarray) -> None:
         age = t - self._anchor
