@@ -45,7 +45,7 @@ def test_checkpoint_calibration_file_is_used(tmp_path) -> None:
                "--json", str(tmp_path / "a.json"))
     assert "on the fly" not in out
     rows = json.loads((tmp_path / "a.json").read_text())["results"]
-    assert [r["estimator"] for r in rows] == ["damped-velocity", "informer"]
+    assert [r["estimator"] for r in rows] == ["damped-velocity", "informer", "combined"]
     assert all(r["limit_violations"] == 0 and 0 <= r["coverage_lost"] <= 1 for r in rows)
     est = NeuralEstimator.from_checkpoint(ck).fit(fit_streams(split.train))
     [cell] = evaluate(est, split, ["c3"], traces=1, fit=False, progress=False,

@@ -35,7 +35,7 @@ def test_train_then_evaluate_checkpoint(tmp_path) -> None:
                                  "--conditions", "c3", "--traces", "1", "--json", str(tmp_path / "r.json")])
     assert r.exit_code == 0, r.output
     names = {x["estimator"] for x in json.loads((tmp_path / "r.json").read_text())["results"]}
-    assert names == {"damped-velocity", "gru"}
+    assert names == {"damped-velocity", "gru", "combined"}  # combined: around the checkpoint's network
 
 
 def test_unknown_model_is_rejected(tmp_path) -> None:

@@ -32,6 +32,7 @@ meet them (all trials of trace 0, then trace 1, ...). The cell's metrics gain ``
 
 from __future__ import annotations
 
+import inspect
 import re
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -139,6 +140,17 @@ def safety_columns(streams: Sequence[ReceivedStream], estimates: Sequence[np.nda
     return out, done
 
 
+def fit_estimator(est: Estimator, train_streams: Sequence[ReceivedStream], split: Split,
+                  fit_conditions: Sequence[str] | None = None) -> Estimator:
+    """``est.fit(train_streams)``; an estimator whose ``fit`` also takes ``weight_streams`` (``combined``:
+    its loss scale, starting weights and η, γ) gets the validation user's streams (same conditions and seed
+    as the training streams): a free choice, so made on user C, never on the test users."""
+    if "weight_streams" in inspect.signature(est.fit).parameters:
+        val = fit_streams(split.val, list(FIT_CONDITIONS if fit_conditions is None else fit_conditions))
+        return est.fit(train_streams, weight_streams=val or None)  # type: ignore[call-arg]
+    return est.fit(train_streams)
+
+
 def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split, conditions: Sequence[str],
                traces: int = 5, *, fit: bool = True, fit_conditions: Sequence[str] | None = None,
                eval_set: str = "test", progress: bool = True, safety: Safety | None = None) -> Iterator[Cell]:
@@ -170,7 +182,7 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
                 bar.set_postfix_str("training streams")
                 train_streams = fit_streams(split.train, fit_conditions)
             bar.set_postfix_str(f"fit {est.name}")
-            est.fit(train_streams)
+            fit_estimator(est, train_streams, split, fit_conditions)
         bound = None if safety is None else safety.bound_for(est, split)
         limits = Limits.from_trials(split.train) if safety is not None and safety.governor else None
         for condition in conditions:

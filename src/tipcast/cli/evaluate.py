@@ -48,6 +48,10 @@ def evaluate_command(
                            "users; the bound at --intervals, default 0.95)")] = False,
     r_max: Annotated[float, typer.Option("--r-max", help="governor: hold when the bound exceeds this (mm)")
                      ] = 25.0,
+    combined: Annotated[bool, typer.Option(
+        "--combined/--no-combined", help="with --checkpoint: also score the row `combined` (the online "
+                                         "combination of the model, hold-last and damped velocity; its "
+                                         "weights' settings fitted on the validation user)")] = True,
 ) -> None:
     """Fit each estimator on the training users, score it on the test users under each condition."""
     # every option is checked before any work: a typo fails at once, in one line
@@ -67,7 +71,13 @@ def evaluate_command(
             bound = checkpoint_calibration(ck)
             if bound is not None:
                 safety.preset[id(est)] = bound
-    specs = [functools.partial(make_estimator, n) for n in names] + neural
+    if neural:
+        names = [n for n in names if n != "combined"]  # the checkpoint's combination is that row
+    specs = [functools.partial(make_estimator, n) for n in names]
+    for est in neural:
+        specs.append(est)
+        if combined:  # beside the bare model's row: the combination around the same network
+            specs.append(functools.partial(make_estimator, "combined", neural=est))
     results = []
     # one cell's estimates in memory at a time
     for cell in iter_cells(specs, split, conds, traces=traces, safety=safety):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from tipcast.estimators.registry import ESTIMATORS
+from tipcast.estimators.registry import NAMES
 from tipcast.kinematics import KinematicsError, Split, Trial, load_or_synthesize, split_by_user
 from tipcast.network import ChannelConfig, TcParseError, parse_tc, resolve_condition
 from tipcast.neural.registry import MODEL_NAMES
@@ -37,11 +37,11 @@ def name_list(text: str, allowed: Sequence[str], option: str, what: str, allow_e
 
 
 def estimator_name(name: str, option: str = "--estimator") -> str:
-    return one_of(name, ESTIMATORS, option, "estimator")
+    return one_of(name, NAMES, option, "estimator")
 
 
 def estimator_list(text: str, option: str = "--estimators", allow_empty: bool = False) -> list[str]:
-    return name_list(text, tuple(ESTIMATORS), option, "estimator", allow_empty)
+    return name_list(text, NAMES, option, "estimator", allow_empty)
 
 
 def model_name(name: str, option: str = "--model") -> str:

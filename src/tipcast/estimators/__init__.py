@@ -8,10 +8,12 @@ from tipcast.estimators.extrapolation import (
     VelocityExtrapolation,
 )
 from tipcast.estimators.kalman import KalmanBank, KalmanCA, KalmanCV
-from tipcast.estimators.registry import ESTIMATORS, make_estimator
+from tipcast.estimators.registry import COMPOSITE, ESTIMATORS, NAMES, make_estimator
 
 __all__ = [
+    "COMPOSITE",
     "ESTIMATORS",
+    "NAMES",
     "N_TARGETS",
     "DampedVelocity",
     "Estimator",
