@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from tests.runtime.helpers import random_stream
+from tests.runtime.helpers import cover, random_stream
 from tests.runtime.test_streaming import run_streaming
 
+from tipcast.estimators.combined import CombinedEstimator
 from tipcast.estimators.gate import PlausibilityGate
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.kinematics import Trial, synthetic_task
@@ -125,3 +126,25 @@ def test_exported_estimator_keeps_the_projection_and_every_field(tmp_path: Path,
     reference = NeuralEstimator.from_checkpoint(PROJECTED).fit(train)
     assert from_file.projection == reference.projection and from_file.name == f"gru[{fmt}]"
     np.testing.assert_allclose(from_file.estimate(stream), reference.estimate(stream), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_combined_on_an_exported_backend_equals_eager(tiny_checkpoint: Path, fmt: str) -> None:
+    """``with_backend`` of the combination exports its neural candidate; offline and live (shuffled
+    arrivals, prepare between ticks) equal the eager combination's estimates."""
+    torch.set_num_threads(1)
+    train = [random_stream(seed=s) for s in (1, 2)]
+    stream = random_stream(T=200, seed=23)
+    neural = NeuralEstimator.from_checkpoint(tiny_checkpoint)
+    eager = CombinedEstimator(neural=neural, k_max=20).fit(train, weight_streams=[random_stream(seed=3)])
+    cover(eager, *train, stream)
+    offline = eager.estimate(stream)
+    lost = ~stream.received
+    bare = cover(neural.fit(train), *train, stream).estimate(stream)
+    assert np.abs(offline[lost] - bare[lost]).max() > 1e-5  # the combination is not the bare model here
+    exported = with_backend(eager, fmt)
+    assert exported.names_ == (f"informer[{fmt}]", *eager.names_[1:])
+    assert exported.candidates_[0].model is not eager.candidates_[0].model
+    np.testing.assert_allclose(exported.estimate(stream), offline, rtol=0, atol=1e-6)
+    online, _ = run_streaming(exported, stream, prepare=True)
+    np.testing.assert_allclose(online, offline, rtol=0, atol=1e-6)

@@ -42,6 +42,9 @@ def bench_latency_command(
     json_path: Annotated[Path | None, typer.Option("--json", help="write the rows as JSON here")] = None,
     safety: Annotated[bool, typer.Option("--safety/--no-safety", help="also time estimate + error bound + "
                                          "governor (the safe output) beside the estimate alone")] = True,
+    combined: Annotated[bool, typer.Option("--combined/--no-combined", help="also time `combined` around "
+                                           "the neural model on each backend (every candidate stepped at "
+                                           "every tick)")] = True,
 ) -> None:
     """Per-tick p50 / p99 / max (µs) of the live receive path, batch 1: the estimate latency (tick ->
     estimate, the critical path) and the tick work (estimate + prepare, all compute of a tick); with
@@ -61,6 +64,10 @@ def bench_latency_command(
         base = (loaded if loaded is not None else default_informer(split.train, threads)).fit(train_streams)
         for b in wanted:
             named.append((base.name, b, functools.partial(with_backend, base, b, threads)))
+        if combined:  # fitted once (weights' settings on user C), then its neural candidate per backend
+            comb = make_estimator("combined", neural=base).fit(train_streams,  # type: ignore[call-arg]
+                                                               weight_streams=fit_streams(split.val))
+            named += [("combined", b, functools.partial(with_backend, comb, b, threads)) for b in wanted]
     make_safety = None
     if safety:
         # One calibration (damped velocity's, on user C) times every estimator's safe path: the bound's and

@@ -66,6 +66,9 @@ def demo_command(
     checkpoint: Annotated[Path | None, typer.Option(help="neural run dir / checkpoint instead of "
                                                     "--estimator")] = None,
     backend: Annotated[str, typer.Option(help="for --checkpoint: eager, torchscript or onnx")] = "eager",
+    bare: Annotated[bool, typer.Option("--bare", help="for --checkpoint: the network alone, not the default "
+                                       "`combined` (network + hold-last + damped velocity, weighted online "
+                                       "by their shadow errors)")] = False,
     seconds: Annotated[float, typer.Option(help="how much of the trial to stream (> 0)")] = 20.0,
     port: Annotated[int, typer.Option(min=0, max=65535, help="patient UDP port on 127.0.0.1 (0: any free "
                                       "port)")] = 0,
@@ -85,6 +88,8 @@ def demo_command(
 ) -> None:
     if estimator is not None and checkpoint is not None:
         raise ValueError("give --estimator or --checkpoint, not both")
+    if bare and checkpoint is None:
+        raise ValueError("--bare needs --checkpoint (it runs the checkpoint's network alone)")
     if estimator is not None:
         estimator_name(estimator, "--estimator")
     one_of(backend, BACKENDS, "--backend", "backend")
@@ -107,7 +112,7 @@ def demo_command(
                                estimator=estimator,
                                checkpoint=None if checkpoint is None else str(checkpoint),
                                backend=backend, config=config, trace_seed=seed, on_listen=on_listen,
-                               adaptive=adaptive, r_max_mm=r_max)
+                               adaptive=adaptive, r_max_mm=r_max, bare=bare)
     typer.echo(format_summary(summary))
     if plot is not None:
         plot_summary(summary, str(plot))

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from tipcast.estimators.combined import CombinedEstimator
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import atomic_path
 from tipcast.neural.features import FeatureConfig
@@ -129,15 +130,23 @@ def load_neural_estimator(checkpoint: Path | str, backend: str = "eager",
     return est.with_model(load_backend(backend, model_file, threads), name=f"{est.name}[{backend}]")
 
 
-def with_backend(est: NeuralEstimator, backend: str, threads: int = 1) -> NeuralEstimator:
+def with_backend(est: NeuralEstimator | CombinedEstimator, backend: str, threads: int = 1
+                 ) -> NeuralEstimator | CombinedEstimator:
     """A copy of ``est`` whose model runs on ``backend`` (exported through a temporary file).
 
     ``NeuralEstimator.with_model`` makes the copy, so every other field (the projection, the batch size, the
     beyond-horizon rule, the learnt mean position, ...) is the estimator's own; only the model, the thread
-    count and the name change.
+    count and the name change. A fitted ``CombinedEstimator``: the same for its neural candidate
+    (``CombinedEstimator.with_model``), its weights' settings and classical candidates kept.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
+    if isinstance(est, CombinedEstimator):
+        if not isinstance(est.candidates_[0], NeuralEstimator):
+            raise ValueError("with_backend: this combination has no neural candidate")
+        inner = with_backend(est.candidates_[0], backend, threads)
+        assert isinstance(inner, NeuralEstimator)
+        return est.with_model(inner.model, num_threads=threads, name=inner.name)
     model = est.model
     if backend != "eager":
         with tempfile.TemporaryDirectory() as tmp:

@@ -9,7 +9,9 @@ Two offline references score the live run:
 
 Safe output: the bound is calibrated once at start-up on the task's validation user C (fresh traces of
 all nine conditions, seeds ``CAL_SEEDS``, as ``tipcast.safety`` does offline; never on the test users) or
-read from ``calibration.json`` beside a checkpoint; the governor's limits come from the training users.
+read from ``calibration.json`` beside a checkpoint (the bare network's bound, so only with ``bare``: the
+default ``combined`` around the network is calibrated at start-up); the governor's limits come from the
+training users.
 The live run reports the time in each governor state, the live coverage of the bound on lost ticks and
 the command stream's max step and limit violations (a violation is a failure).
 
@@ -48,17 +50,27 @@ from tipcast.safety.calibration import (
 )
 from tipcast.safety.evaluate import SafetyTrace, governor_metrics, interval_metrics
 
-#: The demo's default estimator (the neural checkpoint is used only when passed with ``--checkpoint``).
+#: The demo's default estimator without ``--checkpoint``; with one, the default is ``combined`` around its
+#: network (``bare=True``: the network alone).
 DEFAULT_ESTIMATOR = "damped-velocity"
+
+
 def fit_estimator(name: str | None, checkpoint: str | None, train: list[Trial],
-                  backend: str = "eager") -> Estimator:
+                  backend: str = "eager", val: list[Trial] | None = None, bare: bool = False) -> Estimator:
+    """The demo's fitted estimator: a classical one by name, or a checkpoint's network — by default inside
+    ``combined`` (with hold-last and damped velocity; its weights' settings fitted on ``val``, the
+    validation user's streams), ``bare`` the network alone."""
     streams = fit_streams(train)
     if checkpoint is not None:
         # local: loading a checkpoint needs torch (and maybe onnxruntime); a classical demo never loads them
         from tipcast.runtime.export import load_neural_estimator
 
         # fit = the mean position and the plausibility gate only (the network is the checkpoint's)
-        return load_neural_estimator(checkpoint, backend=backend).fit(streams)
+        neural = load_neural_estimator(checkpoint, backend=backend).fit(streams)
+        if bare:
+            return neural
+        weights = fit_streams(val) if val else None
+        return make_estimator("combined", neural=neural).fit(streams, weight_streams=weights)  # type: ignore
     return make_estimator(name or DEFAULT_ESTIMATOR).fit(streams)
 
 
@@ -208,18 +220,20 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
                      backend: str = "eager", config: DemoConfig | None = None, trace_seed: int = 0,
                      on_listen: Callable | None = None, adaptive: bool = True, alpha: float = 0.05,
                      r_max_mm: float | None = None,
-                     on_calibrate: Callable[[str], None] | None = None) -> dict:
+                     on_calibrate: Callable[[str], None] | None = None, bare: bool = False) -> dict:
     """Everything ``tipcast demo`` reports, as a JSON-ready dict plus the arrays (key ``arrays``).
 
     ``adaptive``: the bound's online update; ``alpha``: its miss rate (when calibrated here);
     ``r_max_mm``: the governor's hold threshold (None: its default); ``on_calibrate(source)`` is told
-    where the calibration came from before the run starts."""
+    where the calibration came from before the run starts. With ``checkpoint`` the estimator is ``combined``
+    around its network (``bare``: the network alone, with the checkpoint's calibration.json)."""
     config = config or DemoConfig()
     trials = load_or_synthesize(data, task)
     split = split_by_user(trials)
     trial = pick_trial(trials, split.test, trial_name)
-    est = fit_estimator(estimator, checkpoint, split.train, backend)
-    bound, limits, source = calibrate_live(est, split, checkpoint, alpha)
+    est = fit_estimator(estimator, checkpoint, split.train, backend, val=split.val, bare=bare)
+    # a checkpoint's calibration.json is its bare network's bound: the combination is calibrated on its own
+    bound, limits, source = calibrate_live(est, split, checkpoint if bare else None, alpha)
     if on_calibrate is not None:
         on_calibrate(source)
     r_max = None if r_max_mm is None else r_max_mm / 1e3
