@@ -55,7 +55,6 @@ import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation, _VelocityBase
-from tipcast.estimators.gate import PlausibilityGate
 from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.registry import make_estimator
@@ -164,6 +163,10 @@ class CombinedEstimator(Estimator):
             # a copy sharing the model: the given estimator stays as it was
             cands.append(self.neural.with_model(self.neural.model).fit(streams))
         cands += [make_estimator(n).fit(streams) for n in self.classical]
+        for c in cands:
+            # unguarded inside: the combination's own gate admits the frames they see and clips the output
+            # (the same refusals; one gate instead of one per candidate on the critical path)
+            c.set_gate(None)
         K = self.k_max
         H = cands[0].feature_config.horizon if self.neural is not None else K
         bins = combination_bins(H, K)
@@ -207,15 +210,6 @@ class CombinedEstimator(Estimator):
         return {**{f"eta_{lo}-{hi}": float(e) for (lo, hi), e in zip(self.bins_, self.eta_, strict=True)},
                 **{f"discount_{lo}-{hi}": float(g) for (lo, hi), g in zip(self.bins_, self.discount_,
                                                                            strict=True)}}
-
-    def set_gate(self, gate: PlausibilityGate | None) -> Self:
-        """Guard the combination and each candidate with ``gate``: the candidates then see the frames the
-        combination admits (each fits its own gate, from the same training trials, in ``fit``)."""
-        super().set_gate(gate)
-        for c in self.candidates_:
-            c.set_gate(gate)
-        self.reset()
-        return self
 
     def with_model(self, model: Any, **params: Any) -> CombinedEstimator:
         """A copy whose neural candidate runs ``model`` (e.g. its ONNX or TorchScript export; ``params`` go to
