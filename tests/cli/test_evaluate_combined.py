@@ -39,7 +39,7 @@ def test_checkpoint_gets_a_combined_row_beside_the_bare_model(tmp_path) -> None:
     split = load_split(None, "Knot_Tying")
     ce = make_estimator("combined", neural=NeuralEstimator.from_checkpoint(CHECKPOINT))
     fit_estimator(ce, fit_streams(split.train), split)
-    assert ce.names_ == ("informer", "hold-last", "damped-velocity")
+    assert ce.names_ == ("informer", "damped-velocity")
     [cell] = evaluate(ce, split, ["b1"], traces=1, fit=False, progress=False)
     assert cell.metrics["rmse_lost_mm"] == pytest.approx(comb["rmse_lost_mm"], rel=1e-9)
     assert [r["estimator"] for r in _rows(tmp_path, "--no-combined")] == ["informer"]

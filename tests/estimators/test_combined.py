@@ -12,7 +12,7 @@ from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stat
 
 from tipcast.estimators import ESTIMATORS, NAMES, make_estimator
 from tipcast.estimators.base import NotFittedError
-from tipcast.estimators.combined import CLASSICAL, LEVELING, CombinedEstimator, combination_bins
+from tipcast.estimators.combined import CLASSICAL, DEFAULT_CLASSICAL, CombinedEstimator, combination_bins
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.schema import DT
 from tipcast.kinematics.splits import split_by_user
@@ -194,13 +194,15 @@ def test_with_model_runs_the_neural_candidate_on_another_model(fitted) -> None:
 def test_registry_name_and_default_candidates() -> None:
     assert "combined" in NAMES and "combined" not in ESTIMATORS  # not in the classical benchmark grid
     made = make_estimator("combined")
-    assert isinstance(made, CombinedEstimator) and made.classical == LEVELING and made.neural is None
-    # the default: the model and the candidates that level off, every one allowed past k_max
+    assert isinstance(made, CombinedEstimator) and made.classical == DEFAULT_CLASSICAL and made.neural is None
+    assert made.discount == 0.999
+    # the default: the model and damped velocity (both level off: allowed past k_max)
     trials = short_trials(3, T=160)
     rng = np.random.default_rng(2)
     ce = make_estimator("combined", neural=_neural(), k_max=12).fit(
         [random_stream(t, rng) for t in trials[:2]], weight_streams=[random_stream(trials[2], rng)])
-    assert ce.names_ == ("neural", "hold-last", "damped-velocity") and ce.bounded_.all()
+    assert ce.names_ == ("neural", "damped-velocity") and ce.bounded_.all()
+    assert (ce.discount_ == 0.999).all()
     with pytest.raises(KeyError, match="combined"):
         make_estimator("combind")
 

@@ -26,7 +26,7 @@ def test_the_demo_runs_combined_around_a_checkpoint_by_default(tiny_checkpoint: 
     split = split_by_user(synthetic_task(seed=0, trials_per_user=1))
     est = fit_estimator(None, str(tiny_checkpoint), split.train, val=split.val)
     assert isinstance(est, CombinedEstimator) and est.name == "combined"
-    assert est.names_ == ("informer", "hold-last", "damped-velocity")
+    assert est.names_ == ("informer", "damped-velocity")
     bare = fit_estimator(None, str(tiny_checkpoint), split.train, val=split.val, bare=True)
     assert isinstance(bare, NeuralEstimator) and bare.name == "informer"
 

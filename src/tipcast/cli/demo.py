@@ -67,8 +67,8 @@ def demo_command(
                                                     "--estimator")] = None,
     backend: Annotated[str, typer.Option(help="for --checkpoint: eager, torchscript or onnx")] = "eager",
     bare: Annotated[bool, typer.Option("--bare", help="for --checkpoint: the network alone, not the default "
-                                       "`combined` (network + hold-last + damped velocity, weighted online "
-                                       "by their shadow errors)")] = False,
+                                       "`combined` (network + damped velocity, weighted online by their "
+                                       "shadow errors)")] = False,
     seconds: Annotated[float, typer.Option(help="how much of the trial to stream (> 0)")] = 20.0,
     port: Annotated[int, typer.Option(min=0, max=65535, help="patient UDP port on 127.0.0.1 (0: any free "
                                       "port)")] = 0,

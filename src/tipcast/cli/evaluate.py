@@ -50,7 +50,7 @@ def evaluate_command(
                      ] = 25.0,
     combined: Annotated[bool, typer.Option(
         "--combined/--no-combined", help="with --checkpoint: also score the row `combined` (the online "
-                                         "combination of the model, hold-last and damped velocity; its "
+                                         "combination of the model and damped velocity; its "
                                          "weights' settings fitted on the validation user)")] = True,
 ) -> None:
     """Fit each estimator on the training users, score it on the test users under each condition."""

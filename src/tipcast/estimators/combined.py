@@ -26,11 +26,13 @@ errors in the bins > H grow and the weights move to the best classical candidate
 shadow vouches for anything, so only the candidates whose extrapolation saturates (hold-last, damped
 velocity, the neural one) keep their weight (``bounded_``): linear, velocity and Kalman run away there.
 
-Candidates: by default the neural model, hold-last and damped velocity (``LEVELING``: the ones whose output
-levels off during an outage). With all six classical ones (``classical=CLASSICAL``) an outage runs on the
-weights the shadow errors gave just before it, which sit partly on linear / velocity / Kalman, and those run
-away on a long burst (BENCHMARKS.md, issue 12: worse than the bare model on b1..b3); the set was chosen on
-user C (``benchmarks/combined.py --select``).
+Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``), with γ = 0.999 in every
+bin (``DEFAULT_DISCOUNT``; ``discount=None`` picks γ per bin from the grid as η is). With all six classical
+ones (``classical=CLASSICAL``) an outage runs on the weights the shadow errors gave just before it, which sit
+partly on linear / velocity / Kalman, and those run away on a long burst (BENCHMARKS.md, issue 12: worse than
+the bare model on b1..b3); hold-last (``LEVELING``) still costs on Knot_Tying's long bursts. Chosen on user C
+(``benchmarks/combined.py --select`` / ``--grid``): on C the default is within −2.3 / +1.2 % of the bare
+model on every condition of both tasks — a safety net more than a gain.
 
 Wiring: registry name ``combined`` (``make_estimator("combined", neural=...)``); ``tipcast evaluate
 --checkpoint`` scores it beside the bare model; the live path (``tipcast demo --checkpoint``) runs it by
@@ -65,10 +67,16 @@ from tipcast.neural.windows import build_source
 from tipcast.protocol.metrics import GAP_BINS
 
 CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
-#: the default classical candidates: the ones whose lost-tick output levels off (selected on user C,
-#: ``benchmarks/combined_select.py``): during an outage the weights are the ones the shadow errors gave before
-#: it, and a candidate that extrapolates without bound (linear, velocity, Kalman) ruins a long burst
+#: the classical candidates whose lost-tick output levels off: during an outage the weights are the ones the
+#: shadow errors gave before it, and a candidate that extrapolates without bound (linear, velocity, Kalman)
+#: ruins a long burst
 LEVELING = ("hold-last", "damped-velocity")
+#: the defaults, selected on user C of Knot_Tying and Needle_Passing (``benchmarks/combined.py --select`` and
+#: ``--grid``; BENCHMARKS.md): damped velocity beside the model (hold-last cost up to 6 points on Knot_Tying's
+#: b3), one discount γ = 0.999 for every bin (a memory of ~1000 scored ticks; η still chosen per bin): the
+#: smallest worst-condition ratio to the bare model over both tasks' user C (1.012)
+DEFAULT_CLASSICAL = ("damped-velocity",)
+DEFAULT_DISCOUNT = 0.999
 ETA_GRID = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 DISCOUNT_GRID = (0.9, 0.97, 0.99, 0.997, 0.999)
 
@@ -131,8 +139,8 @@ class CombinedEstimator(Estimator):
 
     name = "combined"
 
-    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = LEVELING,
-                 eta: float | None = None, discount: float | None = None, k_max: int = 60,
+    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = DEFAULT_CLASSICAL,
+                 eta: float | None = None, discount: float | None = DEFAULT_DISCOUNT, k_max: int = 60,
                  shadow_every: int = 8, loss_scale: float = 2.0) -> None:
         if k_max < 1 or shadow_every < 1 or loss_scale <= 0:
             raise ValueError(f"combined: need k_max >= 1, shadow_every >= 1, loss_scale > 0; got {k_max}, "
@@ -447,11 +455,13 @@ def _losses(p: dict, scale2: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.
 
 
 def _combine(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray, g: np.ndarray,
-             bounded: np.ndarray) -> np.ndarray:
-    """The combined estimate at the lost ticks of one stream's pieces (past k_max: bounded candidates)."""
+             bounded: np.ndarray, L: np.ndarray | None = None) -> np.ndarray:
+    """The combined estimate at the lost ticks of one stream's pieces (past k_max: bounded candidates).
+    ``L``: the ``_losses`` of these pieces and ``g`` when already computed (a grid over η reuses them)."""
     if not len(p["lost"]):
         return np.zeros((0, N_TARGETS))
-    L = _losses(p, scale2, init, g)
+    if L is None:
+        L = _losses(p, scale2, init, g)
     b = p["bin_lost"]
     z = -eta[b, None] * L[p["lost"], b]  # lost ticks add no shadow: L is the last received's
     w = np.exp(z - z.max(axis=1, keepdims=True))

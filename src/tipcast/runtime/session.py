@@ -58,7 +58,7 @@ DEFAULT_ESTIMATOR = "damped-velocity"
 def fit_estimator(name: str | None, checkpoint: str | None, train: list[Trial],
                   backend: str = "eager", val: list[Trial] | None = None, bare: bool = False) -> Estimator:
     """The demo's fitted estimator: a classical one by name, or a checkpoint's network — by default inside
-    ``combined`` (with hold-last and damped velocity; its weights' settings fitted on ``val``, the
+    ``combined`` (with damped velocity; its weights' settings fitted on ``val``, the
     validation user's streams), ``bare`` the network alone."""
     streams = fit_streams(train)
     if checkpoint is not None:
