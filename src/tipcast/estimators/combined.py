@@ -26,6 +26,19 @@ errors in the bins > H grow and the weights move to the best classical candidate
 shadow vouches for anything, so only the candidates whose extrapolation saturates (hold-last, damped
 velocity, the neural one) keep their weight (``bounded_``): linear, velocity and Kalman run away there.
 
+Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``), with γ = 0.999 in every
+bin (``DEFAULT_DISCOUNT``; ``discount=None`` picks γ per bin from the grid as η is). With all six classical
+ones (``classical=CLASSICAL``) an outage runs on the weights the shadow errors gave just before it, which sit
+partly on linear / velocity / Kalman, and those run away on a long burst (BENCHMARKS.md, issue 12: worse than
+the bare model on b1..b3); hold-last (``LEVELING``) still costs on Knot_Tying's long bursts. Chosen on user C
+(``benchmarks/combined.py --select`` / ``--grid``): on C the default is within −2.3 / +1.2 % of the bare
+model on every condition of both tasks — a safety net more than a gain.
+
+Wiring: registry name ``combined`` (``make_estimator("combined", neural=...)``); ``tipcast evaluate
+--checkpoint`` scores it beside the bare model; the live path (``tipcast demo --checkpoint``) runs it by
+default (``--bare``: the model alone). ``with_model`` (and ``tipcast.runtime.export.with_backend``) runs the
+neural candidate on an exported model; ``peek_lost`` gives the next lost tick's estimate for the safe output.
+
 Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every``) plus the
 candidates' own O(1) steps; a lost tick is one weighted sum. ``step`` is the reference; ``estimate`` gives the
 same numbers with the neural forecasts batched. Fitted attributes: ``candidates_`` (fitted estimators, the
@@ -35,6 +48,7 @@ neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``init_loss_``
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Sequence
 from typing import Any, Self
@@ -53,6 +67,16 @@ from tipcast.neural.windows import build_source
 from tipcast.protocol.metrics import GAP_BINS
 
 CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
+#: the classical candidates whose lost-tick output levels off: during an outage the weights are the ones the
+#: shadow errors gave before it, and a candidate that extrapolates without bound (linear, velocity, Kalman)
+#: ruins a long burst
+LEVELING = ("hold-last", "damped-velocity")
+#: the defaults, selected on user C of Knot_Tying and Needle_Passing (``benchmarks/combined.py --select`` and
+#: ``--grid``; BENCHMARKS.md): damped velocity beside the model (hold-last cost up to 6 points on Knot_Tying's
+#: b3), one discount γ = 0.999 for every bin (a memory of ~1000 scored ticks; η still chosen per bin): the
+#: smallest worst-condition ratio to the bare model over both tasks' user C (1.012)
+DEFAULT_CLASSICAL = ("damped-velocity",)
+DEFAULT_DISCOUNT = 0.999
 ETA_GRID = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 DISCOUNT_GRID = (0.9, 0.97, 0.99, 0.997, 0.999)
 
@@ -115,8 +139,8 @@ class CombinedEstimator(Estimator):
 
     name = "combined"
 
-    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = CLASSICAL,
-                 eta: float | None = None, discount: float | None = None, k_max: int = 60,
+    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = DEFAULT_CLASSICAL,
+                 eta: float | None = None, discount: float | None = DEFAULT_DISCOUNT, k_max: int = 60,
                  shadow_every: int = 8, loss_scale: float = 2.0) -> None:
         if k_max < 1 or shadow_every < 1 or loss_scale <= 0:
             raise ValueError(f"combined: need k_max >= 1, shadow_every >= 1, loss_scale > 0; got {k_max}, "
@@ -147,6 +171,10 @@ class CombinedEstimator(Estimator):
             # a copy sharing the model: the given estimator stays as it was
             cands.append(self.neural.with_model(self.neural.model).fit(streams))
         cands += [make_estimator(n).fit(streams) for n in self.classical]
+        for c in cands:
+            # unguarded inside: the combination's own gate admits the frames they see and clips the output
+            # (the same refusals; one gate instead of one per candidate on the critical path)
+            c.set_gate(None)
         K = self.k_max
         H = cands[0].feature_config.horizon if self.neural is not None else K
         bins = combination_bins(H, K)
@@ -190,6 +218,21 @@ class CombinedEstimator(Estimator):
         return {**{f"eta_{lo}-{hi}": float(e) for (lo, hi), e in zip(self.bins_, self.eta_, strict=True)},
                 **{f"discount_{lo}-{hi}": float(g) for (lo, hi), g in zip(self.bins_, self.discount_,
                                                                            strict=True)}}
+
+    def with_model(self, model: Any, **params: Any) -> CombinedEstimator:
+        """A copy whose neural candidate runs ``model`` (e.g. its ONNX or TorchScript export; ``params`` go to
+        that candidate's ``NeuralEstimator.with_model``) with everything else of this one: the fitted scales,
+        starting losses, η, γ, the gate and (copies of) the classical candidates."""
+        self._check_fitted("with_model")
+        if not isinstance(self.candidates_[0], NeuralEstimator):
+            raise ValueError("combined: with_model needs a neural candidate (built with neural=...)")
+        neural = self.candidates_[0].with_model(model, **params)
+        out = type(self)(**{**self.get_params(), "neural": neural})
+        fitted = {k: v for k, v in self.__dict__.items() if k.endswith("_") and not k.startswith("_")}
+        cands = [neural, *(copy.deepcopy(c) for c in self.candidates_[1:])]
+        out.__dict__.update({**fitted, "candidates_": cands, "names_": tuple(c.name for c in cands)})
+        out.reset()
+        return out
 
     # -- the whole stream, batched ------------------------------------------------------------------------
     def _pieces(self, f: dict[str, Any], stream: ReceivedStream) -> dict[str, np.ndarray]:
@@ -318,12 +361,7 @@ class CombinedEstimator(Estimator):
             if self._k < 0:
                 return self.mean_position_.copy()
             self._k += 1
-            b = self._bin[min(self._k, self.k_max)]
-            z = -self.eta_[b] * self._L[b]
-            w = np.exp(z - z.max())
-            if self._k > self.k_max:
-                w = np.where(self.bounded_, w, 0.0) + 1e-300 * self.bounded_
-            return (w / w.sum()) @ outs
+            return self._weights_at(self._k) @ outs
         for c in cands:
             c.step(frame, features)
         p = frame[SCHEMA.psm_position]
@@ -332,6 +370,26 @@ class CombinedEstimator(Estimator):
         if t % self.shadow_every == 0:
             self._store(t, frame)
         return p.copy()
+
+    def _weights_at(self, k: int) -> np.ndarray:
+        """(J,) the weights a lost tick k frames after the last packet uses (past k_max: the bounded ones)."""
+        b = self._bin[min(k, self.k_max)]
+        z = -self.eta_[b] * self._L[b]
+        w = np.exp(z - z.max())
+        if k > self.k_max:
+            w = np.where(self.bounded_, w, 0.0) + 1e-300 * self.bounded_
+        return w / w.sum()
+
+    def peek_lost(self) -> np.ndarray:
+        """The estimate ``step(None)`` would return now, without consuming the tick: the next k's weights on
+        the candidates' own ``peek_lost`` (what the safe-output machinery asks of any estimator). It may run
+        the deferred shadow table and neural forecast (``prepare``), which changes no number."""
+        self._check_fitted("peek_lost")
+        if self._k < 0:
+            return self.mean_position_.copy()
+        self._fill()
+        outs = np.stack([c.peek_lost() for c in self.candidates_])
+        return self._weights_at(self._k + 1) @ outs
 
     def _shadow(self, t: int, p: np.ndarray) -> None:
         age = t - self._anchor
@@ -397,11 +455,13 @@ def _losses(p: dict, scale2: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.
 
 
 def _combine(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray, g: np.ndarray,
-             bounded: np.ndarray) -> np.ndarray:
-    """The combined estimate at the lost ticks of one stream's pieces (past k_max: bounded candidates)."""
+             bounded: np.ndarray, L: np.ndarray | None = None) -> np.ndarray:
+    """The combined estimate at the lost ticks of one stream's pieces (past k_max: bounded candidates).
+    ``L``: the ``_losses`` of these pieces and ``g`` when already computed (a grid over η reuses them)."""
     if not len(p["lost"]):
         return np.zeros((0, N_TARGETS))
-    L = _losses(p, scale2, init, g)
+    if L is None:
+        L = _losses(p, scale2, init, g)
     b = p["bin_lost"]
     z = -eta[b, None] * L[p["lost"], b]  # lost ticks add no shadow: L is the last received's
     w = np.exp(z - z.max(axis=1, keepdims=True))
