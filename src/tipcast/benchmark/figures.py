@@ -18,7 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tipcast.benchmark.grid import CellCache, CellKey  # noqa: E402
+from tipcast.benchmark.grid import R_MAX_SWEEP_MM, CellCache, CellKey  # noqa: E402
 from tipcast.benchmark.results import Results, Row, condition_sets  # noqa: E402
 from tipcast.io import save_figure
 from tipcast.kinematics.splits import Split  # noqa: E402
@@ -26,6 +26,7 @@ from tipcast.network import transmit  # noqa: E402
 from tipcast.network.plot import plot_loss_figure  # noqa: E402
 from tipcast.network.stream import runs  # noqa: E402
 from tipcast.protocol.metrics import GAP_BINS  # noqa: E402
+from tipcast.safety.governor import HOLDING  # noqa: E402
 
 AXES = ("x", "y", "z")
 DPI = 130
@@ -201,8 +202,6 @@ def fig_safety_burst(preds: list[tuple[str, dict]], condition: str, path: Path, 
     """Per estimator (columns): left-PSM x with the estimate's bound (± the 3-D radius, a conservative band
     on one axis), the governor's command and the truth (top); the left arm's 3-D error of estimate and
     command against the radius, held ticks marked (bottom). ``preds``: [(label, fig.npz arrays)]."""
-    from tipcast.safety.governor import HOLDING  # local: only this figure needs the state codes
-
     fig, axes = plt.subplots(2, len(preds), figsize=(6.5 * len(preds), 7), squeeze=False, sharex="col")
     for j, (label, d) in enumerate(preds):
         rec = d["received"]
@@ -277,8 +276,6 @@ def _safety_preds(res: Results, cache: CellCache, rows: list[Row], cond: str, fo
 
 def _r_max_points(res: Results, rows: list[Row], cond: str) -> dict[str, list[tuple[float, dict]]]:
     """Per row, seed 0's (or the classical row's) r_max sweep on the figure condition, first fold."""
-    from tipcast.benchmark.grid import R_MAX_SWEEP_MM
-
     points = {}
     for row in rows:
         blocks = res.safety(row, 0 if row.neural else None, [cond])
