@@ -17,7 +17,7 @@ from tipcast.neural.models import build_model
 torch.set_num_threads(1)
 
 
-def _neural() -> NeuralEstimator:
+def _neural(**params) -> NeuralEstimator:
     """A tiny random GRU with a horizon of 6 (so the bins beyond the horizon are exercised)."""
     torch.manual_seed(0)
     stats = stats_for(short_trials(2, T=160))
@@ -25,16 +25,20 @@ def _neural() -> NeuralEstimator:
     for p in model.parameters():
         if torch.count_nonzero(p) == 0:
             torch.nn.init.normal_(p, std=0.5)
-    return NeuralEstimator.from_parts(TrainedNetwork(model, CFG, stats, PRIOR))
+    return NeuralEstimator.from_parts(TrainedNetwork(model, CFG, stats, PRIOR), **params)
 
 
-@pytest.fixture(scope="module")
-def fitted() -> tuple[CombinedEstimator, list]:
+# every beyond-horizon rule of the neural candidate (k_max = 12 > H = 6: its shadow tables use the rule)
+@pytest.fixture(scope="module", params=[{"beyond_horizon": "hold"}, {"beyond_horizon": "prior"},
+                                        {"beyond_horizon": "decay", "beyond_tau": 3.0}],
+                ids=["hold", "prior", "decay"])
+def fitted(request) -> tuple[CombinedEstimator, list]:
     trials = short_trials(4, T=200)
     rng = np.random.default_rng(0)
     train = [random_stream(t, rng) for t in trials[:2]]
     val = [random_stream(t, rng) for t in trials[2:3]]
-    ce = CombinedEstimator(neural=_neural(), k_max=12, shadow_every=3).fit(train, weight_streams=val)
+    ce = CombinedEstimator(neural=_neural(**request.param), k_max=12, shadow_every=3).fit(
+        train, weight_streams=val)
     return ce, [random_stream(trials[3], rng, condition="t") for _ in range(2)]
 
 

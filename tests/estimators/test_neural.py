@@ -15,7 +15,7 @@ from tipcast.neural.models import build_model
 torch.set_num_threads(1)
 
 
-def _estimator(name: str = "gru", cfg: FeatureConfig = CFG, beyond: str = "hold") -> tuple:
+def _estimator(name: str = "gru", cfg: FeatureConfig = CFG, beyond: str = "hold", tau: float = 3.0) -> tuple:
     torch.manual_seed(0)
     trials = short_trials(2, T=160)
     stats = stats_for(trials, cfg=cfg)
@@ -29,7 +29,8 @@ def _estimator(name: str = "gru", cfg: FeatureConfig = CFG, beyond: str = "hold"
     with torch.no_grad():
         model.stage.weight.normal_(0.0, 0.05)
         model.stage.bias.normal_(0.0, 0.05)
-    est = NeuralEstimator.from_parts(TrainedNetwork(model, cfg, stats, PRIOR), beyond_horizon=beyond)
+    est = NeuralEstimator.from_parts(TrainedNetwork(model, cfg, stats, PRIOR), beyond_horizon=beyond,
+                                     beyond_tau=tau)
     return est, trials
 
 
@@ -47,7 +48,8 @@ _NO_MASTER = FeatureConfig(seq_len=CFG.seq_len, label_len=CFG.label_len, horizon
 
 @pytest.mark.parametrize("name,beyond,cfg", [("gru", "hold", CFG), ("informer", "hold", CFG),
                                              ("tcn", "prior", CFG), ("informer", "hold", _PH),
-                                             ("gru", "hold", _NO_MASTER)])
+                                             ("gru", "hold", _NO_MASTER), ("informer", "decay", CFG),
+                                             ("gru", "decay", _NO_MASTER)])
 def test_step_loop_equals_estimate(name: str, beyond: str, cfg: FeatureConfig) -> None:
     est, trials = _estimator(name, cfg=cfg, beyond=beyond)
     rng = np.random.default_rng(1)
@@ -88,6 +90,59 @@ def test_prepare_changes_no_number_only_when_the_forward_runs(name: str) -> None
     assert lazy_forwards == runs
     assert est.forwards == int(r.sum())  # prepare pays one forward per received tick, off the critical path
     assert 0 < runs < r.sum()
+
+
+def _long_outage_stream(trials) -> ReceivedStream:
+    stream = random_stream(trials[0], np.random.default_rng(4), p_loss=0.3)
+    stream.received[40] = True
+    stream.received[41:81] = False  # 40 lost ticks after one anchor: k runs far past H = 6
+    return stream
+
+
+def test_beyond_horizon_rules_share_the_forecast_and_differ_only_past_the_horizon() -> None:
+    """decay = prior + exp(−(k − H)/τ) × (hold − prior), exactly, at every lost tick; τ → 0 is the prior,
+    τ → ∞ the held correction; within the horizon the three rules agree."""
+    est, trials = _estimator("gru", beyond="hold")  # not fitted: no gate, so no clip to a box either
+    stream = _long_outage_stream(trials)
+    params = {k: v for k, v in est.get_params().items() if k not in ("beyond_horizon", "beyond_tau")}
+    out = {}
+    for rule, tau in (("hold", 3.0), ("prior", 3.0), ("decay", 3.0), ("decay", 1e-6), ("decay", 1e9)):
+        e = est.with_model(est.model, **params, beyond_horizon=rule, beyond_tau=tau)
+        out[rule, tau] = e.estimate(stream)
+    hold, prior, decay = out["hold", 3.0], out["prior", 3.0], out["decay", 3.0]
+    last = np.maximum.accumulate(np.where(stream.received, np.arange(len(stream)), -1))
+    k = np.arange(len(stream)) - last
+    H = est.feature_config.horizon
+    far = (k > H) & (last >= 0)
+    assert far[41:81].sum() == 40 - H and np.abs(hold[far] - prior[far]).max() > 1e-4  # the rules do differ there
+    np.testing.assert_array_equal(hold[~far], prior[~far])
+    np.testing.assert_array_equal(decay[~far], prior[~far])
+    w = np.exp(-(k[far] - H) / 3.0)[:, None]
+    np.testing.assert_allclose(decay[far], prior[far] + w * (hold[far] - prior[far]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out["decay", 1e-6], prior, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out["decay", 1e9], hold, rtol=0, atol=1e-9)
+
+
+def test_peek_lost_follows_the_decay_rule() -> None:
+    """``peek_lost`` at every tick of a long outage is the ``step(None)`` that follows it."""
+    est, trials = _estimator("gru", beyond="decay")
+    stream = _long_outage_stream(trials)
+    est.reset()
+    f = stream.trial.frames
+    for t in range(81):
+        if t > 40:
+            peek = est.peek_lost()
+            np.testing.assert_array_equal(est.step(None, stream.features[t]), peek)
+        else:
+            est.step(f[t] if stream.received[t] else None, stream.features[t])
+
+
+@pytest.mark.parametrize("tau", [0.0, -1.0, float("inf"), float("nan"), "8"])
+def test_beyond_tau_must_be_a_positive_number_of_frames(tau) -> None:
+    with pytest.raises(ValueError, match="beyond_tau"):
+        NeuralEstimator(beyond_horizon="decay", beyond_tau=tau)
+    with pytest.raises(ValueError, match="beyond_horizon must be one of 'hold', 'prior', 'decay'"):
+        NeuralEstimator(beyond_horizon="fade")
 
 
 def test_causality() -> None:

@@ -5,7 +5,8 @@ each candidate would have output at t had the packets s+1..t been lost, for the 
 (k = 1..K_max): a "shadow error". For the classical candidates the lost-tick output k ticks after an anchor
 is a formula on their state at s (hold-last p; linear p + k·slope; velocity / damped velocity p + c(k)·v;
 Kalman row 0 of F^k times the posterior state); for the neural one it is its forecast from anchor s (and,
-beyond its horizon H, "prior + held correction", so the bins past H learn how stale that is). Each
+beyond its horizon H, its own beyond-horizon rule: prior + w(k) × the step-H correction, so the bins past
+H learn how stale that is). Each
 candidate's forecasts from s are kept as one (J, K_max, 6) table, so a shadow update is a gather.
 
 Weights, per bin b of k (the protocol's gap bins, split at H; one more bin for k > H): exponentially
@@ -21,10 +22,11 @@ candidate that becomes better mid-stream (a tracking trade-off: no bound is clai
 fixed per bin, chosen on the weight streams (validation user C) from a small grid by the squared error the
 combination would have had on that bin's shadow samples (plentiful in every bin, unlike real outages).
 
-Beyond the neural horizon the neural candidate holds its last correction; when that goes stale its shadow
-errors in the bins > H grow and the weights move to the best classical candidate there. Past k_max no
-shadow vouches for anything, so only the candidates whose extrapolation saturates (hold-last, damped
-velocity, the neural one) keep their weight (``bounded_``): linear, velocity and Kalman run away there.
+Beyond the neural horizon the neural candidate keeps (a share of) its last correction; when that goes
+stale its shadow errors in the bins > H grow and the weights move to the best classical candidate there.
+Past k_max no shadow vouches for anything, so only the candidates whose extrapolation saturates
+(hold-last, damped velocity, the neural one) keep their weight (``bounded_``): linear, velocity and Kalman
+run away there.
 
 Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every``) plus the
 candidates' own O(1) steps; a lost tick is one weighted sum. ``step`` is the reference; ``estimate`` gives the
@@ -83,11 +85,13 @@ def _law(est: Estimator, k: np.ndarray) -> tuple[str, Any]:
 
 
 def _tables(laws: list, K: int, P: np.ndarray, V: np.ndarray, slope: np.ndarray, kx: list,
-            fc: np.ndarray | None, hold: bool) -> np.ndarray:
+            fc: np.ndarray | None, far_w: np.ndarray | None) -> np.ndarray:
     """(n, J, K, 6): each candidate's lost-tick output k = 1..K ticks after each of n anchors.
 
     P, V, slope: (n, 6) anchor position, velocity and linear slope; kx[j]: (n, order, 6) Kalman posterior of
-    candidate j (else None); fc: (n, H, 6) the neural forecasts from the anchors."""
+    candidate j (else None); fc: (n, H, 6) the neural forecasts from the anchors; far_w: the neural
+    candidate's share of its step-H correction at k = H+1..K (``NeuralEstimator.beyond_weight``; None:
+    none)."""
     out = np.empty((len(P), len(laws), K, N_TARGETS))
     for j, (kind, c) in enumerate(laws):
         if kind == "hold":
@@ -103,8 +107,8 @@ def _tables(laws: list, K: int, P: np.ndarray, V: np.ndarray, slope: np.ndarray,
             out[:, j, :min(H, K)] = fc[:, :K]
             if K > H:
                 tail = P[:, None] + extra[None, :K - H, None] * V[:, None]
-                if hold:  # the correction of step H, carried on (NeuralEstimator's "hold" rule)
-                    tail += (fc[:, H - 1] - (P + b_H * V))[:, None]
+                if far_w is not None:  # the correction of step H, carried on as the neural estimator does
+                    tail += far_w[None, :K - H, None] * (fc[:, H - 1] - (P + b_H * V))[:, None]
                 out[:, j, H:] = tail
     return out
 
@@ -151,8 +155,9 @@ class CombinedEstimator(Estimator):
         H = cands[0].feature_config.horizon if self.neural is not None else K
         bins = combination_bins(H, K)
         # candidates whose extrapolation saturates (hold-last, damped velocity, the neural one: its prior is
-        # damped and its correction held): past k_max there is no shadow evidence, and only these are safe
-        # over an outage of any length (linear / velocity / Kalman run away), so only they keep weight there
+        # damped and its correction held or decaying): past k_max there is no shadow evidence, and only
+        # these are safe over an outage of any length (linear / velocity / Kalman run away), so only they
+        # keep weight there
         bounded = np.array([isinstance(c, HoldLast | DampedVelocity | NeuralEstimator) for c in cands])
         fitted = {"candidates_": cands, "names_": tuple(c.name for c in cands), "bins_": bins,
                   "laws_": [_law(c, np.arange(1, K + 1)) for c in cands],
@@ -221,7 +226,7 @@ class CombinedEstimator(Estimator):
         slope = np.zeros((len(S), N_TARGETS))
         has = prev >= 0
         slope[has] = (P[S[has]] - P[prev[has]]) / (S[has] - prev[has])[:, None]
-        tab = _tables(f["laws_"], K, P[S], V[S], slope, kx, fc, self._hold(f["candidates_"]))
+        tab = _tables(f["laws_"], K, P[S], V[S], slope, kx, fc, self._far_weight(f["candidates_"]))
         # shadow samples: anchor i scored at every received t = S[i] + k, k = 1..K
         i, k = np.nonzero(np.ones((len(S), K), bool))
         t, k = S[i] + k + 1, k + 1
@@ -237,9 +242,13 @@ class CombinedEstimator(Estimator):
                 "truth": P[lost], "t": t,
                 "k": k, "bin": bin_of[k], "e2": e2, "tab": tab, "T": np.array(T), "P": P, "rec": rec}
 
-    @staticmethod
-    def _hold(cands: list[Estimator]) -> bool:
-        return bool(cands) and isinstance(cands[0], NeuralEstimator) and cands[0].beyond_horizon == "hold"
+    def _far_weight(self, cands: list[Estimator]) -> np.ndarray | None:
+        """The neural candidate's beyond-horizon weights at k = H+1..k_max (None: no neural candidate, or
+        its rule keeps nothing there)."""
+        if not cands or not isinstance(cands[0], NeuralEstimator):
+            return None
+        H = cands[0].feature_config.horizon
+        return cands[0].beyond_weight(np.arange(H + 1, max(self.k_max, H) + 1))
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         p = self._pieces(self.__dict__, stream)
@@ -306,7 +315,8 @@ class CombinedEstimator(Estimator):
             ne = self.candidates_[0]
             ne.prepare()  # the anchor's forecast (a no-op when it already ran)
             fc = ne._fc[None]
-        self._tab[r] = _tables(self.laws_, self.k_max, P, V, slope, kx, fc, self._hold(self.candidates_))[0]
+        far_w = self._far_weight(self.candidates_)
+        self._tab[r] = _tables(self.laws_, self.k_max, P, V, slope, kx, fc, far_w)[0]
 
     def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         self._fill()  # before the neural candidate sees the next packet

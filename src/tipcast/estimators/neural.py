@@ -6,8 +6,12 @@ the damped-velocity prior. The estimate is:
 
 - received tick: the received position (the packet carries it);
 - k-th lost tick after s, k <= H: forecast k;
-- k > H: the prior at k plus the correction the model gave for step H (``beyond_horizon="hold"``: the
-  forecast continues smoothly instead of jumping back to the bare prior) or the bare prior (``"prior"``);
+- k > H: the prior at k plus the correction the model gave for step H, times a factor w(k) that says how
+  long that correction is trusted (``beyond_horizon``): ``"hold"`` w = 1 (the forecast continues smoothly
+  instead of jumping back to the bare prior, but a stale correction is carried for ever), ``"prior"`` w = 0
+  (the bare damped-velocity prior: the classical estimator), ``"decay"`` w = exp(−(k − H)/``beyond_tau``)
+  (continuous at k = H, and the classical estimator again a few τ past the horizon: on the longest
+  bursts the correction of step H is mostly stale, BENCHMARKS.md "Long bursts");
 - before the first packet: the training mean (not scored).
 
 ``step`` is the reference (what a live loop runs: one forward per received packet, O(1) on lost ticks);
@@ -26,6 +30,7 @@ exported backend) with every other field kept. Fitted attributes: ``network_`` a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -46,6 +51,9 @@ from tipcast.neural.prior import DampedPrior
 from tipcast.neural.projection import make_projection, project_forecast_np
 from tipcast.neural.windows import build_source
 
+#: what the estimate does past the horizon H (see the module docstring)
+BEYOND_RULES = ("hold", "prior", "decay")
+
 
 @dataclass(frozen=True)
 class TrainedNetwork:
@@ -64,13 +72,17 @@ class NeuralEstimator(Estimator):
 
     name = "neural"
 
-    def __init__(self, beyond_horizon: str = "hold", num_threads: int = 1, batch_size: int = 1024,
-                 name: str | None = None) -> None:
-        if beyond_horizon not in ("hold", "prior"):
-            raise ValueError(f"beyond_horizon must be 'hold' or 'prior', got {beyond_horizon!r}")
+    def __init__(self, beyond_horizon: str = "hold", beyond_tau: float = 16.0, num_threads: int = 1,
+                 batch_size: int = 1024, name: str | None = None) -> None:
+        if beyond_horizon not in BEYOND_RULES:
+            raise ValueError(f"beyond_horizon must be one of {', '.join(map(repr, BEYOND_RULES))}, got "
+                             f"{beyond_horizon!r}")
+        if not (isinstance(beyond_tau, int | float) and math.isfinite(beyond_tau) and beyond_tau > 0):
+            raise ValueError(f"beyond_tau must be a finite number of frames > 0, got {beyond_tau!r}")
         if num_threads < 1 or batch_size < 1:
             raise ValueError(f"num_threads and batch_size must be >= 1, got {num_threads}, {batch_size}")
         self.beyond_horizon = beyond_horizon
+        self.beyond_tau = beyond_tau
         self.num_threads = num_threads
         self.batch_size = batch_size
         self.name = name or type(self).name
@@ -232,13 +244,25 @@ class NeuralEstimator(Estimator):
         self.prepare()
         return self._lookup(st["k"] + 1, st["p"], st["v"], self._fc)
 
+    def beyond_weight(self, k: np.ndarray) -> np.ndarray | None:
+        """w(k) for steps k > H: the share of the step-H correction kept there (``beyond_horizon``), or
+        None for ``"prior"`` (nothing kept: the estimate is the bare prior). The step path, the batched
+        estimate and the combination's shadow tables all read it, so they cannot drift apart."""
+        if self.beyond_horizon == "prior":
+            return None
+        k = np.asarray(k)
+        if self.beyond_horizon == "hold":
+            return np.ones(k.shape)
+        return np.exp(-(k - self.feature_config.horizon) / float(self.beyond_tau))
+
     def _lookup(self, k: int, p: np.ndarray, v: np.ndarray, fc: np.ndarray) -> np.ndarray:
         H = len(fc)
         if k <= H:
             return fc[k - 1].copy()
         out = p + self.prior.basis(np.array(k)) * v
-        if self.beyond_horizon == "hold":
-            out = out + (fc[H - 1] - (p + self._basis_h[H - 1] * v))
+        w = self.beyond_weight(np.array(k))
+        if w is not None:
+            out = out + w * (fc[H - 1] - (p + self._basis_h[H - 1] * v))
         return out
 
     # -- the same numbers for a whole stream, batched ----------------------------------------------------
@@ -274,8 +298,9 @@ class NeuralEstimator(Estimator):
         far = ~within
         if far.any():
             est[far] = p[far] + self.prior.basis(k[far])[:, None] * v[far]
-            if self.beyond_horizon == "hold":
+            w = self.beyond_weight(k[far])
+            if w is not None:
                 corr = fc[n[far], H - 1] - (p[far] + self._basis_h[H - 1] * v[far])
-                est[far] += corr
+                est[far] += w[:, None] * corr
         out[lost] = est
         return out
