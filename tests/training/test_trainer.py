@@ -124,13 +124,14 @@ def test_bad_config_gives_one_line_naming_file_and_field(tmp_path, text: str, fi
 def test_one_set_of_defaults() -> None:
     """The Informer's config and the registry agree (they are one schema): the values every model used."""
     from tipcast.models.informer import InformerConfig
+    from tipcast.models.params import Shared
     from tipcast.neural.registry import model_params
 
     p = model_params("informer")
     assert (p["d_model"], p["n_heads"], p["dropout"], p["d_ff"]) == (48, 4, 0.0, 96)
     cfg = InformerConfig()
-    assert {k: getattr(cfg, k) for k in p if k != "linear_ticks"} == {k: v for k, v in p.items()
-                                                                      if k != "linear_ticks"}
+    own = [k for k in p if k not in Shared.model_fields]  # the linear stage's are every model's, not its
+    assert {k: getattr(cfg, k) for k in own} == {k: p[k] for k in own}
     assert TrainConfig().features == FeatureConfig()
 
 

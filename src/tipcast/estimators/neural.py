@@ -51,6 +51,9 @@ from tipcast.neural.prior import DampedPrior
 from tipcast.neural.projection import make_projection, project_forecast_np
 from tipcast.neural.windows import build_source
 
+#: the linear stage's parameters as a checkpoint written before each existed was trained with
+STAGE_OFF = {"linear_ticks": 0, "linear_far": [], "linear_gate": 0}
+
 #: what the estimate does past the horizon H (see the module docstring)
 BEYOND_RULES = ("hold", "prior", "decay")
 
@@ -107,8 +110,9 @@ class NeuralEstimator(Estimator):
         ``params`` are the constructor's (``name`` defaults to the checkpoint's model name)."""
         ck = load_checkpoint(path)
         fcfg = FeatureConfig.from_checkpoint_dict(ck["config"].get("features"), source=str(path))
-        # checkpoints from before the linear stage existed have no such key: they were trained without one
-        model = build_model(ck["model_name"], fcfg, {"linear_ticks": 0, **ck["model_params"]})
+        # checkpoints from before the linear stage (or its options) existed have no such key: they were
+        # trained without one
+        model = build_model(ck["model_name"], fcfg, {**STAGE_OFF, **ck["model_params"]}, source=str(path))
         model.load_state_dict(ck["model_state"])
         network = TrainedNetwork(model=model, feature_config=fcfg, stats=FeatureStats.from_dict(ck["stats"]),
                                  prior=DampedPrior.from_dict(ck["prior"]), projection=ck.get("projection"))

@@ -55,6 +55,20 @@ class Shared(Params):
 
     #: ticks the linear stage sees (0 = none; checkpoints without the key: 0, see ``NeuralEstimator``)
     linear_ticks: int = Field(16, ge=0)
+    #: extra taps of the linear stage, as lags before the anchor (each in [linear_ticks, seq_len - 1]);
+    #: meant for a longer window and horizon (checkpoints without the key: none)
+    linear_far: tuple[int, ...] = ()
+    #: a second linear map for windows whose last ``linear_gate`` ticks all arrived (0 = one map;
+    #: checkpoints without the key: 0)
+    linear_gate: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _stage(self) -> Shared:
+        if self.linear_ticks == 0 and (self.linear_far or self.linear_gate):
+            raise ValueError("linear_far / linear_gate need the linear stage (linear_ticks > 0)")
+        if any(j < 1 for j in self.linear_far):
+            raise ValueError(f"linear_far: lags must be >= 1, got {list(self.linear_far)}")
+        return self
 
 
 def _heads_divide(d_model: int, n_heads: int, owner: str) -> None:

@@ -23,10 +23,16 @@ def build_model(name: str, fcfg: FeatureConfig, params: dict[str, Any] | None = 
     a bad parameter raises a one-line ``ValueError`` naming ``source`` (e.g. the checkpoint's path)."""
     p = model_params(name, params, source=source)
     linear_ticks = int(p.pop("linear_ticks"))
+    far, gate = tuple(p.pop("linear_far")), int(p.pop("linear_gate"))
     net = _build_net(name, fcfg, p)
     if linear_ticks <= 0:
         return net
-    return WithLinearStage(net, LinearStage(min(linear_ticks, fcfg.seq_len), fcfg.c_in, fcfg.horizon))
+    try:
+        stage = LinearStage(min(linear_ticks, fcfg.seq_len), fcfg.c_in, fcfg.horizon, far=far, gate=gate,
+                            seq_len=fcfg.seq_len)
+    except ValueError as e:
+        raise ValueError(f"{source} ({name}): {e}") from None
+    return WithLinearStage(net, stage)
 
 
 def _build_net(name: str, fcfg: FeatureConfig, p: dict[str, Any]) -> nn.Module:

@@ -177,14 +177,21 @@ def _fit_stage(stage: LinearStage, cfg: TrainConfig, train_trials: Sequence[Tria
     conds = cfg.train_conditions
     sources = [build_source(send(train_trials, conds, [epoch_seed(cfg.seed, -2 - i)]), prior, stats,
                             cfg.features, groups=conds) for i in range(cfg.linear_traces)]
-    weight, bias, report = fit_linear_stage(sources, val_src, prior, stats, stage.n_ticks)
-    stage.load_solution(weight, bias)
+    taps = stage.tap_positions
+    if stage.gate:  # two maps: the windows with holes in their last `gate` ticks, and the clean ones
+        g = stage.gate
+        weight, bias, report = fit_linear_stage(sources, val_src, prior, stats, taps, gate=(g, False))
+        wc, bc, report["clean"] = fit_linear_stage(sources, val_src, prior, stats, taps, gate=(g, True))
+        stage.load_solution(weight, bias, clean=(wc, bc))
+    else:
+        weight, bias, report = fit_linear_stage(sources, val_src, prior, stats, taps)
+        stage.load_solution(weight, bias)
     report["fit_s"] = time.perf_counter() - t0
     if progress:
         used = sum(lam is not None for lam in report["lambda"])
-        tqdm.write(f"linear stage: {stage.n_ticks} ticks, corrects {used}/{len(report['lambda'])} horizon "
-                   f"steps, validation MSE ratio at k=1: {report['val_mse_ratio'][0]:.3f} "
-                   f"({report['fit_s']:.0f} s)")
+        tqdm.write(f"linear stage: {stage.n_taps} ticks{', gated' if stage.gate else ''}, corrects {used}/"
+                   f"{len(report['lambda'])} horizon steps, validation MSE ratio at k=1: "
+                   f"{report['val_mse_ratio'][0]:.3f} ({report['fit_s']:.0f} s)")
     return report
 
 
