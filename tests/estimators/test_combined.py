@@ -191,7 +191,9 @@ def test_with_model_runs_the_neural_candidate_on_another_model(fitted) -> None:
     with torch.no_grad():
         next(other.parameters()).add_(0.5)
     lost = ~s.received
-    assert np.abs(ce.with_model(other).estimate(s)[lost] - ce.estimate(s)[lost]).max() > 1e-6
+    # the neural candidate's own estimates (the combination may weigh it little on this random stream)
+    moved = ce.with_model(other).candidates_[0].estimate(s)[lost] - ce.candidates_[0].estimate(s)[lost]
+    assert np.abs(moved).max() > 1e-6
 
 
 def test_registry_name_and_default_candidates() -> None:
