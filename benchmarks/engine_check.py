@@ -1,7 +1,7 @@
 """The benchmark engine on real processes: a separately started Dask cluster, scaling, and Dask's overhead.
 
     .venv/bin/python benchmarks/engine_check.py cluster [--out runs/engine]  # dask scheduler + 2 dask workers
-    .venv/bin/python benchmarks/engine_check.py scaling [--out runs/engine]  # medium profile, 1 vs 2 workers
+    .venv/bin/python benchmarks/engine_check.py scaling [--out runs/engine] [--no-overhead]  # 1 vs 2 workers
     .venv/bin/python benchmarks/engine_check.py worker [--out runs/engine]   # per-task time in a Dask worker
 
 ``cluster``: starts ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (1 thread each), runs a
@@ -97,11 +97,12 @@ def cluster(out: Path) -> None:
           f"in-process: {t_inline:.1f} s; {n} cells and every checkpoint identical: {same}")
 
 
-def scaling(out: Path) -> None:
+def scaling(out: Path, overhead_run: bool = True) -> None:
     cfg = BenchmarkConfig(MEDIUM)
     times, records = {}, {}
-    for label, kw in (("in-process", {"workers": 1}), ("dask-1", {"workers": 1, "scheduler": None}),
-                      ("dask-2", {"workers": 2})):
+    runs = [("in-process", {"workers": 1}), ("dask-1", {"workers": 1, "scheduler": None}),
+            ("dask-2", {"workers": 2})]
+    for label, kw in (runs if overhead_run else [runs[0], runs[2]]):
         folder = _fresh(out / label)
         t0 = time.perf_counter()
         if label == "dask-1":
@@ -117,18 +118,20 @@ def scaling(out: Path) -> None:
               f"(trainings {sum(kinds['train']):.1f} s, cells {sum(kinds['cell']):.1f} s)", flush=True)
     n = len(records["in-process"])
     busy = {k: sum(r.elapsed_s for r in v) for k, v in records.items()}
+    same2, cells = same_results(out / "in-process", out / "dask-2")
+    print(f"speed-up with --workers 2: {times['in-process'] / times['dask-2']:.2f}x "
+          f"({times['in-process']:.0f} s -> {times['dask-2']:.0f} s); {cells} cells identical: {same2}")
+    if not overhead_run:
+        return
     # Dask's own overhead: the wall time around the tasks that is not in them, beyond in-process's own
     idle = {k: times[k] - busy[k] for k in times}
     overhead = (idle["dask-1"] - idle["in-process"]) / n
-    same2, cells = same_results(out / "in-process", out / "dask-2")
     same1, _ = same_results(out / "in-process", out / "dask-1")
     print(f"medium profile: {n} tasks ({cells} cells), mean task {busy['in-process'] / n:.2f} s in-process, "
           f"{busy['dask-1'] / n:.2f} s in one Dask worker")
-    print(f"speed-up with --workers 2: {times['in-process'] / times['dask-2']:.2f}x "
-          f"({times['in-process']:.0f} s -> {times['dask-2']:.0f} s)")
     print(f"Dask overhead per task (wall outside the tasks, LocalCluster of 1 worker minus in-process): "
           f"{overhead * 1e3:.0f} ms = {100 * overhead / (busy['in-process'] / n):.2f} % of the mean task")
-    print(f"identical cells and weights: 2 workers {same2}, 1 Dask worker {same1}")
+    print(f"identical cells and weights: 1 Dask worker {same1}")
 
 
 def worker(out: Path) -> None:
@@ -155,9 +158,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", choices=("cluster", "scaling", "worker"))
     ap.add_argument("--out", type=Path, default=Path("runs/engine"))
+    ap.add_argument("--no-overhead", action="store_true", help="scaling: skip the LocalCluster-of-1 run")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    {"cluster": cluster, "scaling": scaling, "worker": worker}[args.what](args.out)
+    if args.what == "scaling":
+        scaling(args.out, overhead_run=not args.no_overhead)
+    else:
+        {"cluster": cluster, "worker": worker}[args.what](args.out)
 
 
 if __name__ == "__main__":
