@@ -59,6 +59,10 @@ import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.estimators.hedge import bin_of as _bin_of
+from tipcast.estimators.hedge import combine_lost as _combine
+from tipcast.estimators.hedge import discounted_losses as _losses
+from tipcast.estimators.hedge import softmax as _softmax
 from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.registry import make_estimator
@@ -428,57 +432,6 @@ class CombinedEstimator(Estimator):
             kx.append(c._bank.x[0][None].copy() if isinstance(c, _KalmanFilter) else None)
         P, V = frame[SCHEMA.psm_position][None].copy(), frame[SCHEMA.psm_velocity][None].copy()
         self._pending, self._pending_state = r, (P, V, slope, kx)
-
-
-def _bin_of(bins: list[tuple[int, int]], K: int) -> np.ndarray:
-    """(K+1,) bin index of k = 0..K (k > K uses the last bin; k = 0 is never scored)."""
-    out = np.zeros(K + 1, dtype=int)
-    for b, (lo, hi) in enumerate(bins):
-        out[lo:hi + 1] = b
-    return out
-
-
-def _softmax(z: np.ndarray) -> np.ndarray:
-    w = np.exp(z - z.max(axis=-1, keepdims=True))
-    return w / w.sum(axis=-1, keepdims=True)
-
-
-def _losses(p: dict, scale2: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """(T, n_bins, J): the discounted losses L after each tick (the step loop's recursion, batched by
-    tick: the per-tick means are vectorised, the recursion is a loop over the scored ticks)."""
-    T, nb, J = int(p["T"]), *init.shape
-    loss = np.minimum(1.0, p["e2"] / scale2[p["bin"]][:, None])
-    sums = np.zeros((T, nb, J))
-    np.add.at(sums, (p["t"], p["bin"]), loss)
-    cnt = np.zeros((T, nb))
-    np.add.at(cnt, (p["t"], p["bin"]), 1.0)
-    L = np.empty((T, nb, J))
-    cur = init / (1.0 - g)[:, None]
-    scored = cnt.any(axis=1)
-    for t in range(T):
-        if scored[t]:
-            has = cnt[t] > 0
-            cur = cur.copy()
-            cur[has] = g[has, None] * cur[has] + sums[t, has] / cnt[t, has, None]
-        L[t] = cur
-    return L
-
-
-def _combine(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray, g: np.ndarray,
-             bounded: np.ndarray, L: np.ndarray | None = None) -> np.ndarray:
-    """The combined estimate at the lost ticks of one stream's pieces (past k_max: bounded candidates).
-    ``L``: the ``_losses`` of these pieces and ``g`` when already computed (a grid over η reuses them)."""
-    if not len(p["lost"]):
-        return np.zeros((0, N_TARGETS))
-    if L is None:
-        L = _losses(p, scale2, init, g)
-    b = p["bin_lost"]
-    z = -eta[b, None] * L[p["lost"], b]  # lost ticks add no shadow: L is the last received's
-    w = np.exp(z - z.max(axis=1, keepdims=True))
-    far = p["far"]
-    w[far] = np.where(bounded, w[far], 0.0) + 1e-300 * bounded
-    w /= w.sum(axis=1, keepdims=True)
-    return np.einsum("nj,njd->nd", w, p["outs"])
 
 
 def _kalman_run(est: _KalmanFilter, stream: ReceivedStream, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
