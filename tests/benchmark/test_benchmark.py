@@ -9,12 +9,13 @@ import pytest
 import torch
 
 from tipcast.benchmark import grid, schedule
-from tipcast.benchmark.evaluate import evaluate
+from tipcast.benchmark.evaluate import evaluate, fit_estimator
 from tipcast.benchmark.grid import BenchmarkConfig, BenchmarkConfigError, CellCache, plan
 from tipcast.benchmark.run import run_benchmark
 from tipcast.benchmark.schedule import run_grid
 from tipcast.estimators import make_estimator
 from tipcast.estimators.neural import NeuralEstimator
+from tipcast.protocol.streams import fit_streams
 
 from .helpers import CONDITIONS, micro_folds, micro_profile
 
@@ -37,13 +38,14 @@ def done(tmp_path_factory, folds):
 
 def test_report_has_every_section_and_figure(done):
     cfg, out, run, report = done
-    assert len(run.computed) == len(plan(cfg, ["protocol"])) == 3 * 2 + 2 * 2 + 2 * 2  # + ablation, prior
+    assert len(run.computed) == len(plan(cfg, ["protocol"])) == 6 + 4 + 2 + 4  # + combined, ablation, prior
     text = report.read_text()
     for heading in (
         "How to read this",
         "Table I analogue — study conditions",
         "Table I analogue — burst-stress",
         "Primary metric per condition",
+        "Ratio to the best classical estimator",
         "Table II analogue",
         "Fig. 2 analogue",
         "Fig. 4 analogue",
@@ -109,6 +111,27 @@ def test_numbers_equal_evaluate(done, folds):
     # Table I pools c3 alone here, so it must show the same number as the per-condition table
     t1 = _table(out, "table1_study_conditions")
     assert t1["hold-last"]["rmse_lost_mm"] == pytest.approx(table["hold-last"]["c3"], rel=1e-12)
+
+
+def test_combined_cells_equal_evaluate_and_ratios(done, folds):
+    """The ``combined`` row is the online combination around the Informer of the same seed, fitted as
+    ``tipcast evaluate --checkpoint`` fits it (η, γ on user C); the ratio table divides every row by the
+    best classical estimator of the condition."""
+    cfg, out, _, _ = done
+    split = folds["protocol"]
+    est = NeuralEstimator.from_checkpoint(out / "checkpoints" / "informer.base.s0.protocol")
+    comb = fit_estimator(make_estimator("combined", neural=est), fit_streams(split.train), split)
+    cells = evaluate(comb, split, list(CONDITIONS), traces=1, fit=False, progress=False)
+    ratios = _table(out, "ratio_to_best_classical")
+    rmse = _table(out, "rmse_lost_by_condition")
+    label = next(k for k in rmse if k.startswith("combined"))
+    for cond, c in zip(CONDITIONS, cells, strict=True):
+        cell = CellCache(out / "cells").load(grid.CellKey("combined", grid.BASE, 0, cond, "protocol"))
+        assert cell["metrics"]["rmse_lost_mm"] == pytest.approx(c.metrics["rmse_lost_mm"], rel=1e-12)
+        assert "safety" in cell  # the live path's default carries its bound and governor
+        best = min(rmse[e][cond] for e in cfg.profile.classical)
+        assert ratios["combined"][cond] == pytest.approx(rmse[label][cond] / best, rel=1e-12)
+        assert ratios["informer"][cond] == pytest.approx(rmse["informer"][cond] / best)
 
 
 def test_report_has_the_bound_and_the_governor(done):

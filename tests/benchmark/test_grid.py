@@ -24,7 +24,7 @@ def test_train_config_merges_budget_and_ablation_one_level_deep():
     pa = train_config(QUICK, "informer", 0, next(a for a in ALL_ABLATIONS if a.name == "pos-aware"))
     assert pa.model_params == {"pos_aware_lambda": 1.0}
     full = train_config(FULL, "lstm", 0)
-    assert full.max_steps == type(full)().max_steps  # the trainer's default budget
+    assert full.max_steps == 800 < type(full)().max_steps  # the budget of BENCHMARKS' neural numbers
 
 
 def test_every_ablation_is_a_valid_training_config():

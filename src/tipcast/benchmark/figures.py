@@ -44,6 +44,7 @@ COLORS = {
     "rnn": "#e377c2",
     "tcn": "#000000",
     "transformer": "#8da0cb",
+    "combined": "#ff9896",
 }
 
 

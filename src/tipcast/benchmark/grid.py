@@ -43,9 +43,9 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.benchmark.evaluate import Safety, command_traces, evaluate, safety_columns
+from tipcast.benchmark.evaluate import Safety, command_traces, evaluate, fit_estimator, safety_columns
 from tipcast.benchmark.playout import fixed_lag
-from tipcast.benchmark.profiles import PROPOSED, Ablation, Profile
+from tipcast.benchmark.profiles import COMBINED, PROPOSED, Ablation, Profile
 from tipcast.estimators import DampedVelocity, Estimator, make_estimator
 from tipcast.io import save_npz, write_json
 from tipcast.kinematics.splits import Split
@@ -62,11 +62,11 @@ PRIOR = "prior-alone"
 FORMAT = "tipcast-benchmark-v1"
 #: the governor's hold threshold r_max (mm; ∞: never hold) swept on the figure condition's cells
 R_MAX_SWEEP_MM = (5.0, 10.0, 25.0, 50.0, math.inf)
-#: the estimators whose cells score the bound and the governor: the live path's default (damped velocity)
-#: and the proposed model. Not every estimator: the governor is a tick-by-tick loop (~60 µs a tick on one
-#: core) and the bound's online update another, so all twelve would add about half to ``make run``;
-#: ``tipcast evaluate --intervals 0.95 --governor`` scores any other estimator the same way.
-SAFETY_ESTIMATORS = ("damped-velocity", PROPOSED)
+#: the estimators whose cells score the bound and the governor: the live path's default (damped velocity),
+#: the proposed model and the live path's combination of the two. Not every estimator: the governor is a
+#: tick-by-tick loop (~60 µs a tick on one core) and the bound's online update another, so all twelve would
+#: add about half to ``make run``; ``tipcast evaluate --intervals 0.95 --governor`` scores any other the same.
+SAFETY_ESTIMATORS = ("damped-velocity", PROPOSED, COMBINED)
 
 
 class BenchmarkConfigError(ValueError):
@@ -147,6 +147,8 @@ def plan(cfg: BenchmarkConfig, folds: Sequence[str]) -> list[CellKey]:
         for seed in range(p.seeds):
             for model in order:
                 cells += [CellKey(model, BASE, seed, c, fold) for c in p.conditions]
+            if p.scores_combined:
+                cells += [CellKey(COMBINED, BASE, seed, c, fold) for c in p.conditions]
         for seed in range(p.n_ablation_seeds):
             for variant in [a.name for a in p.ablations] + ([PRIOR] if p.ablations else []):
                 cells += [CellKey(PROPOSED, variant, seed, c, fold) for c in p.conditions]
@@ -288,6 +290,11 @@ def build_estimator(
         ck, trained = ensure_trained(out, cfg, base_key, split, progress)
         prior = load_checkpoint(ck)["prior"]
         return DampedVelocity(gain=prior["gain"], tau=prior["tau"]).fit(fit_streams(split.train)), trained
+    if key.estimator == COMBINED:  # around the proposed model of the same seed, as ``evaluate --checkpoint``
+        base_key = CellKey(PROPOSED, BASE, key.seed, key.condition, key.fold)
+        ck, trained = ensure_trained(out, cfg, base_key, split, progress)
+        comb = make_estimator(COMBINED, neural=NeuralEstimator.from_checkpoint(ck))
+        return fit_estimator(comb, fit_streams(split.train), split), trained
     ck, trained = ensure_trained(out, cfg, key, split, progress)
     est = NeuralEstimator.from_checkpoint(ck)
     # what ``evaluate(fit=True)`` does for a loaded model: only the (unscored) pre-first-packet mean

@@ -3,8 +3,10 @@
 - ``quick`` is ``make run``: the whole pipeline (every estimator, every condition, the report) in <= 10
   minutes on 2 shared cores, so the neural models get tiny training budgets and the numbers show the
   *pipeline* works, not what the models can reach.
-- ``full`` is the protocol as written (PROTOCOL.md): K = 5 traces, 3 training seeds, the trainer's default
-  budget, every ablation; ``--louo`` adds the 8 leave-one-user-out folds instead of the fixed split.
+- ``full`` is the protocol as written (PROTOCOL.md): K = 5 traces, 3 training seeds, 800 training steps per
+  model (the budget of every neural comparison in BENCHMARKS.md), every ablation.
+- ``louo`` is ``full`` on the 8 leave-one-user-out folds (``--louo`` implied) for the classical estimators
+  and the Informer (one seed, no ablations): 8 trainings instead of 8 × 30.
 
 Tests build their own tiny profile with ``Profile(...)`` / ``dataclasses.replace``.
 """
@@ -20,6 +22,9 @@ from tipcast.neural.registry import MODEL_NAMES
 
 #: the estimator whose ablations the report tabulates and which Table II / Fig. 4 put beside the best baseline
 PROPOSED = "informer"
+#: the live path's default: the online combination of the proposed model and damped velocity
+#: (``tipcast.estimators.combined``); scored around the proposed model of every seed, no training of its own
+COMBINED = "combined"
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,7 @@ class Profile:
     ablation_seeds: int | None = None  # None: as many as ``seeds``
     playout_delays: tuple[int, ...] = (0, 1, 2, 4, 8)  # D, frames
     figure_condition: str = "b2"  # bursty condition of the Fig. 4 analogue
+    combined: bool = True  # also score ``COMBINED`` around the proposed model of every seed (if it is run)
 
     def __post_init__(self) -> None:
         if self.traces < 1 or self.seeds < 1:
@@ -89,6 +95,10 @@ class Profile:
             raise ValueError(
                 f"profile {self.name}: playout_delays must be >= 0 and include 0 (the causal case)"
             )
+
+    @property
+    def scores_combined(self) -> bool:
+        return self.combined and PROPOSED in self.neural
 
     @property
     def n_ablation_seeds(self) -> int:
@@ -114,14 +124,20 @@ QUICK = Profile(
 #: every condition, 2 traces, 300 training steps per neural model, no ablations.
 MEDIUM = Profile(name="medium", traces=2, seeds=1, train={**QUICK.train, "max_steps": 300}, ablations=())
 
-#: the protocol as written: K = 5, 3 seeds, the trainer's default step budget (``TrainConfig.max_steps``),
-#: every ablation. The ablation variants are trained with 1 seed (seed 0, compared with the base Informer's
-#: seed 0). One thread per training, so ``--workers N`` trains N models at once on N cores; the wall-clock
-#: cap is a safety net, far above what the step budget takes.
+#: the protocol as written: K = 5, 3 seeds, every ablation. The ablation variants are trained with 1 seed
+#: (seed 0, compared with the base Informer's seed 0). 800 steps per training, not the trainer's 3000: every
+#: neural number in BENCHMARKS.md (model choice, ablations, the linear stage, the combination) was measured at
+#: 800 steps, and 29 trainings of 3000 steps alone would take ~3 h on 2 cores (the 2 h target of issue 13).
+#: One thread per training, so ``--workers N`` trains N models at once on N cores; the wall-clock cap is a
+#: safety net, far above what the step budget takes.
 FULL = Profile(name="full", traces=5, seeds=3, ablation_seeds=1,
-               train={"num_threads": 1, "max_minutes": 120.0})
+               train={"num_threads": 1, "max_minutes": 120.0, "max_steps": 800})
 
-PROFILES: dict[str, Profile] = {p.name: p for p in (QUICK, MEDIUM, FULL)}
+#: leave-one-user-out (8 folds, each test user once; ``--louo`` implied): the classical estimators and the
+#: Informer (and its combination), seed 0, the full profile's budget; no other network, no ablation.
+LOUO = Profile(name="louo", traces=5, seeds=1, neural=(PROPOSED,), ablations=(), train=FULL.train)
+
+PROFILES: dict[str, Profile] = {p.name: p for p in (QUICK, MEDIUM, FULL, LOUO)}
 
 
 def get_profile(name: str) -> Profile:

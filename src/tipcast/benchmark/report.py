@@ -141,6 +141,7 @@ def section_tables_one_and_conditions(tables: ReportTables) -> list[str]:
         "because the long bursts' errors (mm) would dominate any pooled MSE. CSV/JSON: `tables/`.\n"
     )
     L += _table(tables.per_condition)
+    L += _table(tables.ratios)
     L += _table(tables.table_two)
     L += [
         "Mean over seeds; `loss %` is the measured loss rate of the traces. Accuracy per axis "

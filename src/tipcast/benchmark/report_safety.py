@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from tipcast.benchmark.grid import R_MAX_SWEEP_MM
-from tipcast.benchmark.profiles import PROPOSED
+from tipcast.benchmark.profiles import COMBINED, PROPOSED
 from tipcast.benchmark.results import Results, Row
 from tipcast.benchmark.tables import Table, fmt, mean_std
 from tipcast.protocol.metrics import GAP_BINS
@@ -26,8 +26,9 @@ DEFAULT_ESTIMATOR = "damped-velocity"
 
 
 def safety_rows(res: Results) -> list[Row]:
-    """The rows the safety tables show: the default estimator, the proposed model, the best baseline."""
-    want = [DEFAULT_ESTIMATOR, PROPOSED]
+    """The rows the safety tables show: damped velocity, the proposed model, its combination (the live
+    path's default with a checkpoint), the best baseline."""
+    want = [DEFAULT_ESTIMATOR, PROPOSED, COMBINED]
     base = res.best_baseline()
     if base is not None:
         want.append(base.estimator)

@@ -55,6 +55,31 @@ def table_one(res: Results, conditions: Sequence[str], name: str, which: str) ->
     return t
 
 
+def _best_classical(res: Results) -> dict[str, float]:
+    """Per condition, the lowest mean lost-step RMSE of the classical estimators."""
+    out = {}
+    for c in res.p.conditions:
+        vals = [res.stat(r, [c], "rmse_lost_mm")[0] for r in res.rows if not r.neural]
+        vals = [v for v in vals if not math.isnan(v)]
+        out[c] = min(vals) if vals else float("nan")
+    return out
+
+
+def table_ratios(res: Results) -> Table:
+    """Every estimator's lost-step RMSE over the best classical estimator's, per condition (the mean over
+    seeds of a neural row over the best classical mean): < 1 is better than anything needing no training."""
+    conds = list(res.p.conditions)
+    best = _best_classical(res)
+    t = Table("ratio_to_best_classical",
+              "Ratio to the best classical estimator of each condition (RMSE on lost steps; < 1 is better)",
+              ["estimator", *conds])
+    for row in res.rows:
+        ratios = {c: res.stat(row, [c], "rmse_lost_mm")[0] / best[c] for c in conds}
+        t.rows.append([row.label, *[fmt(ratios[c], 3) for c in conds]])
+        t.raw.append({"estimator": row.estimator, **ratios})
+    return t
+
+
 def table_per_condition(res: Results) -> Table:
     conds = list(res.p.conditions)
     t = Table(
@@ -62,11 +87,7 @@ def table_per_condition(res: Results) -> Table:
         "Primary metric per condition: RMSE (mm) on lost steps, mean ± std over seeds",
         ["estimator", *conds],
     )
-    best_classical: dict[str, float] = {}
-    for c in conds:
-        vals = [res.stat(r, [c], "rmse_lost_mm")[0] for r in res.rows if not r.neural]
-        vals = [v for v in vals if not math.isnan(v)]
-        best_classical[c] = min(vals) if vals else float("nan")
+    best_classical = _best_classical(res)
     for row in res.rows:
         raw: dict[str, Any] = {"estimator": row.label}
         cells = []
@@ -305,6 +326,7 @@ class ReportTables:
 
     table_one: list[Table]  # one per condition set (study, burst-stress)
     per_condition: Table
+    ratios: Table
     table_two: Table
     gap: Table
     playout_rmse: Table
@@ -317,7 +339,7 @@ class ReportTables:
     safety: list[Table] = field(default_factory=list)
 
     def all(self) -> list[Table]:
-        return [*self.table_one, self.per_condition, self.table_two, self.gap, *self.safety,
+        return [*self.table_one, self.per_condition, self.ratios, self.table_two, self.gap, *self.safety,
                 self.playout_rmse, self.playout_accuracy, self.ablation, self.timings, self.workers]
 
 
@@ -328,5 +350,6 @@ def compute_tables(res: Results, out: Path) -> ReportTables:
         t1.append(table_one(res, res.burst, "table1_burst_conditions", "burst-stress conditions"))
     play_rmse, play_acc = table_playout(res)
     timings, totals = table_timings(out, res)
-    return ReportTables(t1, table_per_condition(res), table_two(res), table_gap(res), play_rmse, play_acc,
+    return ReportTables(t1, table_per_condition(res), table_ratios(res), table_two(res), table_gap(res),
+                        play_rmse, play_acc,
                         table_ablation(res), timings, table_workers(out), totals, safety_tables(res))

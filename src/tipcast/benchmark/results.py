@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from tipcast.benchmark.grid import BASE, PRIOR, BenchmarkConfig, CellKey
-from tipcast.benchmark.profiles import PROPOSED
+from tipcast.benchmark.profiles import COMBINED, PROPOSED
 from tipcast.benchmark.tables import mean_std, pool
 
 
@@ -36,6 +36,8 @@ class Results:
         self.missing = [k for k in planned if k not in cells]
         self.rows = [Row(e, BASE, e, False) for e in self.p.classical]
         self.rows += [Row(m, BASE, m, True) for m in self.p.neural]
+        if self.p.scores_combined:
+            self.rows.append(Row(COMBINED, BASE, f"{COMBINED} ({PROPOSED} + damped velocity, online)", True))
         self.ablation_rows = [Row(PROPOSED, a.name, a.label, True) for a in self.p.ablations]
         if self.p.ablations:
             self.ablation_rows.append(
@@ -109,11 +111,12 @@ class Results:
         return m, s, len(vals)
 
     def best_baseline(self) -> Row | None:
-        """The non-Informer estimator with the lowest RMSE on lost steps pooled over every condition."""
+        """The estimator with the lowest RMSE on lost steps pooled over every condition, other than the
+        Informer and its combination."""
         cands = [
             (self.stat(r, self.p.conditions, "rmse_lost_mm")[0], r)
             for r in self.rows
-            if r.estimator != PROPOSED
+            if r.estimator not in (PROPOSED, COMBINED)
         ]
         cands = [(v, r) for v, r in cands if not math.isnan(v)]
         return min(cands, key=lambda x: x[0])[1] if cands else None

@@ -42,6 +42,7 @@ from tipcast.benchmark.grid import (
     run_cell,
     wants_safety,
 )
+from tipcast.benchmark.profiles import COMBINED, PROPOSED
 from tipcast.estimators.base import Estimator
 from tipcast.io import write_json
 from tipcast.kinematics.splits import Split
@@ -141,9 +142,12 @@ def model_bound(cfg: BenchmarkConfig, out: Path, key: CellKey, est: Estimator,
 
 
 def _training_keys(key: CellKey) -> list[CellKey]:
-    """The trained models a cell needs: its own, or for "prior alone" the base model it takes g, τ from."""
+    """The trained models a cell needs: its own, or for "prior alone" the base model it takes g, τ from,
+    or for the combination the proposed model it runs."""
     if not key.neural:
         return []
+    if key.estimator == COMBINED:
+        return [CellKey(PROPOSED, BASE, key.seed, key.condition, key.fold)]
     if key.variant == PRIOR:
         return [CellKey(key.estimator, BASE, key.seed, key.condition, key.fold)]
     return [key]

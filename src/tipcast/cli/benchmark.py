@@ -73,7 +73,7 @@ def benchmark_command(
         task=task,
         train_task=train_task,
         test_task=test_task,
-        louo=louo,
+        louo=louo or prof.name == "louo",
     )
     command = "tipcast " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     run, path = run_benchmark(cfg, out, command=command, report_only=report_only,
