@@ -284,3 +284,19 @@ def test_cross_task_needs_both_tasks_and_data():
         BenchmarkConfig(micro_profile(), data="x", train_task="Knot_Tying")
     with pytest.raises(ValueError, match="need --data"):
         BenchmarkConfig(micro_profile(), train_task="Knot_Tying", test_task="Suturing")
+
+
+def test_readme_renders_a_report_table(done):
+    """``tipcast readme``'s renderers for a committed benchmark report: every row, mean ± std, the command
+    of the run that computed it."""
+    from tipcast.benchmark.readme import benchmark_table, coverage_table
+
+    _, out, _, _ = done
+    rmse = json.loads((out / "tables" / "rmse_lost_by_condition.json").read_text())["rows"]
+    text = benchmark_table(out / "tables" / "rmse_lost_by_condition.json")
+    assert len([ln for ln in text.splitlines() if ln.startswith("| ")]) == 1 + len(rmse)  # header + rows
+    informer = next(r for r in rmse if r["estimator"] == "informer")
+    assert f"{informer['b2']:.3f}" in text
+    assert "code `" in text  # runs.json of the run that computed the cells
+    cov = coverage_table(out / "tables" / "safety_coverage.json")
+    assert "damped-velocity: coverage %" in cov and "radius / oracle" in cov

@@ -40,9 +40,62 @@ def evaluate_table(path: Path) -> str:
         ["estimator", *conditions], rows)
 
 
+def _source(path: Path) -> str:
+    """Where a benchmark table comes from: its file and the command (and code version) of the last run
+    that computed cells in that benchmark directory (``runs.json``, beside ``tables/``)."""
+    rel = f"docs/results/{path.parent.parent.name}/{path.parent.name}/{path.name}"
+    log = path.parent.parent / "runs.json"
+    runs = json.loads(log.read_text()) if log.is_file() else []
+    if not runs:
+        return f"From `{rel}`"
+    last = runs[-1]
+    return f"From `{rel}` (`{last['command']}`, code `{last['code']}`)"
+
+
+def benchmark_table(path: Path, digits: int = 3) -> str:
+    """One table of a committed ``tipcast benchmark`` report (``DIR/tables/NAME.json``): one row per raw
+    row, every numeric column except the ``*_std`` ones, which become "± std" beside their mean."""
+    d = json.loads(path.read_text())
+    rows = d["rows"]
+    cols = [k for k in rows[0] if not k.endswith("_std")]
+    body = []
+    for r in rows:
+        line = []
+        for k in cols:
+            v = r.get(k)
+            if isinstance(v, float):
+                std = r.get(f"{k}_std")
+                line.append(fmt(v, digits) + (f" ± {fmt(std, digits)}" if isinstance(std, float) else ""))
+            else:
+                line.append("—" if v is None else str(v))
+        body.append(line)
+    return f"{_source(path)} — {d['title']}:\n\n" + markdown(cols, body)
+
+
+def coverage_table(path: Path) -> str:
+    """The bound's coverage (%) and radius over the oracle's, estimator × condition, from a report's
+    ``safety_coverage.json``."""
+    d = json.loads(path.read_text())
+    est = list(dict.fromkeys(r["estimator"] for r in d["rows"]))
+    conds = list(dict.fromkeys(r["condition"] for r in d["rows"]))
+    cell = {(r["estimator"], r["condition"]): r for r in d["rows"]}
+    body = []
+    for e in est:
+        body.append([f"{e}: coverage %", *(fmt(cell[e, c]["coverage_lost_pct"], 1) for c in conds)])
+        body.append([f"{e}: radius / oracle", *(fmt(cell[e, c]["radius_over_oracle"], 2) for c in conds)])
+    return f"{_source(path)} — {d['title']}:\n\n" + markdown(["estimator", *conds], body)
+
+
 #: block name -> (renderer, file under docs/results/)
 BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "baselines": (evaluate_table, "baselines/results.json"),
+    "full-rmse": (benchmark_table, "full/tables/rmse_lost_by_condition.json"),
+    "full-ratios": (benchmark_table, "full/tables/ratio_to_best_classical.json"),
+    "full-ablation": (benchmark_table, "full/tables/ablation.json"),
+    "full-coverage": (coverage_table, "full/tables/safety_coverage.json"),
+    "cross-task-ratios": (benchmark_table, "cross-task/tables/ratio_to_best_classical.json"),
+    "louo-rmse": (benchmark_table, "louo/tables/rmse_lost_by_condition.json"),
+    "louo-ratios": (benchmark_table, "louo/tables/ratio_to_best_classical.json"),
 }
 
 
