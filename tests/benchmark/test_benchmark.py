@@ -300,3 +300,13 @@ def test_readme_renders_a_report_table(done):
     assert "code `" in text  # runs.json of the run that computed the cells
     cov = coverage_table(out / "tables" / "safety_coverage.json")
     assert "damped-velocity: coverage %" in cov and "radius / oracle" in cov
+
+
+def test_workers_table_measures_the_time_between_tasks(done):
+    """busy is the sum of the tasks' own times; between = span − busy is never negative and, for this
+    in-process micro run, small next to the span."""
+    _, out, run, _ = done
+    [row] = json.loads((out / "tables" / "workers.json").read_text())["rows"]
+    assert row["busy_s"] == pytest.approx(sum(r.elapsed_s for r in run.records))
+    assert row["between_s"] >= 0
+    assert row["between_pct"] == pytest.approx(100 * row["between_s"] / row["busy_s"])

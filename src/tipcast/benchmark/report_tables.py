@@ -305,18 +305,27 @@ def _task_records(out: Path) -> dict[str, dict]:
 
 
 def table_workers(out: Path) -> Table:
-    """Per worker: trainings and cells it ran, and its busy seconds (``tasks.json``: latest run of each)."""
-    t = Table("workers", "Work per worker (latest run of each task; busy = time inside the tasks)",
-              ["worker", "trainings", "cells", "busy s"])
-    rows: dict[str, list] = {}
+    """Per worker: trainings and cells it ran, its busy seconds (``tasks.json``: latest run of each), and
+    the time between its tasks (from its first start to its last end, minus busy): an upper bound on what
+    the engine costs (Dask's scheduling and transfers, plus any wait for a training a cell needs)."""
+    t = Table("workers", "Work per worker (latest run of each task; busy = time inside the tasks; between = "
+              "first start to last end, minus busy)", ["worker", "trainings", "cells", "busy s", "between s",
+                                                        "between / busy %"])
+    rows: dict[str, dict] = {}
     for r in _task_records(out).values():
-        row = rows.setdefault(r["worker"], [r["worker"], 0, 0, 0.0])
-        row[1 if r["kind"] == "train" else 2] += 1
-        row[3] += r["elapsed_s"]
+        row = rows.setdefault(r["worker"], {"trainings": 0, "cells": 0, "busy": 0.0, "spans": []})
+        row["trainings" if r["kind"] == "train" else "cells"] += 1
+        row["busy"] += r["elapsed_s"]
+        row["spans"].append((r["started"], r["started"] + r["elapsed_s"]))
     for w in sorted(rows):
-        name, n_train, n_cells, busy = rows[w]
-        t.rows.append([name, str(n_train), str(n_cells), fmt(busy, 1)])
-        t.raw.append({"worker": name, "trainings": n_train, "cells": n_cells, "busy_s": busy})
+        row = rows[w]
+        span = max(e for _, e in row["spans"]) - min(s for s, _ in row["spans"])
+        between = max(0.0, span - row["busy"])
+        pct = 100 * between / row["busy"] if row["busy"] > 0 else float("nan")
+        t.rows.append([w, str(row["trainings"]), str(row["cells"]), fmt(row["busy"], 1), fmt(between, 1),
+                       fmt(pct, 2)])
+        t.raw.append({"worker": w, "trainings": row["trainings"], "cells": row["cells"],
+                      "busy_s": row["busy"], "between_s": between, "between_pct": pct})
     return t
 
 
