@@ -51,25 +51,23 @@ neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``init_loss_``
 from __future__ import annotations
 
 import copy
-import dataclasses
 from collections.abc import Sequence
 from typing import Any, Self
 
 import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
-from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation
 from tipcast.estimators.hedge import bin_of as _bin_of
 from tipcast.estimators.hedge import combine_lost as _combine
 from tipcast.estimators.hedge import discounted_losses as _losses
 from tipcast.estimators.hedge import softmax as _softmax
-from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
+from tipcast.estimators.kalman import _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.registry import make_estimator
-from tipcast.kinematics.schema import DT, SCHEMA
+from tipcast.estimators.shadow_laws import kalman_run, neural_forecasts, shadow_law, shadow_tables
+from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
-from tipcast.neural.forecast import predict_source
-from tipcast.neural.windows import build_source
 from tipcast.protocol.metrics import GAP_BINS
 
 CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
@@ -92,53 +90,6 @@ def combination_bins(horizon: int, k_max: int) -> list[tuple[int, int]]:
     open-ended for estimation (its shadow errors come from k <= k_max)."""
     los = sorted({lo for _, lo, _ in GAP_BINS if lo <= k_max} | ({horizon + 1} if horizon < k_max else set()))
     return [(lo, (los[i + 1] - 1) if i + 1 < len(los) else k_max) for i, lo in enumerate(los)]
-
-
-def _law(est: Estimator, k: np.ndarray) -> tuple[str, Any]:
-    """How candidate ``est`` extrapolates k = 1..K ticks after an anchor: (kind, coefficients)."""
-    if isinstance(est, HoldLast):
-        return "hold", None
-    if isinstance(est, LinearExtrapolation):
-        return "linear", k.astype(float)
-    if isinstance(est, _VelocityBase):
-        return "velocity", est.gain_ * DT * est._basis(k)
-    if isinstance(est, _KalmanFilter):
-        F = KalmanBank(est.order, np.ones(1), np.ones(1), 1.0).F
-        return "kalman", np.stack([np.linalg.matrix_power(F, int(i))[0] for i in k])  # (K, n)
-    if isinstance(est, NeuralEstimator):
-        H = est.feature_config.horizon
-        extra = np.arange(H + 1, max(int(k[-1]), H) + 1)
-        return "neural", (H, est.prior.basis(extra), float(est.prior.basis(np.array(H))))
-    raise TypeError(f"combined: no shadow law for candidate {type(est).__name__}")
-
-
-def _tables(laws: list, K: int, P: np.ndarray, V: np.ndarray, slope: np.ndarray, kx: list,
-            fc: np.ndarray | None, far_w: np.ndarray | None) -> np.ndarray:
-    """(n, J, K, 6): each candidate's lost-tick output k = 1..K ticks after each of n anchors.
-
-    P, V, slope: (n, 6) anchor position, velocity and linear slope; kx[j]: (n, order, 6) Kalman posterior of
-    candidate j (else None); fc: (n, H, 6) the neural forecasts from the anchors; far_w: the neural
-    candidate's share of its step-H correction at k = H+1..K (``NeuralEstimator.beyond_weight``; None:
-    none)."""
-    out = np.empty((len(P), len(laws), K, N_TARGETS))
-    for j, (kind, c) in enumerate(laws):
-        if kind == "hold":
-            out[:, j] = P[:, None]
-        elif kind == "linear":
-            out[:, j] = P[:, None] + c[None, :, None] * slope[:, None]
-        elif kind == "velocity":
-            out[:, j] = P[:, None] + c[None, :, None] * V[:, None]
-        elif kind == "kalman":
-            out[:, j] = np.einsum("kn,ind->ikd", c, kx[j])
-        else:
-            H, extra, b_H = c
-            out[:, j, :min(H, K)] = fc[:, :K]
-            if K > H:
-                tail = P[:, None] + extra[None, :K - H, None] * V[:, None]
-                if far_w is not None:  # the correction of step H, carried on as the neural estimator does
-                    tail += far_w[None, :K - H, None] * (fc[:, H - 1] - (P + b_H * V))[:, None]
-                out[:, j, H:] = tail
-    return out
 
 
 class CombinedEstimator(Estimator):
@@ -192,7 +143,7 @@ class CombinedEstimator(Estimator):
         # keep weight there
         bounded = np.array([isinstance(c, HoldLast | DampedVelocity | NeuralEstimator) for c in cands])
         fitted = {"candidates_": cands, "names_": tuple(c.name for c in cands), "bins_": bins,
-                  "laws_": [_law(c, np.arange(1, K + 1)) for c in cands],
+                  "laws_": [shadow_law(c, np.arange(1, K + 1)) for c in cands],
                   "bounded_": bounded if bounded.any() else np.ones(len(cands), bool)}
         pieces = [self._pieces(fitted, s) for s in (self._weight_streams or streams)]
         nb, J = len(bins), len(cands)
@@ -258,13 +209,13 @@ class CombinedEstimator(Estimator):
         fc = None
         for j, c in enumerate(f["candidates_"]):
             if isinstance(c, _KalmanFilter):
-                est, states = _kalman_run(c, stream, S)
+                est, states = kalman_run(c, stream, S)
                 kx.append(states)
             else:
                 est = c.estimate(stream)
                 kx.append(None)
             if isinstance(c, NeuralEstimator):
-                fc = _neural_forecasts(c, stream, S)
+                fc = neural_forecasts(c, stream, S)
             outs[:, j] = est[lost]
         rx = np.flatnonzero(rec)
         prev_of = np.full(T, -1)
@@ -273,7 +224,7 @@ class CombinedEstimator(Estimator):
         slope = np.zeros((len(S), N_TARGETS))
         has = prev >= 0
         slope[has] = (P[S[has]] - P[prev[has]]) / (S[has] - prev[has])[:, None]
-        tab = _tables(f["laws_"], K, P[S], V[S], slope, kx, fc, self._far_weight(f["candidates_"]))
+        tab = shadow_tables(f["laws_"], K, P[S], V[S], slope, kx, fc, self._far_weight(f["candidates_"]))
         # shadow samples: anchor i scored at every received t = S[i] + k, k = 1..K
         i, k = np.nonzero(np.ones((len(S), K), bool))
         t, k = S[i] + k + 1, k + 1
@@ -363,7 +314,7 @@ class CombinedEstimator(Estimator):
             ne.prepare()  # the anchor's forecast (a no-op when it already ran)
             fc = ne._fc[None]
         far_w = self._far_weight(self.candidates_)
-        self._tab[r] = _tables(self.laws_, self.k_max, P, V, slope, kx, fc, far_w)[0]
+        self._tab[r] = shadow_tables(self.laws_, self.k_max, P, V, slope, kx, fc, far_w)[0]
 
     def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         self._fill()  # before the neural candidate sees the next packet
@@ -432,35 +383,6 @@ class CombinedEstimator(Estimator):
             kx.append(c._bank.x[0][None].copy() if isinstance(c, _KalmanFilter) else None)
         P, V = frame[SCHEMA.psm_position][None].copy(), frame[SCHEMA.psm_velocity][None].copy()
         self._pending, self._pending_state = r, (P, V, slope, kx)
-
-
-def _kalman_run(est: _KalmanFilter, stream: ReceivedStream, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The filter's estimates (T, 6) and its posterior states (len(at), order, 6) at ticks ``at``."""
-    est.reset()
-    bank = est._bank
-    frames, rec = stream.trial.frames, stream.received
-    out = np.empty((len(stream), N_TARGETS))
-    states = np.zeros((len(at), est.order, N_TARGETS))
-    want = np.zeros(len(stream), dtype=bool)
-    want[at] = True
-    n = 0
-    for t in range(len(stream)):
-        x = bank.step(frames[t, SCHEMA.psm_position] if rec[t] else None)
-        out[t] = est.mean_position_ if x is None else x[0]
-        if want[t]:
-            states[n] = bank.x[0]
-            n += 1
-    return out, states
-
-
-def _neural_forecasts(est: NeuralEstimator, stream: ReceivedStream, at: np.ndarray) -> np.ndarray:
-    """(len(at), H, 6) the neural forecasts from anchors ``at`` (received ticks), in one batched pass."""
-    src = build_source([stream], est.prior, est.stats, est.feature_config, anchors="all")
-    keep = np.isin(src.anchors - (est.feature_config.seq_len - 1), at)
-    src = dataclasses.replace(src, anchors=src.anchors[keep], stream_of=src.stream_of[keep],
-                              group_of=src.group_of[keep])
-    fc, _ = predict_source(est.model, src, est.prior, est.stats, est.batch_size, proj=est._proj)
-    return fc
 
 
 def combined_from_checkpoint(path: str, **params: Any) -> CombinedEstimator:

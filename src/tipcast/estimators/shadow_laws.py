@@ -1,0 +1,100 @@
+"""Each candidate's lost-tick output k = 1..K ticks after an anchor, for ``combined``'s shadow errors.
+
+A classical candidate's output k ticks after its last packet is a formula on its state at that packet
+(hold-last p; linear p + k·slope; velocity / damped velocity p + c(k)·v; Kalman row 0 of F^k times the
+posterior state); the neural candidate's is its forecast from that anchor, and beyond its horizon its own
+beyond-horizon rule. ``shadow_law`` gives the formula once per candidate, ``shadow_tables`` evaluates it for
+many anchors at once, and ``kalman_run`` / ``neural_forecasts`` give the states and forecasts a whole stream
+needs (batched, so ``CombinedEstimator.estimate`` equals stepping it tick by tick)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from tipcast.estimators.base import N_TARGETS, Estimator
+from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
+from tipcast.estimators.neural import NeuralEstimator
+from tipcast.kinematics.schema import DT, SCHEMA
+from tipcast.network.stream import ReceivedStream
+from tipcast.neural.forecast import predict_source
+from tipcast.neural.windows import build_source
+
+
+def shadow_law(est: Estimator, k: np.ndarray) -> tuple[str, Any]:
+    """How candidate ``est`` extrapolates k = 1..K ticks after an anchor: (kind, coefficients)."""
+    if isinstance(est, HoldLast):
+        return "hold", None
+    if isinstance(est, LinearExtrapolation):
+        return "linear", k.astype(float)
+    if isinstance(est, _VelocityBase):
+        return "velocity", est.gain_ * DT * est._basis(k)
+    if isinstance(est, _KalmanFilter):
+        F = KalmanBank(est.order, np.ones(1), np.ones(1), 1.0).F
+        return "kalman", np.stack([np.linalg.matrix_power(F, int(i))[0] for i in k])  # (K, n)
+    if isinstance(est, NeuralEstimator):
+        H = est.feature_config.horizon
+        extra = np.arange(H + 1, max(int(k[-1]), H) + 1)
+        return "neural", (H, est.prior.basis(extra), float(est.prior.basis(np.array(H))))
+    raise TypeError(f"combined: no shadow law for candidate {type(est).__name__}")
+
+
+def shadow_tables(laws: list, K: int, P: np.ndarray, V: np.ndarray, slope: np.ndarray, kx: list,
+            fc: np.ndarray | None, far_w: np.ndarray | None) -> np.ndarray:
+    """(n, J, K, 6): each candidate's lost-tick output k = 1..K ticks after each of n anchors.
+
+    P, V, slope: (n, 6) anchor position, velocity and linear slope; kx[j]: (n, order, 6) Kalman posterior of
+    candidate j (else None); fc: (n, H, 6) the neural forecasts from the anchors; far_w: the neural
+    candidate's share of its step-H correction at k = H+1..K (``NeuralEstimator.beyond_weight``; None:
+    none)."""
+    out = np.empty((len(P), len(laws), K, N_TARGETS))
+    for j, (kind, c) in enumerate(laws):
+        if kind == "hold":
+            out[:, j] = P[:, None]
+        elif kind == "linear":
+            out[:, j] = P[:, None] + c[None, :, None] * slope[:, None]
+        elif kind == "velocity":
+            out[:, j] = P[:, None] + c[None, :, None] * V[:, None]
+        elif kind == "kalman":
+            out[:, j] = np.einsum("kn,ind->ikd", c, kx[j])
+        else:
+            H, extra, b_H = c
+            out[:, j, :min(H, K)] = fc[:, :K]
+            if K > H:
+                tail = P[:, None] + extra[None, :K - H, None] * V[:, None]
+                if far_w is not None:  # the correction of step H, carried on as the neural estimator does
+                    tail += far_w[None, :K - H, None] * (fc[:, H - 1] - (P + b_H * V))[:, None]
+                out[:, j, H:] = tail
+    return out
+
+
+def kalman_run(est: _KalmanFilter, stream: ReceivedStream, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The filter's estimates (T, 6) and its posterior states (len(at), order, 6) at ticks ``at``."""
+    est.reset()
+    bank = est._bank
+    frames, rec = stream.trial.frames, stream.received
+    out = np.empty((len(stream), N_TARGETS))
+    states = np.zeros((len(at), est.order, N_TARGETS))
+    want = np.zeros(len(stream), dtype=bool)
+    want[at] = True
+    n = 0
+    for t in range(len(stream)):
+        x = bank.step(frames[t, SCHEMA.psm_position] if rec[t] else None)
+        out[t] = est.mean_position_ if x is None else x[0]
+        if want[t]:
+            states[n] = bank.x[0]
+            n += 1
+    return out, states
+
+
+def neural_forecasts(est: NeuralEstimator, stream: ReceivedStream, at: np.ndarray) -> np.ndarray:
+    """(len(at), H, 6) the neural forecasts from anchors ``at`` (received ticks), in one batched pass."""
+    src = build_source([stream], est.prior, est.stats, est.feature_config, anchors="all")
+    keep = np.isin(src.anchors - (est.feature_config.seq_len - 1), at)
+    src = dataclasses.replace(src, anchors=src.anchors[keep], stream_of=src.stream_of[keep],
+                              group_of=src.group_of[keep])
+    fc, _ = predict_source(est.model, src, est.prior, est.stats, est.batch_size, proj=est._proj)
+    return fc
