@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/engine_check.py cluster [--out runs/engine]  # dask scheduler + 2 dask workers
     .venv/bin/python benchmarks/engine_check.py scaling [--out runs/engine] [--no-overhead]  # 1 vs 2 workers
     .venv/bin/python benchmarks/engine_check.py worker [--out runs/engine]   # per-task time in a Dask worker
+    .venv/bin/python benchmarks/engine_check.py gaps --out runs/full         # the engine's cost in a real run
 
 ``cluster``: starts ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (1 thread each), runs a
 small profile on built-in synthetic data against ``--scheduler tcp://127.0.0.1:PORT`` and in-process, and
@@ -12,6 +13,9 @@ run slower inside a worker).
 ``scaling``: the ``medium`` profile with ``--workers 1`` (in-process), ``--workers 1`` on a LocalCluster (the
 same serial work through Dask: the difference is Dask's overhead) and ``--workers 2``; prints wall-clock,
 speed-up, overhead per task relative to the mean task time, and whether the cells are identical.
+``gaps``: from a finished benchmark directory's ``tasks.json`` (worker, start and duration of every task), per
+worker the gap from the end of each task to the start of its next one — the engine's cost per task
+(scheduling, sending the arguments and the result) plus any wait for a training a cell depends on.
 Traffic stays on 127.0.0.1; every process is stopped at the end.
 """
 
@@ -27,6 +31,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from tipcast.benchmark.engine import local_cluster
@@ -154,9 +159,34 @@ def worker(out: Path) -> None:
         print(f"{label}: wall {wall:.1f} s; trainings {tr:.1f} s; cells {ce:.1f} s", flush=True)
 
 
+def gaps(out: Path) -> None:
+    """Per worker: tasks, busy s, the gaps between consecutive tasks (median, p90, sum) relative to busy."""
+    records = json.loads((out / "tasks.json").read_text()).values()
+    by_worker: dict[str, list[dict]] = {}
+    for r in records:
+        by_worker.setdefault(r["worker"], []).append(r)
+    all_gaps, all_busy = [], 0.0
+    for w, rs in sorted(by_worker.items()):
+        rs.sort(key=lambda r: r["started"])
+        busy = sum(r["elapsed_s"] for r in rs)
+        ends = [r["started"] + r["elapsed_s"] for r in rs[:-1]]
+        g = np.array([b["started"] - e for e, b in zip(ends, rs[1:], strict=True)])
+        cells = np.array([r["elapsed_s"] for r in rs if r["kind"] == "cell"])
+        all_gaps += list(g)
+        all_busy += busy
+        print(f"{w}: {len(rs)} tasks, busy {busy:.1f} s; gap between tasks median "
+              f"{1e3 * np.median(g):.1f} ms, p90 {1e3 * np.quantile(g, 0.9):.1f} ms, max {np.max(g):.2f} s, "
+              f"sum {g.sum():.1f} s "
+              f"= {100 * g.sum() / busy:.2f} % of busy; median cell {np.median(cells):.2f} s "
+              f"(median gap = {100 * np.median(g) / np.median(cells):.2f} % of it)")
+    g = np.array(all_gaps)
+    print(f"all workers: {len(g)} gaps, sum {g.sum():.1f} s = {100 * g.sum() / all_busy:.2f} % of "
+          f"{all_busy:.0f} s busy")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("cluster", "scaling", "worker"))
+    ap.add_argument("what", choices=("cluster", "scaling", "worker", "gaps"))
     ap.add_argument("--out", type=Path, default=Path("runs/engine"))
     ap.add_argument("--no-overhead", action="store_true", help="scaling: skip the LocalCluster-of-1 run")
     args = ap.parse_args()
@@ -164,7 +194,7 @@ def main() -> None:
     if args.what == "scaling":
         scaling(args.out, overhead_run=not args.no_overhead)
     else:
-        {"cluster": cluster, "worker": worker}[args.what](args.out)
+        {"cluster": cluster, "worker": worker, "gaps": gaps}[args.what](args.out)
 
 
 if __name__ == "__main__":
