@@ -40,11 +40,15 @@ def benchmark_command(
     ] = None,
     test_task: Annotated[str | None, typer.Option(help="... and test on this one (users E, I)")] = None,
     profile: Annotated[
-        str, typer.Option(help="quick (make run, <= 10 min) or full (the protocol)")
+        str, typer.Option(help="quick (make run, <= 10 min), medium, full (the protocol) or louo (8 folds, "
+                          "classical + Informer)")
     ] = "quick",
     seeds: Annotated[
         int | None, typer.Option(min=1, help="training seeds per neural model (overrides the profile)")
     ] = None,
+    ablations: Annotated[
+        bool, typer.Option("--ablations/--no-ablations", help="train and score the profile's ablations")
+    ] = True,
     louo: Annotated[
         bool, typer.Option("--louo", help="the 8 leave-one-user-out folds instead of the protocol split")
     ] = False,
@@ -67,6 +71,8 @@ def benchmark_command(
     prof = get_profile(one_of(profile, PROFILES, "--profile", "profile"))
     if seeds is not None:
         prof = dataclasses.replace(prof, seeds=seeds)
+    if not ablations:
+        prof = dataclasses.replace(prof, ablations=())
     cfg = BenchmarkConfig(
         profile=prof,
         data=None if data is None else str(data),
