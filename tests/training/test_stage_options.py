@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stats_for
+from tests.training.test_linear_stage import _config as _tiny_config
 
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.network.stream import ReceivedStream
@@ -108,11 +109,8 @@ def test_gated_stage_applies_each_map_to_its_windows() -> None:
 
 
 def _config(**kw) -> TrainConfig:
-    base = dict(model="gru", model_params={"d_model": 8, **OPTS}, features=CFG.model_dump(), max_steps=2,
-                eval_every=2, batch_size=16, warmup_steps=1, train_conditions=("c3", "b1"),
-                val_conditions=("c3", "b1"), num_threads=1, patience=100, linear_traces=1)
-    base.update(kw)
-    return TrainConfig.from_dict(base)
+    """test_linear_stage's tiny training config, with this file's stage options on."""
+    return _tiny_config(**{"model_params": {"d_model": 8, **OPTS}, **kw})
 
 
 def test_trainer_fits_both_maps_and_the_checkpoint_keeps_them(tmp_path) -> None:
