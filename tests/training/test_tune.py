@@ -12,7 +12,7 @@ from tests.training.helpers import short_trials
 
 from tipcast.kinematics.splits import split_by_user
 from tipcast.training.config import TrainConfig
-from tipcast.training.tune import tune
+from tipcast.training.tune import default_params, tune
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +35,8 @@ def _run(split, out, storage=None, trials=3):
 def test_tune_sqlite_writes_a_config_train_accepts_and_resumes(tmp_path, split) -> None:
     study = _run(split, tmp_path)
     assert len(study.trials) == 3 and (tmp_path / "study.db").is_file()
+    # trial 0 is the shipped default, scored under the study's own objective (the reference)
+    assert study.trials[0].params == default_params("gru", _base())
     finished = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert finished and all(0 < t.value < 10 for t in finished)
     # every trial reported the trainer's score at its evaluation points (what the pruner reads)

@@ -41,7 +41,11 @@ def tune_command(
     config: Annotated[Path | None, typer.Option(help="base training config (JSON or TOML); the search "
                                                 "overrides its model size, window, horizon and lr")] = None,
     max_steps: Annotated[int, typer.Option(min=1, help="training steps per trial")] = 600,
-    seed: Annotated[int, typer.Option(help="sampler seed")] = 0,
+    seed: Annotated[int, typer.Option(help="sampler seed (give each process of a shared study its own)")] = 0,
+    threads: Annotated[int, typer.Option(min=1, help="torch threads per trial (small models: 1 is fastest; "
+                                         "run one process per core)")] = 1,
+    max_minutes: Annotated[float, typer.Option(min=0.1, help="wall-clock safety cap per trial; the step "
+                                               "budget should end every trial")] = 120.0,
 ) -> None:
     """Each trial trains on users B, D, F, G, H and is scored on user C only (test users untouched); the
     best trial's config is written as a file `tipcast train --config` takes."""
@@ -50,7 +54,8 @@ def tune_command(
         _check_storage(storage)
     base = TrainConfig.load(config) if config is not None else TrainConfig()
     base = base.with_overrides(source="command-line options", model=model, max_steps=max_steps,
-                               eval_every=max(1, max_steps // 6))
+                               eval_every=max(1, max_steps // 6), num_threads=threads,
+                               max_minutes=max_minutes)
     split = load_split(data, task)
     st = tune(model, split, out, trials, base=base, storage=storage, study_name=study, timeout_s=timeout,
               seed=seed)

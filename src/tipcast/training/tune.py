@@ -23,11 +23,13 @@ from typing import Any
 
 import numpy as np
 import optuna
+from optuna.trial import TrialState
 
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import save_figure, write_json
 from tipcast.kinematics.splits import Split
+from tipcast.models.params import PARAMS
 from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import compute_metrics
 from tipcast.protocol.streams import fit_streams, make_streams, training_stats
@@ -47,7 +49,7 @@ def suggest(trial: optuna.Trial, model: str) -> dict[str, Any]:
                   "e_layers": trial.suggest_int("e_layers", 1, 3), "d_ff": 2 * d_model,
                   "dropout": trial.suggest_float("dropout", 0.0, 0.2)}
     elif model in ("lstm", "gru", "rnn"):
-        params = {"d_model": trial.suggest_int("d_model", 32, 160, step=16),
+        params = {"d_model": trial.suggest_int("d_model", 32, 160, step=4),
                   "n_layers": trial.suggest_int("n_layers", 1, 3)}
     elif model == "tcn":
         params = {"d_model": trial.suggest_int("d_model", 32, 128, step=8)}
@@ -62,6 +64,22 @@ def suggest(trial: optuna.Trial, model: str) -> dict[str, Any]:
                 "horizon": trial.suggest_categorical("horizon", [16, 32, 48])}
     return {"model_params": params, "features": features,
             "lr": trial.suggest_float("lr", 3e-4, 5e-3, log=True)}
+
+
+def default_params(model: str, base: TrainConfig) -> dict[str, Any]:
+    """``base``'s values of the searched parameters, in ``suggest``'s names: enqueued as the study's first
+    trial, so the study scores the shipped default under its own objective (the reference every other trial
+    is compared with)."""
+    cfg = base.with_overrides(model=model)
+    params, feats = cfg.to_dict()["model_params"], cfg.features
+    full = {**PARAMS[model]().model_dump(), **params}
+    names = {"informer": ("d_model", "n_heads", "e_layers", "dropout"), "tcn": ("d_model",),
+             "lstm": ("d_model", "n_layers"), "gru": ("d_model", "n_layers"), "rnn": ("d_model", "n_layers"),
+             "transformer": ("d_model", "n_heads", "n_layers")}[model]
+    out = {k: full[k] for k in names}
+    out.update(linear_ticks=full["linear_ticks"], seq_len=feats.seq_len, label_len=feats.label_len,
+               horizon=feats.horizon, lr=cfg.lr)
+    return out
 
 
 def trial_config(base: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
@@ -121,10 +139,15 @@ def tune(model: str, split: Split, out: Path | str, trials: int, base: TrainConf
             raise optuna.TrialPruned("non-finite validation score")
         return value
 
-    remaining = max(0, trials - len([t for t in study.trials if t.state.is_finished()]))
+    if not study.trials:
+        study.enqueue_trial(default_params(model, base), skip_if_exists=True)
+    finished = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
+    remaining = max(0, trials - len([t for t in study.trials if t.state in finished]))
     if remaining:
+        # several processes (one study, one storage) together stop at ``trials`` finished trials, not each
+        stop = optuna.study.MaxTrialsCallback(trials, states=finished)
         study.optimize(objective, n_trials=remaining, timeout=timeout_s, show_progress_bar=progress,
-                       catch=(ValueError,))
+                       catch=(ValueError,), callbacks=[stop])
     write_results(study, out)
     return study
 
