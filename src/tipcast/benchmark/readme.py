@@ -96,6 +96,7 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "cross-task-ratios": (benchmark_table, "cross-task/tables/ratio_to_best_classical.json"),
     "louo-rmse": (benchmark_table, "louo/tables/rmse_lost_by_condition.json"),
     "louo-ratios": (benchmark_table, "louo/tables/ratio_to_best_classical.json"),
+    "louo-folds": (benchmark_table, "louo/tables/ratio_by_fold.json"),
 }
 
 

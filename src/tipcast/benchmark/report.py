@@ -142,6 +142,8 @@ def section_tables_one_and_conditions(tables: ReportTables) -> list[str]:
     )
     L += _table(tables.per_condition)
     L += _table(tables.ratios)
+    if tables.folds is not None:
+        L += _table(tables.folds)
     L += _table(tables.table_two)
     L += [
         "Mean over seeds; `loss %` is the measured loss rate of the traces. Accuracy per axis "

@@ -80,6 +80,34 @@ def table_ratios(res: Results) -> Table:
     return t
 
 
+def table_folds(res: Results) -> Table | None:
+    """Leave one user out: per test user, the proposed model's lost-step RMSE over the best classical
+    estimator's of that fold and condition (mean over seeds). The pooled ratio table hides which surgeons
+    a model helps least; this shows it. ``None`` with one fold or no proposed model."""
+    folds = sorted({k.fold for k in res.planned})
+    if len(folds) < 2 or res.proposed() is None:
+        return None
+    conds = list(res.p.conditions)
+
+    def rmse(estimator: str, cond: str, fold: str) -> float:
+        vals = [c["metrics"]["rmse_lost_mm"] for k, c in res.cells.items()
+                if (k.estimator, k.variant, k.condition, k.fold) == (estimator, BASE, cond, fold)]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    t = Table("ratio_by_fold", f"Per test user (leave one user out): {PROPOSED} over the best classical "
+              "estimator of each condition and fold (RMSE on lost steps; < 1 is better)",
+              ["test user", *conds])
+    for fold in folds:
+        ratios = {}
+        for c in conds:
+            best = [v for v in (rmse(e, c, fold) for e in res.p.classical) if not math.isnan(v)]
+            ratios[c] = rmse(PROPOSED, c, fold) / min(best) if best else float("nan")
+        user = fold.removeprefix("louo-")
+        t.rows.append([user, *[fmt(ratios[c], 3) for c in conds]])
+        t.raw.append({"test user": user, **ratios})
+    return t
+
+
 def table_per_condition(res: Results) -> Table:
     conds = list(res.p.conditions)
     t = Table(
@@ -346,9 +374,12 @@ class ReportTables:
     totals: dict[str, float] = field(default_factory=dict)
     #: the safe-output tables (``report_safety``): coverage, coverage by gap, governor, r_max
     safety: list[Table] = field(default_factory=list)
+    #: per test user (leave one user out only)
+    folds: Table | None = None
 
     def all(self) -> list[Table]:
-        return [*self.table_one, self.per_condition, self.ratios, self.table_two, self.gap, *self.safety,
+        return [*self.table_one, self.per_condition, self.ratios, *([self.folds] if self.folds else []),
+                self.table_two, self.gap, *self.safety,
                 self.playout_rmse, self.playout_accuracy, self.ablation, self.timings, self.workers]
 
 
@@ -361,4 +392,5 @@ def compute_tables(res: Results, out: Path) -> ReportTables:
     timings, totals = table_timings(out, res)
     return ReportTables(t1, table_per_condition(res), table_ratios(res), table_two(res), table_gap(res),
                         play_rmse, play_acc,
-                        table_ablation(res), timings, table_workers(out), totals, safety_tables(res))
+                        table_ablation(res), timings, table_workers(out), totals, safety_tables(res),
+                        table_folds(res))
