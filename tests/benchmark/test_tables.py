@@ -43,3 +43,24 @@ def test_mean_std_and_table_outputs(tmp_path):
     t.write(tmp_path)
     assert (tmp_path / "t.csv").read_text() == "a,b,c\nx,1.0,\n"
     assert t.markdown().splitlines() == ["| a | b |", "|---|---|", "| x | 1.0 |"]
+
+
+def test_ratio_by_fold_uses_each_folds_own_best_classical() -> None:
+    from tipcast.benchmark.grid import BASE, BenchmarkConfig, CellKey
+    from tipcast.benchmark.profiles import Profile
+    from tipcast.benchmark.report_tables import table_folds
+    from tipcast.benchmark.results import Results
+
+    prof = Profile(name="t", classical=("velocity", "damped-velocity"), neural=("informer",),
+                   conditions=("c1",), seeds=1, ablations=(), combined=False)
+    rmse = {("velocity", "louo-B"): 2.0, ("damped-velocity", "louo-B"): 4.0, ("informer", "louo-B"): 1.0,
+            ("velocity", "louo-C"): 3.0, ("damped-velocity", "louo-C"): 1.5, ("informer", "louo-C"): 3.0}
+    cells = {CellKey(e, BASE, 0 if e == "informer" else None, "c1", f): {"metrics": {"rmse_lost_mm": v}}
+             for (e, f), v in rmse.items()}
+    res = Results(BenchmarkConfig(prof, louo=True), cells, list(cells))
+    t = table_folds(res)
+    assert [r["test user"] for r in t.raw] == ["B", "C"]
+    assert t.raw[0]["c1"] == 0.5 and t.raw[1]["c1"] == 2.0  # B: over velocity's 2.0; C: over DV's 1.5
+    one = Results(BenchmarkConfig(prof), {k: v for k, v in cells.items() if k.fold == "louo-B"},
+                  [k for k in cells if k.fold == "louo-B"])
+    assert table_folds(one) is None  # one fold: the pooled ratio table says it all

@@ -44,8 +44,8 @@ class Ablation:
 #: λ1 = 0, network features on, position MSE only, no projection, the linear stage on). Objective terms are
 #: ``tipcast.objectives.ObjectiveConfig`` weights, set by order of magnitude so that each term is a visible
 #: fraction of the O(1) normalised position loss (not tuned: tuning would need validation-only sweeps).
-#: "prior alone" needs no training (``grid.PRIOR``). The encoder loss L_enc (split mode) is not ablated: the
-#: trainer does not pass encoder latents to the objective.
+#: "prior alone" needs no training (``grid.PRIOR``). The encoder loss L_enc (split mode, off by default) is
+#: not in the grid: its ablation on user C is ``benchmarks/encoder_loss.py`` (BENCHMARKS.md).
 ALL_ABLATIONS: tuple[Ablation, ...] = (
     Ablation("pos-aware", "M_pos on (λ1 = 1)", {"model_params": {"pos_aware_lambda": 1.0}}),
     Ablation("no-netfeat", "network features off", {"features": {"network_features": False}}),

@@ -251,9 +251,10 @@ def section_ablation(cfg: BenchmarkConfig, tables: ReportTables) -> list[str]:
     L = _table(tables.ablation)
     L.append(
         "Δ is relative to the base Informer over all conditions (positive = worse). Objective-term weights "
-        "(`tipcast.benchmark.profiles.ALL_ABLATIONS`) are set by order of magnitude, not tuned. Not ablated: "
-        "the encoder loss L_enc (the trainer does not pass encoder latents to the objective). The last two "
-        "rows separate what the network adds from the prior it corrects.\n"
+        "(`tipcast.benchmark.profiles.ALL_ABLATIONS`) are set by order of magnitude, not tuned. Not in this "
+        "grid: the encoder loss L_enc (wired, off by default; its ablation on user C is "
+        "`benchmarks/encoder_loss.py`, in BENCHMARKS.md). The last two rows separate what the network adds "
+        "from the prior it corrects.\n"
     )
     if len(p.ablations) < len(ALL_ABLATIONS):
         L.append(
