@@ -59,7 +59,7 @@ def test_ratio_by_fold_uses_each_folds_own_best_classical() -> None:
              for (e, f), v in rmse.items()}
     res = Results(BenchmarkConfig(prof, louo=True), cells, list(cells))
     t = table_folds(res)
-    assert [r["test user"] for r in t.raw] == ["B", "C"]
+    assert [(r["test user"], r["estimator"]) for r in t.raw] == [("B", "informer"), ("C", "informer")]
     assert t.raw[0]["c1"] == 0.5 and t.raw[1]["c1"] == 2.0  # B: over velocity's 2.0; C: over DV's 1.5
     one = Results(BenchmarkConfig(prof), {k: v for k, v in cells.items() if k.fold == "louo-B"},
                   [k for k in cells if k.fold == "louo-B"])

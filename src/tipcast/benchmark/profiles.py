@@ -133,11 +133,11 @@ MEDIUM = Profile(name="medium", traces=2, seeds=1, train={**QUICK.train, "max_st
 FULL = Profile(name="full", traces=5, seeds=3, ablation_seeds=1,
                train={"num_threads": 1, "max_minutes": 120.0, "max_steps": 800})
 
-#: leave-one-user-out (8 folds, each test user once; ``--louo`` implied): the classical estimators and the
-#: Informer, seed 0, the full profile's budget; no other network, no ablation, no combination (its cells
-#: are the costliest, and the protocol asks LOUO of the classical estimators and the Informer).
-LOUO = Profile(name="louo", traces=5, seeds=1, neural=(PROPOSED,), ablations=(), train=FULL.train,
-               combined=False)
+#: leave-one-user-out (8 folds, each test user once; ``--louo`` implied): the classical estimators, the
+#: Informer (seed 0, the full profile's budget) and its combination with damped velocity (the live path's
+#: default: per test user the bare model is worse than damped velocity on some bursts, and the combination
+#: is what is meant to stop that); no other network, no ablation.
+LOUO = Profile(name="louo", traces=5, seeds=1, neural=(PROPOSED,), ablations=(), train=FULL.train)
 
 PROFILES: dict[str, Profile] = {p.name: p for p in (QUICK, MEDIUM, FULL, LOUO)}
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from tipcast.benchmark.grid import BASE
-from tipcast.benchmark.profiles import PROPOSED
+from tipcast.benchmark.profiles import COMBINED, PROPOSED
 from tipcast.benchmark.report_safety import safety_tables
 from tipcast.benchmark.results import Results, condition_sets
 from tipcast.benchmark.tables import Table, fmt, fmt_pm, mean_std, pool
@@ -81,30 +81,33 @@ def table_ratios(res: Results) -> Table:
 
 
 def table_folds(res: Results) -> Table | None:
-    """Leave one user out: per test user, the proposed model's lost-step RMSE over the best classical
-    estimator's of that fold and condition (mean over seeds). The pooled ratio table hides which surgeons
-    a model helps least; this shows it. ``None`` with one fold or no proposed model."""
+    """Leave one user out: per test user, the proposed model's (and its combination's) lost-step RMSE over
+    the best classical estimator's of that fold and condition (mean over seeds). The pooled ratio table
+    hides which surgeons a model helps least; this shows it. ``None`` with one fold or no proposed model."""
     folds = sorted({k.fold for k in res.planned})
     if len(folds) < 2 or res.proposed() is None:
         return None
     conds = list(res.p.conditions)
+    learned = [PROPOSED, *([COMBINED] if res.p.scores_combined else [])]
 
     def rmse(estimator: str, cond: str, fold: str) -> float:
         vals = [c["metrics"]["rmse_lost_mm"] for k, c in res.cells.items()
                 if (k.estimator, k.variant, k.condition, k.fold) == (estimator, BASE, cond, fold)]
         return float(np.mean(vals)) if vals else float("nan")
 
-    t = Table("ratio_by_fold", f"Per test user (leave one user out): {PROPOSED} over the best classical "
-              "estimator of each condition and fold (RMSE on lost steps; < 1 is better)",
-              ["test user", *conds])
+    t = Table("ratio_by_fold", f"Per test user (leave one user out): {' and '.join(learned)} over the best "
+              "classical estimator of each condition and fold (RMSE on lost steps; < 1 is better)",
+              ["test user", "estimator", *conds])
     for fold in folds:
-        ratios = {}
+        best = {}
         for c in conds:
-            best = [v for v in (rmse(e, c, fold) for e in res.p.classical) if not math.isnan(v)]
-            ratios[c] = rmse(PROPOSED, c, fold) / min(best) if best else float("nan")
+            vals = [v for v in (rmse(e, c, fold) for e in res.p.classical) if not math.isnan(v)]
+            best[c] = min(vals) if vals else float("nan")
         user = fold.removeprefix("louo-")
-        t.rows.append([user, *[fmt(ratios[c], 3) for c in conds]])
-        t.raw.append({"test user": user, **ratios})
+        for est in learned:
+            ratios = {c: rmse(est, c, fold) / best[c] for c in conds}
+            t.rows.append([user, est, *[fmt(ratios[c], 3) for c in conds]])
+            t.raw.append({"test user": user, "estimator": est, **ratios})
     return t
 
 
