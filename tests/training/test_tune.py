@@ -46,6 +46,9 @@ def test_tune_sqlite_writes_a_config_train_accepts_and_resumes(tmp_path, split) 
     assert cfg.model == "gru" and cfg.features.seq_len == best["features"]["seq_len"]
     assert cfg.model_params == study.best_trial.user_attrs["config"]["model_params"]
     assert (tmp_path / "optimization_history.png").stat().st_size > 1000
+    assert len(finished) == 3  # the median pruner waits for 5 trials: none pruned yet
+    importances = json.loads((tmp_path / "param_importances.json").read_text())
+    assert set(importances) <= set(study.best_trial.params) and abs(sum(importances.values()) - 1) < 1e-6
     again = _run(split, tmp_path, trials=4)  # the same folder continues the study: one more trial
     assert len(again.trials) == 4
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import optuna
+from optuna.importance import FanovaImportanceEvaluator
 from optuna.trial import TrialState
 
 from tipcast.estimators.extrapolation import DampedVelocity
@@ -153,7 +154,8 @@ def tune(model: str, split: Split, out: Path | str, trials: int, base: TrainConf
 
 
 def write_results(study: optuna.Study, out: Path) -> None:
-    """The best trial's config, every trial as JSON, and the optimisation history as a PNG."""
+    """The best trial's config, every trial as JSON, the parameters' importances and the optimisation history
+    as a PNG."""
     rows = [{"number": t.number, "state": t.state.name, "value": t.value, "params": t.params,
              "last_step": max(t.intermediate_values, default=None)} for t in study.trials]
     write_json(rows, out / "trials.json")
@@ -162,6 +164,10 @@ def write_results(study: optuna.Study, out: Path) -> None:
         return
     best = study.best_trial
     write_json(best.user_attrs["config"], out / "best_config.json")
+    if len(done) >= 3:  # fANOVA (Optuna's default evaluator) on the finished trials: which knobs matter
+        fanova = FanovaImportanceEvaluator(seed=0)
+        importances = optuna.importance.get_param_importances(study, evaluator=fanova)
+        write_json({k: float(v) for k, v in importances.items()}, out / "param_importances.json")
     from optuna.visualization.matplotlib import plot_optimization_history  # matplotlib: only for the plot
 
     with warnings.catch_warnings():
