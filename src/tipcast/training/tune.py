@@ -103,6 +103,19 @@ def validation_score(est: NeuralEstimator, split: Split, val_streams: dict[str, 
     return float(np.mean(ratios))
 
 
+def objective_streams(split: Split, conditions: Sequence[str] = ALL_CONDITIONS
+                      ) -> tuple[dict[str, list[ReceivedStream]], dict[str, float]]:
+    """The objective's validation streams (user C, trace seeds ``VAL_SEEDS``) per condition, and damped
+    velocity's lost-step RMSE on each (the denominator of ``validation_score``)."""
+    val_streams = {c: make_streams(split.val, c, VAL_SEEDS) for c in conditions}
+    ref = DampedVelocity().fit(fit_streams(split.train))
+    mean, std = training_stats(split.train)
+    prior_rmse = {c: compute_metrics([s.truth for s in ss], [ref.estimate(s) for s in ss],
+                                     [s.received for s in ss], mean, std)["rmse_lost_mm"]
+                  for c, ss in val_streams.items()}
+    return val_streams, prior_rmse
+
+
 def tune(model: str, split: Split, out: Path | str, trials: int, base: TrainConfig | None = None,
          storage: str | None = None, study_name: str | None = None, timeout_s: float | None = None,
          seed: int = 0, conditions: Sequence[str] = ALL_CONDITIONS, progress: bool = True) -> optuna.Study:
@@ -116,12 +129,7 @@ def tune(model: str, split: Split, out: Path | str, trials: int, base: TrainConf
                                 direction="minimize", load_if_exists=True,
                                 sampler=optuna.samplers.TPESampler(seed=seed),
                                 pruner=optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=1))
-    val_streams = {c: make_streams(split.val, c, VAL_SEEDS) for c in conditions}
-    ref = DampedVelocity().fit(fit_streams(split.train))
-    mean, std = training_stats(split.train)
-    prior_rmse = {c: compute_metrics([s.truth for s in ss], [ref.estimate(s) for s in ss],
-                                     [s.received for s in ss], mean, std)["rmse_lost_mm"]
-                  for c, ss in val_streams.items()}
+    val_streams, prior_rmse = objective_streams(split, conditions)
 
     def objective(trial: optuna.Trial) -> float:
         cfg = trial_config(base.with_overrides(model=model), suggest(trial, model))
