@@ -12,7 +12,7 @@ from tests.training.helpers import short_trials
 
 from tipcast.kinematics.splits import split_by_user
 from tipcast.training.config import TrainConfig
-from tipcast.training.tune import default_params, tune
+from tipcast.training.tune import default_params, suggest, tune
 
 
 @pytest.fixture(scope="module")
@@ -59,3 +59,11 @@ def test_tune_postgres_shares_one_study(tmp_path, split) -> None:
     a = _run(split, tmp_path / "a", storage=url, trials=1)
     b = _run(split, tmp_path / "b", storage=url, trials=2)  # another process/machine: same study
     assert b.study_name == a.study_name and len(b.trials) == 2
+
+
+@pytest.mark.parametrize("model", ["informer", "lstm", "gru", "rnn", "tcn", "transformer"])
+def test_default_params_name_exactly_what_suggest_searches(model) -> None:
+    # default_params lists the searched names per model beside suggest(): this keeps the two in step
+    trial = optuna.create_study().ask()
+    suggest(trial, model)
+    assert set(default_params(model, TrainConfig())) == set(trial.params)
