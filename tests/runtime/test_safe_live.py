@@ -35,8 +35,9 @@ def fitted():
     return est, bound, limits, scored
 
 
-def live_run(est, safety, stream, seed=0) -> list[SafeTick]:
-    """The live loop on a shuffled, duplicated, late arrival schedule (as in test_streaming)."""
+def live_run(est, safety, stream, seed=0, prepare: bool = False) -> list[SafeTick]:
+    """The live loop on a shuffled, duplicated, late arrival schedule (as in test_streaming); with
+    ``prepare`` the deferred work runs between ticks on two ticks in three, as a live loop would."""
     events = arrival_schedule(stream, np.random.default_rng(seed))
     receiver = Receiver(StreamingEstimator(est, capacity=64, safety=safety), insecure=True)
     out, i = [], 0
@@ -46,6 +47,8 @@ def live_run(est, safety, stream, seed=0) -> list[SafeTick]:
             i += 1
         receiver.tick(stream.features[t])
         out.append(receiver.streaming.last)
+        if prepare and t % 3:
+            receiver.prepare()
     return out
 
 
@@ -77,11 +80,12 @@ def test_safe_tick_returns_estimate_radius_command_and_state(fitted) -> None:
         StreamingEstimator(est).safe_tick()
 
 
-@pytest.mark.parametrize("adaptive", [True, False])
-def test_live_radius_and_command_equal_offline_run_safety(fitted, adaptive: bool) -> None:
+@pytest.mark.parametrize("adaptive, prepare", [(True, False), (False, False), (True, True)])
+def test_live_radius_and_command_equal_offline_run_safety(fitted, adaptive: bool, prepare: bool) -> None:
+    """Bit for bit the offline numbers, whether or not the deferred shadow work runs between ticks."""
     est, bound, limits, scored = fitted
     for k, stream in enumerate(scored):
-        live = live_run(est, LiveSafety(bound, limits, adaptive=adaptive), stream, seed=k)
+        live = live_run(est, LiveSafety(bound, limits, adaptive=adaptive), stream, seed=k, prepare=prepare)
         offline_bound = ConformalBound.from_dict({**bound.to_dict(), **({} if adaptive else {"gamma": 0.0})})
         off = run_safety(stream, est, offline_bound, Governor(limits))
         assert np.array_equal(np.stack([x.received for x in live]), stream.received)

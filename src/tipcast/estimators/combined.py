@@ -42,7 +42,9 @@ default (``--bare``: the model alone). ``with_model`` (and ``tipcast.runtime.exp
 neural candidate on an exported model; ``peek_lost`` gives the next lost tick's estimate for the safe output.
 
 Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every``) plus the
-candidates' own O(1) steps; a lost tick is one weighted sum. ``step`` is the reference; ``estimate`` gives the
+candidates' own O(1) steps; a lost tick is one weighted sum. The shadow scoring and the anchor's table are
+deferred to ``prepare`` (after the tick's estimate is out), so a received tick's critical path is the
+candidates' steps alone. ``step`` is the reference; ``estimate`` gives the
 same numbers with the neural forecasts batched. Fitted attributes: ``candidates_`` (fitted estimators, the
 neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``init_loss_``, ``eta_``, ``discount_``,
 ``bounded_``, ``tuning_`` and ``mean_position_``.
@@ -291,12 +293,14 @@ class CombinedEstimator(Estimator):
         self._L = self.init_loss_ / (1.0 - self.discount_)[:, None]
         self._t, self._k = 0, -1
         self._pending = -1  # ring slot whose table waits for ``_fill`` (states in ``_pending_state``)
+        self._pending_shadow: tuple[int, np.ndarray] | None = None  # a received tick not yet scored
 
     def prepare(self) -> None:
         """Between ticks: the pending neural forecast (the newest shadow anchor's, and the neural
         candidate's own). Changes no number, only when the forward pass runs."""
         if "_pending" not in self.__dict__:
             return
+        self._score_pending()
         self._fill()
         if isinstance(self.candidates_[0], NeuralEstimator):
             self.candidates_[0].prepare()
@@ -316,7 +320,16 @@ class CombinedEstimator(Estimator):
         far_w = self._far_weight(self.candidates_)
         self._tab[r] = shadow_tables(self.laws_, self.k_max, P, V, slope, kx, fc, far_w)[0]
 
+    def _score_pending(self) -> None:
+        """Score the last received tick's shadows (deferred: they change only the weights of later ticks,
+        so ``prepare`` runs them off the critical path; the next tick runs them first otherwise)."""
+        if self._pending_shadow is not None:
+            t, p = self._pending_shadow
+            self._pending_shadow = None
+            self._shadow(t, p)
+
     def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
+        self._score_pending()
         self._fill()  # before the neural candidate sees the next packet
         cands = self.candidates_
         t = self._t
@@ -331,7 +344,7 @@ class CombinedEstimator(Estimator):
             c.step(frame, features)
         p = frame[SCHEMA.psm_position]
         self._k = 0
-        self._shadow(t, p)
+        self._pending_shadow = (t, p)
         if t % self.shadow_every == 0:
             self._store(t, frame)
         return p.copy()
@@ -352,6 +365,7 @@ class CombinedEstimator(Estimator):
         self._check_fitted("peek_lost")
         if self._k < 0:
             return self.mean_position_.copy()
+        self._score_pending()
         self._fill()
         outs = np.stack([c.peek_lost() for c in self.candidates_])
         return self._weights_at(self._k + 1) @ outs

@@ -79,6 +79,10 @@ class LiveSafety:
         self.bound.reset()
         self.governor.reset()
 
+    def prepare(self) -> None:
+        """Between ticks: the bound's deferred shadow work (its online update). Changes no number."""
+        self.bound.prepare()
+
     def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> SafeTick:
         radius = self.bound.step(frame, estimate)
         command, state = self.governor.step(estimate, radius, frame is not None)
@@ -166,8 +170,11 @@ class StreamingEstimator:
 
     def prepare(self) -> None:
         """Between ticks, once the last estimate was emitted: let the estimator precompute what the next
-        tick may need (``Estimator.prepare``; a neural estimator's forecast). Changes no estimate."""
+        tick may need (``Estimator.prepare``; a neural estimator's forecast) and run the bound's deferred
+        online update (``LiveSafety.prepare``). Changes no estimate, radius or command."""
         self.estimator.prepare()
+        if self.safety is not None:
+            self.safety.prepare()
 
 
 __all__ = ["DUPLICATE", "LATE", "STORED", "TOO_EARLY", "LiveSafety", "SafeTick", "StreamingEstimator"]

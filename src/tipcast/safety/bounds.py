@@ -39,6 +39,7 @@ Received ticks: the packet is the truth, so r = ‖p̂ − packet‖ (0 for the 
 output the packet). Before the first packet r = ∞ (nothing known; not scored).
 
 Everything is O(H) numpy on (H, 2) arrays per tick and the state is plain data (``to_dict``/``from_dict``).
+Only the radius is on the critical path; the O(H) shadow work of a tick runs in ``prepare`` after it.
 """
 
 from __future__ import annotations
@@ -96,7 +97,8 @@ class ConformalBound:
         # β per k-bin (one number is every bin's): how strongly the difficulty scales the radius there
         self.power = np.broadcast_to(np.asarray(power, float), (len(GAP_BINS),)).copy()
         self.carry = bool(carry)
-        self.theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
+        self._theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
+        self._pending: tuple[np.ndarray | None] | None = None  # a tick whose shadow work waits (``prepare``)
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
         self.quantiles = None if quantiles is None else np.asarray(quantiles, float)
         # the reference's own quantiles, what the online update checks its shadow errors against
@@ -111,15 +113,31 @@ class ConformalBound:
     def calibrated(self) -> bool:
         return self.quantiles is not None
 
+    @property
+    def theta(self) -> np.ndarray:
+        """(bins, 2) the online update's log-multipliers, with any deferred tick's update applied."""
+        self.prepare()
+        return self._theta
+
+    @theta.setter
+    def theta(self, value: np.ndarray) -> None:
+        self.prepare()
+        self._theta = np.asarray(value, float)
+
     def reset(self) -> None:
         """Forget the stream; with ``carry`` the online update's θ is kept (a live receiver runs on)."""
+        self.prepare()  # the last tick's update belongs to the stream that ends (θ carries it on)
         self.reference.reset()
         if not self.carry:
-            self.theta = np.zeros((len(GAP_BINS), 2))
+            self._theta = np.zeros((len(GAP_BINS), 2))
         self._k = -1  # frames since the last packet; -1 before the first one
 
     def difficulty(self) -> np.ndarray:
         """σ (2,): the 1-step shadow EWMA so far (the calibration's median before the first shadow)."""
+        self.prepare()
+        return self._sigma()
+
+    def _sigma(self) -> np.ndarray:
         s = self.reference.sigma[0]
         return np.where(np.isnan(s), self.sigma_default, s)
 
@@ -129,23 +147,41 @@ class ConformalBound:
         return self.quantiles[b] * sigma ** self.power[b] * np.exp(theta[b])
 
     def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> np.ndarray:
-        """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t."""
+        """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t.
+
+        The tick's shadow work (the reference's scoring and the online update, O(H) numpy) changes only
+        what *later* ticks use, so it is deferred: ``prepare`` runs it between ticks, off the critical
+        path, and the next ``step`` (or any read of θ / σ) runs it first if ``prepare`` was not called.
+        The numbers are the same either way (tested)."""
+        self.prepare()
+        self._pending = (frame,)
         if frame is not None:
-            adapt = self.gamma > 0 and self.calibrated
-            if adapt:  # σ as it was after each anchor: what a real outage from there would have used
-                sigma = self.reference.anchor_sigma
-            self.reference.step(frame)
-            if adapt and self.reference.shadow_ok.any():
-                self._adapt(sigma)
             self._k = 0
             return arm_norms(estimate - frame[SCHEMA.psm_position])
-        self.reference.step(None)
         if self._k < 0:
             return np.full(2, np.inf)
         self._k += 1
         if not self.calibrated:
             return np.full(2, np.nan)
-        return self._radius(self._k, self.difficulty(), self.theta)
+        # σ is not changed by a lost tick's (deferred) reference step, so reading it first is exact
+        return self._radius(self._k, self._sigma(), self._theta)
+
+    def prepare(self) -> None:
+        """Run the last tick's deferred shadow work (see ``step``); a no-op when nothing waits."""
+        pending = self.__dict__.get("_pending")
+        if pending is None:
+            return
+        self._pending = None
+        (frame,) = pending
+        if frame is None:
+            self.reference.step(None)
+            return
+        adapt = self.gamma > 0 and self.calibrated
+        if adapt:  # σ as it was after each anchor: what a real outage from there would have used
+            sigma = self.reference.anchor_sigma
+        self.reference.step(frame)
+        if adapt and self.reference.shadow_ok.any():
+            self._adapt(sigma)
 
     def _adapt(self, sigma: np.ndarray) -> None:
         """ACI per bin: each shadow forecast from h = 1..H_fb ticks back is a lost tick at k = h that the
@@ -157,12 +193,12 @@ class ConformalBound:
         q = self.quantiles if self.ref_quantiles is None else self.ref_quantiles
         assert q is not None
         hb = k_bin(np.arange(1, H + 1))
-        r = q[hb, None] * sig ** self.power[hb, None] * np.exp(self.theta[hb])
+        r = q[hb, None] * sig ** self.power[hb, None] * np.exp(self._theta[hb])
         miss = (ref.shadow_errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
         seen = counts > 0
-        self.theta[seen] += self.gamma * (misses[seen] / counts[seen, None] - self.alpha)
+        self._theta[seen] += self.gamma * (misses[seen] / counts[seen, None] - self.alpha)
 
     def to_dict(self) -> dict[str, Any]:
         """The calibration (not the per-stream state) as JSON-able plain data."""
