@@ -32,12 +32,15 @@ def fitted():
 
 @pytest.mark.filterwarnings("ignore:the no. of calibration examples is too small")
 def test_mondrian_quantiles_equal_crepes(fitted):
-    """Our per-bin normalised split-conformal radius equals crepes' ConformalRegressor (Mondrian, sigmas)."""
+    """Our per-bin normalised split-conformal radius equals crepes' ConformalRegressor (Mondrian, sigmas
+    σ^β · k^ρ)."""
     dv, bound, cal, _ = fitted
     k, err, sigma, _ = calibration_scores(bound, cal, dv)
     arm = np.tile([0, 1], len(k) // 2)
     bins = k_bin(k)
     sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma) ** bound.power[bins]
+    assert bound.k_power > 0  # the default: the k-scaling is part of what crepes checks
+    sigma = sigma * k.astype(float) ** bound.k_power
     cr = crepes.ConformalRegressor().fit(residuals=err, sigmas=sigma, bins=bins)
     probe_bins = np.unique(bins)
     hi = cr.predict_int(np.zeros(len(probe_bins)), sigmas=np.ones(len(probe_bins)), bins=probe_bins,
@@ -149,3 +152,23 @@ def test_oracle_radius_is_the_exact_per_bin_quantile():
     assert m2["radius_mean_mm"] == pytest.approx(m["oracle_radius_mm"])
     m3 = interval_metrics([truth], [SafetyTrace(est, radius * 0.99, est, radius)], [received])
     assert m3["coverage_lost"] < 0.95
+
+
+def test_radius_grows_as_k_to_the_rho_inside_a_bin(fitted):
+    """Inside one bin (the open 31+) the radius scales as k^ρ; a file without ``k_power`` (older) loads with
+    ρ = 0, a radius flat in the bin, as it was calibrated."""
+    dv, bound, _, test = fitted
+    frame = test[0].trial.frames[5]
+
+    def radii(b: ConformalBound) -> np.ndarray:
+        b.reset()
+        b.step(frame, frame[:6])  # one packet, then an outage of 130 ticks
+        return np.stack([b.step(None, frame[:6]) for _ in range(130)])
+
+    r = radii(ConformalBound.from_dict(bound.to_dict()))
+    assert bound.k_power == pytest.approx(0.75)
+    assert k_bin(40) == k_bin(120) == len(GAP_BINS) - 1
+    np.testing.assert_allclose(r[119] / r[39], 3.0 ** bound.k_power, rtol=1e-12)
+    old = {k: v for k, v in bound.to_dict().items() if k != "k_power"}
+    flat = radii(ConformalBound.from_dict(old))
+    np.testing.assert_array_equal(flat[119], flat[39])

@@ -4,7 +4,7 @@ P(‖truth − estimate‖ ≤ r) ≥ 1 − α on the lost ticks.
 Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = frames since the last packet
 (the protocol's bins, ``tipcast.protocol.metrics.GAP_BINS``) and normalised by a difficulty score σ:
 
-    score = ‖p̂ − p‖ / σ^β,     r(t) = q_bin(k) · σ^β · e^θ_bin(k)
+    score = ‖p̂ − p‖ / (σ^β · k^ρ),     r(t) = q_bin(k) · σ^β · k^ρ · e^θ_bin(k)
 
 - σ: the EWMA (weight λ) of the damped-velocity reference's 1-step shadow error
   (``tipcast.safety.shadow.ShadowReference``), frozen at the last packet: how badly *this* surgeon's
@@ -13,6 +13,14 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   calibrated on C's traces 100-102, scored on 103-104): λ ∈ {0.05, 0.1, 0.2, 0.35} × β ∈ {0, 0.2, …, 1}
   per bin → λ = 0.35 (the grid's largest), β = 0.4 in every bin but 31+ (0.2), mean radius/oracle over
   the bins 0.88 there (λ = 0.1, the earlier default: 0.94).
+- k^ρ: inside a bin the radius still grows with k. Without it (ρ = 0) the open bin 31+ has one radius
+  for outages of 31 and of 180 frames: it over-covers the short ones and misses the long ones (damped
+  velocity on user C: 79 % covered beyond 60 frames, 95 % at 31–60), and the online update, whose checks
+  reach k = H_fb = 60 only, sees just the part that is covered. Chosen on validation user C of Knot_Tying
+  and of Needle_Passing (``benchmarks/bound_k_power.py``: calibrated on C's traces 100-102, scored on
+  103-104; ρ ∈ {0, 0.25, 0.5, 0.75, 1}): ρ = 0.75, the coverage beyond 60 frames nearest 95 % on both
+  tasks (KT 94.4 %, NP 96.1 %; ρ = 0: 79.0 %, 91.8 %), every shorter band unchanged (±0.5 point). A
+  calibration file without ``k_power`` (older) loads with ρ = 0, the radius it was calibrated for.
 - q_bin: the conformal quantile ⌈(n+1)(1−α)⌉-th smallest score of the bin, on calibration streams of
   validation user C only (fresh traces of all nine conditions) — ``calibrate``.
 - θ: the online adaptive update (adaptive conformal inference, Gibbs & Candès 2021, on a log-scale
@@ -60,6 +68,8 @@ from tipcast.safety.shadow import ShadowReference, arm_norms
 BIN_EDGES = np.array([hi for _, _, hi in GAP_BINS[:-1]])
 #: β per bin, chosen on user C (see above): 0.4, and 0.2 in the open bin 31+
 DEFAULT_POWER = (0.4,) * (len(GAP_BINS) - 1) + (0.2,)
+#: ρ, the radius's growth with k inside a bin, chosen on user C (see above)
+DEFAULT_K_POWER = 0.75
 
 
 def k_bin(k: np.ndarray | int) -> np.ndarray:
@@ -87,7 +97,7 @@ class ConformalBound:
                  power: float | Sequence[float] = DEFAULT_POWER,
                  gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
                  sigma_default: np.ndarray | Sequence | None = None, carry: bool = True,
-                 ref_quantiles: Sequence[float] | None = None) -> None:
+                 ref_quantiles: Sequence[float] | None = None, k_power: float = DEFAULT_K_POWER) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
@@ -97,6 +107,9 @@ class ConformalBound:
         # β per k-bin (one number is every bin's): how strongly the difficulty scales the radius there
         self.power = np.broadcast_to(np.asarray(power, float), (len(GAP_BINS),)).copy()
         self.carry = bool(carry)
+        # ρ: the radius grows as k^ρ inside each bin (the scores are err / (σ^β k^ρ)), so a wide bin's
+        # radius is not one number for its short and its long outages (see the module docstring)
+        self.k_power = float(k_power)
         self._theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         self._pending: tuple[np.ndarray | None] | None = None  # a tick whose shadow work waits (``prepare``)
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
@@ -144,7 +157,7 @@ class ConformalBound:
     def _radius(self, k: int, sigma: np.ndarray, theta: np.ndarray) -> np.ndarray:
         assert self.quantiles is not None
         b = int(k_bin(k))
-        return self.quantiles[b] * sigma ** self.power[b] * np.exp(theta[b])
+        return self.quantiles[b] * sigma ** self.power[b] * float(k) ** self.k_power * np.exp(theta[b])
 
     def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> np.ndarray:
         """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t.
@@ -193,7 +206,8 @@ class ConformalBound:
         q = self.quantiles if self.ref_quantiles is None else self.ref_quantiles
         assert q is not None
         hb = k_bin(np.arange(1, H + 1))
-        r = q[hb, None] * sig ** self.power[hb, None] * np.exp(self._theta[hb])
+        kh = np.arange(1, H + 1, dtype=float) ** self.k_power
+        r = q[hb, None] * sig ** self.power[hb, None] * kh[:, None] * np.exp(self._theta[hb])
         miss = (ref.shadow_errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
@@ -204,7 +218,7 @@ class ConformalBound:
         """The calibration (not the per-stream state) as JSON-able plain data."""
         ref = self.reference
         return {"kind": "mondrian-normalised-conformal", "alpha": self.alpha, "gamma": self.gamma,
-                "power": self.power.tolist(), "carry": self.carry,
+                "power": self.power.tolist(), "k_power": self.k_power, "carry": self.carry,
                 "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
                 "feedback_horizon": ref.horizon,
                 "bins": [label for label, _, _ in GAP_BINS],
@@ -221,7 +235,8 @@ class ConformalBound:
                    feedback_horizon=d["feedback_horizon"],
                    power=d["power"], gamma=d["gamma"], quantiles=d["quantiles"],
                    sigma_default=d["sigma_default"], carry=d.get("carry", True),
-                   ref_quantiles=d.get("ref_quantiles"))  # absent in older files: checks use quantiles
+                   ref_quantiles=d.get("ref_quantiles"),  # absent in older files: checks use quantiles
+                   k_power=d.get("k_power", 0.0))  # absent in older files: a radius flat in each bin
 
 
 def bound_stream_steps(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
@@ -260,7 +275,8 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
     b = k_bin(np.maximum(k[lost], 1))
     sig = np.where(np.isnan(sigma1[lost]), bound.sigma_default, sigma1[lost])
     th = theta_at[last[lost], b]
-    out[lost] = bound.quantiles[b, None] * sig ** bound.power[b, None] * np.exp(th)
+    kr = np.maximum(k[lost], 1).astype(float) ** bound.k_power
+    out[lost] = bound.quantiles[b, None] * sig ** bound.power[b, None] * kr[:, None] * np.exp(th)
     return out
 
 
@@ -276,7 +292,9 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
     sig = np.where((src >= 0)[:, :, None], sigma1[np.maximum(src, 0)], np.nan)
     sig = np.where(np.isnan(sig), bound.sigma_default, sig)
     ticks = np.flatnonzero(ok.any(axis=1))
-    base = q[hb, None] * sig[ticks] ** bound.power[hb, None]  # (n, H, 2): r before the e^θ factor
+    # (n, H, 2): r before the e^θ factor
+    kh = np.arange(1, H + 1, dtype=float) ** bound.k_power
+    base = q[hb, None] * sig[ticks] ** bound.power[hb, None] * kh[:, None]
     okf = ok[ticks].astype(float)
     counts = okf @ bound._bin_of_h.T  # (n, bins)
     theta = bound.theta
@@ -359,7 +377,7 @@ def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: 
     arm = np.tile([0, 1], len(k) // 2)
     sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
     bins = k_bin(k)
-    scale = np.maximum(sigma, 1e-9) ** bound.power[bins]
+    scale = np.maximum(sigma, 1e-9) ** bound.power[bins] * k.astype(float) ** bound.k_power
     bound.quantiles = _bin_quantiles(err / scale, bins, bound.alpha)
     bound.ref_quantiles = None
     if ref_err is not None:
