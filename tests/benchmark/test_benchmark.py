@@ -190,13 +190,13 @@ def test_safety_numbers_equal_evaluate_intervals_governor(done, folds):
 
 def test_a_cell_without_safety_is_recomputed(done, tmp_path):
     """A cell cached before the bound was scored is not finished (so a rerun adds the bound), but an
-    ablation variant's cell, or one of an estimator outside ``SAFETY_ESTIMATORS``, never needs one."""
-    _, out, _, _ = done
-    cache = CellCache(out / "cells")
+    ablation variant's cell, or one of an estimator outside the profile's ``safety`` set, never needs one."""
+    cfg, out, _, _ = done
+    cache = CellCache(out / "cells", cfg.profile)
     key = grid.CellKey("damped-velocity", grid.BASE, None, "c3", "protocol")
     cell = cache.load(key)
     assert cell is not None and "safety" in cell
-    old = CellCache(tmp_path)
+    old = CellCache(tmp_path, cfg.profile)
     old.path(key).write_text(json.dumps({k: v for k, v in cell.items() if k != "safety"}))
     assert not old.done(key)
     for other in (grid.CellKey("informer", "no-netfeat", 0, "c3", "protocol"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -72,7 +73,10 @@ def test_a_cell_equals_evaluate_on_the_same_estimator():
     np.testing.assert_array_equal(fig["estimate"], est.estimate(stream))
     other = grid.run_cell(cfg, CellKey("velocity", grid.BASE, None, "c3", "protocol"), est, split)
     assert "figure" not in other  # only the figure condition carries arrays
-    assert "safety" not in cell  # velocity is not among SAFETY_ESTIMATORS
+    assert "safety" not in cell  # velocity is not in the profile's safety set
+    every = dataclasses.replace(cfg, profile=dataclasses.replace(cfg.profile, safety=None))
+    vel = CellKey("velocity", grid.BASE, None, "c3", "protocol")
+    assert "safety" in grid.run_cell(every, vel, est, split)  # safety=None: every estimator is bounded
     # damped velocity: the bound's and the governor's metrics, the r_max sweep on the figure condition
     # only, and the figure trace's radius and command
     dv = make_estimator("damped-velocity").fit(fit_streams(split.train))

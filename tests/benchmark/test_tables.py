@@ -64,3 +64,36 @@ def test_ratio_by_fold_uses_each_folds_own_best_classical() -> None:
     one = Results(BenchmarkConfig(prof), {k: v for k, v in cells.items() if k.fold == "louo-B"},
                   [k for k in cells if k.fold == "louo-B"])
     assert table_folds(one) is None  # one fold: the pooled ratio table says it all
+
+
+def test_every_estimator_safety_table_only_when_all_are_scored() -> None:
+    """The full profile bounds every estimator: one row each (coverage per condition, the worst radius /
+    oracle, violations summed over seeds); a profile bounding only the live three gets no such table."""
+    from tipcast.benchmark.grid import BASE, BenchmarkConfig, CellKey
+    from tipcast.benchmark.profiles import Profile
+    from tipcast.benchmark.report_safety import table_every_estimator
+    from tipcast.benchmark.results import Results
+
+    classical = ("hold-last", "velocity", "damped-velocity")
+    prof = Profile(name="t", classical=classical, neural=("informer", "gru"), conditions=("c1", "b2"),
+                   seeds=2, ablations=(), combined=False, safety=None)
+
+    def block(cov: float, ratio: float, viol: int) -> dict:
+        return {"metrics": {"coverage_lost": cov, "radius_mean_mm": ratio, "oracle_radius_mm": 1.0,
+                            "limit_violations": viol, "rmse_lost_mm": 1.0}}
+
+    cells = {}
+    for e in (*classical, "informer", "gru"):
+        for seed in ((0, 1) if e in ("informer", "gru") else (None,)):
+            for c, cov in (("c1", 0.95), ("b2", 0.93)):
+                cells[CellKey(e, BASE, seed, c, "protocol")] = {
+                    "metrics": {"rmse_lost_mm": 1.0}, "safety": block(cov, 1.2 if c == "b2" else 0.9,
+                                                                       1 if e == "gru" else 0)}
+    t = table_every_estimator(Results(BenchmarkConfig(prof), cells, list(cells)))
+    assert t is not None and len(t.rows) == 5
+    gru = next(r for r in t.raw if r["estimator"] == "gru")
+    assert gru["coverage_c1_pct"] == pytest.approx(95.0) and gru["coverage_b2_pct"] == pytest.approx(93.0)
+    assert gru["max_radius_over_oracle"] == pytest.approx(1.2)
+    assert gru["limit_violations"] == 4  # 2 conditions x 2 seeds
+    few = {k: v for k, v in cells.items() if k.estimator in ("damped-velocity", "informer")}
+    assert table_every_estimator(Results(BenchmarkConfig(prof), few, list(few))) is None

@@ -21,7 +21,8 @@ Numbers: each cell calls ``evaluate(estimator, split, [condition], traces=K, fit
 fitted exactly as ``evaluate`` fits it (training users, ``FIT_CONDITIONS``, trace seed ``FIT_SEED``), so a
 cell equals what ``tipcast evaluate`` prints for the same estimator / checkpoint and condition (tested).
 
-Safe output (issue 11): every cell of an un-ablated estimator of ``SAFETY_ESTIMATORS`` also carries
+Safe output (issue 11): every cell of an un-ablated estimator of the profile's ``safety`` set (every
+estimator in ``full``; damped velocity, the Informer and ``combined`` in the small profiles) also carries
 ``safety``: the error bound's and the governor's metrics (``tipcast.benchmark.evaluate.safety_columns``,
 what ``evaluate --intervals 0.95 --governor`` adds), computed on the same streams and estimates. The bound
 is calibrated once per model on the validation user only (``calibrate_bound``: every condition, the first
@@ -62,11 +63,6 @@ PRIOR = "prior-alone"
 FORMAT = "tipcast-benchmark-v1"
 #: the governor's hold threshold r_max (mm; ∞: never hold) swept on the figure condition's cells
 R_MAX_SWEEP_MM = (5.0, 10.0, 25.0, 50.0, math.inf)
-#: the estimators whose cells score the bound and the governor: the live path's default (damped velocity),
-#: the proposed model and the live path's combination of the two. Not every estimator: the governor is a
-#: tick-by-tick loop (~60 µs a tick on one core) and the bound's online update another, so all twelve would
-#: add about half to ``make run``; ``tipcast evaluate --intervals 0.95 --governor`` scores any other the same.
-SAFETY_ESTIMATORS = ("damped-velocity", PROPOSED, COMBINED)
 
 
 class BenchmarkConfigError(ValueError):
@@ -172,8 +168,9 @@ def train_config(profile: Profile, model: str, seed: int, ablation: Ablation | N
 class CellCache:
     """``DIR/cells/<id>.json``; only a complete, parseable file with the right key counts as finished."""
 
-    def __init__(self, directory: Path | str) -> None:
+    def __init__(self, directory: Path | str, profile: Profile | None = None) -> None:
         self.dir = Path(directory)
+        self.profile = profile  # given: a cell it wants the bound of, stored without one, is not finished
 
     def path(self, key: CellKey) -> Path:
         return self.dir / f"{key.id}.json"
@@ -189,7 +186,7 @@ class CellCache:
             cell = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             return None  # unreadable: recompute it (atomic writes make this a disk problem, not ours)
-        if wants_safety(key) and "safety" not in cell:
+        if self.profile is not None and wants_safety(key, self.profile) and "safety" not in cell:
             return None  # made before the bound and the governor were scored: recompute it
         return cell if cell.get("key") == asdict(key) else None
 
@@ -305,9 +302,10 @@ def _with_mean_accuracy(m: dict) -> dict:
     return {**m, "accuracy_mean": float(np.mean(list(m["accuracy_axis"].values())))}
 
 
-def wants_safety(key: CellKey) -> bool:
-    """Whether the cell scores the bound and the governor: the un-ablated cells of ``SAFETY_ESTIMATORS``."""
-    return key.variant == BASE and key.estimator in SAFETY_ESTIMATORS
+def wants_safety(key: CellKey, profile: Profile) -> bool:
+    """Whether the cell scores the bound and the governor: the un-ablated cells of the profile's ``safety``
+    estimators."""
+    return key.variant == BASE and profile.scores_safety(key.estimator)
 
 
 def calibration_seeds(profile: Profile) -> tuple[int, ...]:
@@ -356,7 +354,7 @@ def run_cell(cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split,
     [cell] = evaluate(est, split, [key.condition], traces=cfg.profile.traces, fit=False, progress=False)
     traces = None
     safety = None
-    if wants_safety(key):
+    if wants_safety(key, cfg.profile):
         safety, traces = _safety(cfg, key, cell, est, split,
                                  calibrate_cell_bound(cfg, est, split) if bound is None else bound)
     truths = [s.truth for s in cell.streams]

@@ -25,6 +25,12 @@ PROPOSED = "informer"
 #: the live path's default: the online combination of the proposed model and damped velocity
 #: (``tipcast.estimators.combined``); scored around the proposed model of every seed, no training of its own
 COMBINED = "combined"
+#: the estimators whose cells score the bound and the governor in the small profiles: the live path's
+#: default (damped velocity), the proposed model and the combination of the two. The governor is a
+#: tick-by-tick loop (~30 µs a tick on one core), so all twelve would add about half to ``make run``;
+#: ``full`` scores every estimator (``safety=None``), and ``tipcast evaluate --intervals 0.95 --governor``
+#: any one.
+LIVE_SAFETY = ("damped-velocity", PROPOSED, COMBINED)
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,8 @@ class Profile:
     playout_delays: tuple[int, ...] = (0, 1, 2, 4, 8)  # D, frames
     figure_condition: str = "b2"  # bursty condition of the Fig. 4 analogue
     combined: bool = True  # also score ``COMBINED`` around the proposed model of every seed (if it is run)
+    #: the estimators whose un-ablated cells also score the bound and the governor (None: every one)
+    safety: tuple[str, ...] | None = LIVE_SAFETY
 
     def __post_init__(self) -> None:
         if self.traces < 1 or self.seeds < 1:
@@ -95,6 +103,9 @@ class Profile:
             raise ValueError(
                 f"profile {self.name}: playout_delays must be >= 0 and include 0 (the causal case)"
             )
+
+    def scores_safety(self, estimator: str) -> bool:
+        return self.safety is None or estimator in self.safety
 
     @property
     def scores_combined(self) -> bool:
@@ -129,9 +140,9 @@ MEDIUM = Profile(name="medium", traces=2, seeds=1, train={**QUICK.train, "max_st
 #: neural number in BENCHMARKS.md (model choice, ablations, the linear stage, the combination) was measured at
 #: 800 steps, and 29 trainings of 3000 steps alone would take ~3 h on 2 cores (the 2 h target of issue 13).
 #: One thread per training, so ``--workers N`` trains N models at once on N cores; the wall-clock cap is a
-#: safety net, far above what the step budget takes.
+#: safety net, far above what the step budget takes. Every estimator's cells score the bound and the governor.
 FULL = Profile(name="full", traces=5, seeds=3, ablation_seeds=1,
-               train={"num_threads": 1, "max_minutes": 120.0, "max_steps": 800})
+               train={"num_threads": 1, "max_minutes": 120.0, "max_steps": 800}, safety=None)
 
 #: leave-one-user-out (8 folds, each test user once; ``--louo`` implied): the classical estimators, the
 #: Informer (seed 0, the full profile's budget) and its combination with damped velocity (the live path's

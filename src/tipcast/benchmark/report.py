@@ -186,7 +186,8 @@ def section_figures(
 
 
 def section_safety(cfg: BenchmarkConfig, tables: ReportTables, paths: FigurePaths) -> list[str]:
-    """The error bound's coverage and the governor's command (issue 11): four tables and two figures."""
+    """The error bound's coverage and the governor's command (issue 11): four tables and two figures, and
+    a fifth table of every estimator's bound where the profile scores them all."""
     if not any(t.rows for t in tables.safety):
         return []
     p = cfg.profile
@@ -223,6 +224,8 @@ def section_safety(cfg: BenchmarkConfig, tables: ReportTables, paths: FigurePath
         f"r_max trade-off under {p.figure_condition}: holding more of the outage (smaller r_max) against the "
         "command's lost-step error and its share of lost steps more than 5 mm off.",
     )
+    for t in tables.safety[4:]:  # every estimator's bound (the full profile scores them all)
+        L += _table(t, "###")
     return L
 
 

@@ -15,8 +15,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from tipcast.benchmark.grid import R_MAX_SWEEP_MM
-from tipcast.benchmark.profiles import COMBINED, PROPOSED
+from tipcast.benchmark.grid import BASE, R_MAX_SWEEP_MM
+from tipcast.benchmark.profiles import COMBINED, LIVE_SAFETY, PROPOSED
 from tipcast.benchmark.results import Results, Row
 from tipcast.benchmark.tables import Table, fmt, mean_std
 from tipcast.protocol.metrics import GAP_BINS
@@ -171,6 +171,34 @@ def table_r_max(res: Results) -> Table:
     return t
 
 
+def table_every_estimator(res: Results) -> Table | None:
+    """Every estimator whose cells carry a bound (the ``full`` profile scores all of them): coverage per
+    condition, the worst radius / oracle and the governor's limit violations over all conditions. None
+    when only the live three (``profiles.LIVE_SAFETY``) have one (the small profiles)."""
+    rows = [r for r in res.rows if r.variant == BASE
+            and any(res.safety(r, s, res.p.conditions) for s in res.seeds(r))]
+    if all(r.estimator in LIVE_SAFETY for r in rows):
+        return None
+    conds = list(res.p.conditions)
+    t = Table(
+        "safety_every_estimator",
+        "Every estimator's 95 % bound (calibrated on its own errors on the validation user): coverage (%) of "
+        "the lost steps per condition, the largest radius / oracle over the conditions, and the governor's "
+        "limit violations summed over every condition and seed",
+        ["estimator", *conds, "max radius / oracle", "violations"],
+    )
+    for row in rows:
+        cov = {c: _per_seed(res, row, [c], _mean("coverage_lost", 100.0))[0] for c in conds}
+        worst = max(_per_seed(res, row, [c], _ratio)[0] for c in conds)
+        viol = sum(mean * n for mean, n in (_per_seed(res, row, [c], _violations) for c in conds))
+        t.rows.append([row.label, *[fmt(cov[c], 1) for c in conds], fmt(worst, 3), fmt(viol, 0)])
+        t.raw.append({"estimator": row.label, **{f"coverage_{c}_pct": cov[c] for c in conds},
+                      "max_radius_over_oracle": worst, "limit_violations": viol})
+    return t
+
+
 def safety_tables(res: Results) -> list[Table]:
     """The safe-output tables of a report, in the order it shows them."""
-    return [table_coverage(res), table_coverage_by_gap(res), table_governor(res), table_r_max(res)]
+    every = table_every_estimator(res)
+    return [table_coverage(res), table_coverage_by_gap(res), table_governor(res), table_r_max(res),
+            *([every] if every is not None else [])]

@@ -111,7 +111,7 @@ def cell_task(cfg: BenchmarkConfig, out: str, key: dict, context: dict | None = 
                 _BOUND.pop(oldest, None)
             _ESTIMATOR[cache_key] = est
         bound = None
-        if wants_safety(k):
+        if wants_safety(k, cfg.profile):
             bound = _BOUND.get(cache_key)
             if bound is None:
                 bound = _BOUND[cache_key] = model_bound(cfg, Path(out), k, est, split)
@@ -199,7 +199,7 @@ def run_grid(
     t0 = time.perf_counter()
     loaded = load_folds(cfg) if folds is None else folds
     check_config(out, cfg, data_fingerprint(loaded))
-    cache = CellCache(out / "cells")
+    cache = CellCache(out / "cells", cfg.profile)
     cells = plan(cfg, list(loaded))
     todo = [k for k in cells if not cache.done(k)]
     run = GridRun(out=out, cells=cells)
