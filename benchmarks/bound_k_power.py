@@ -1,4 +1,5 @@
-"""Selection of ρ, the bound's growth with k inside a bin (r = q_bin · σ^β · k^ρ · e^θ), for damped velocity.
+"""Selection of ρ, the bound's growth with k inside a bin (r = q_bin · σ^β · k^ρ · e^θ), for damped velocity
+(and a recheck of the online update's γ with it: ``--gammas``).
 
 Damped velocity fitted on the training users (``fit_streams``), the bound calibrated on validation user C.
 ``--eval-set C`` (decides): calibrated on C's trace seeds 100-102, scored on C's 103-104. ``--eval-set test``:
@@ -8,7 +9,7 @@ of trace 0, then 1, ...). Printed per ρ: coverage of the lost steps (both arms)
 condition (oracle: the exact 95 % quantile of the scored errors per k-bin), and coverage by band of k.
 
     PYTHONPATH=src python benchmarks/bound_k_power.py --data ../shared/data/jigsaws --task Knot_Tying \\
-        --eval-set C --rhos 0,0.25,0.5,0.75,1
+        --eval-set C --rhos 0,0.25,0.5,0.75,1 [--gammas 0,0.01,0.02]
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ def main() -> None:
     ap.add_argument("--task", default="Knot_Tying")
     ap.add_argument("--eval-set", choices=("C", "test"), default="C")
     ap.add_argument("--rhos", default="0,0.25,0.5,0.75,1")
+    ap.add_argument("--gammas", default="0.02", help="the online update's step(s) (0: off)")
     args = ap.parse_args()
     split = split_by_user(load_task(args.data, args.task))
     dv = make_estimator("damped-velocity").fit(fit_streams(split.train))
@@ -71,11 +73,12 @@ def main() -> None:
         cal_seeds, trials, seeds = range(100, 105), split.test, range(5)
     cal = [s for c in CONDITIONS for s in make_streams(split.val, c, cal_seeds)]
     print(f"{args.task}, scored on {args.eval_set}: coverage % / radius over oracle; coverage by band of k")
-    for rho in (float(x) for x in args.rhos.split(",")):
-        bound = calibrate(ConformalBound(dv.gain_, dv.tau_, k_power=rho), cal, dv)
+    grid = [(float(g), float(r)) for g in args.gammas.split(",") for r in args.rhos.split(",")]
+    for gamma, rho in grid:
+        bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=gamma, k_power=rho), cal, dv)
         cells, bands = score(dv, bound, trials, seeds)
         by_k = " ".join(f"{lo}-{hi or ''}: {100 * a / max(n, 1):.1f}" for (lo, hi), (a, n) in bands.items())
-        print(f"rho {rho:g}: {' '.join(cells)} | {by_k}", flush=True)
+        print(f"gamma {gamma:g} rho {rho:g}: {' '.join(cells)} | {by_k}", flush=True)
 
 
 if __name__ == "__main__":
