@@ -8,6 +8,7 @@ committed files render, so a number in a results table can only change by commit
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 from collections.abc import Callable
@@ -86,6 +87,22 @@ def coverage_table(path: Path) -> str:
     return f"{_source(path)} — {d['title']}:\n\n" + markdown(["estimator", *conds], body)
 
 
+def latency_table(path: Path) -> str:
+    """Per-tick latency p50 / p99 (µs, wall clock and thread CPU, all ticks) per estimator, backend and path,
+    from a ``tipcast bench-latency --json`` file."""
+    d = json.loads(path.read_text())
+    body = []
+    for r in d["rows"]:
+        wall, cpu = r["estimate_latency"]["all"], r["estimate_cpu"]["all"]
+        path_label = "estimate" if r["path"] == "estimate" else "estimate + radius + governor"
+        body.append([r["estimator"], r["backend"], path_label, fmt(wall["p50_us"], 0), fmt(wall["p99_us"], 0),
+                     fmt(cpu["p99_us"], 0)])
+    rel = f"docs/results/{path.parent.name}/{path.name}"
+    cond = d["rows"][0]["condition"]
+    return (f"From `{rel}` (`{d['command']}`, {d['threads']} thread(s), condition {cond}):"
+            "\n\n" + markdown(["estimator", "backend", "path", "p50 µs", "p99 µs", "CPU p99 µs"], body))
+
+
 #: block name -> (renderer, file under docs/results/)
 BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "baselines": (evaluate_table, "baselines/results.json"),
@@ -93,6 +110,9 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "full-ratios": (benchmark_table, "full/tables/ratio_to_best_classical.json"),
     "full-ablation": (benchmark_table, "full/tables/ablation.json"),
     "full-coverage": (coverage_table, "full/tables/safety_coverage.json"),
+    "full-safety-every": (functools.partial(benchmark_table, digits=2),
+                          "full/tables/safety_every_estimator.json"),
+    "latency": (latency_table, "combined/latency_kt_s0_deferred.json"),
     "cross-task-ratios": (benchmark_table, "cross-task/tables/ratio_to_best_classical.json"),
     "louo-rmse": (benchmark_table, "louo/tables/rmse_lost_by_condition.json"),
     "louo-ratios": (benchmark_table, "louo/tables/ratio_to_best_classical.json"),
