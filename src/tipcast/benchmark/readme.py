@@ -8,7 +8,6 @@ committed files render, so a number in a results table can only change by commit
 
 from __future__ import annotations
 
-import functools
 import json
 import re
 from collections.abc import Callable
@@ -87,6 +86,18 @@ def coverage_table(path: Path) -> str:
     return f"{_source(path)} — {d['title']}:\n\n" + markdown(["estimator", *conds], body)
 
 
+def every_estimator_table(path: Path) -> str:
+    """Every estimator's bound (coverage % per condition, worst radius / oracle, violations) from a report's
+    ``safety_every_estimator.json``."""
+    d = json.loads(path.read_text())
+    conds = [k.removeprefix("coverage_").removesuffix("_pct") for k in d["rows"][0]
+             if k.startswith("coverage_")]
+    body = [[r["estimator"], *(fmt(r[f"coverage_{c}_pct"], 1) for c in conds),
+             fmt(r["max_radius_over_oracle"], 2), str(int(r["limit_violations"]))] for r in d["rows"]]
+    return f"{_source(path)} — {d['title']}:\n\n" + markdown(
+        ["estimator", *(f"{c} %" for c in conds), "max radius / oracle", "violations"], body)
+
+
 def latency_table(path: Path) -> str:
     """Per-tick latency p50 / p99 (µs, wall clock and thread CPU, all ticks) per estimator, backend and path,
     from a ``tipcast bench-latency --json`` file."""
@@ -110,8 +121,7 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "full-ratios": (benchmark_table, "full/tables/ratio_to_best_classical.json"),
     "full-ablation": (benchmark_table, "full/tables/ablation.json"),
     "full-coverage": (coverage_table, "full/tables/safety_coverage.json"),
-    "full-safety-every": (functools.partial(benchmark_table, digits=2),
-                          "full/tables/safety_every_estimator.json"),
+    "full-safety-every": (every_estimator_table, "full/tables/safety_every_estimator.json"),
     "latency": (latency_table, "combined/latency_kt_s0_deferred.json"),
     "cross-task-ratios": (benchmark_table, "cross-task/tables/ratio_to_best_classical.json"),
     "louo-rmse": (benchmark_table, "louo/tables/rmse_lost_by_condition.json"),
