@@ -14,6 +14,7 @@ same plan runs identically in-process, on a ``LocalCluster`` or on a remote sche
 from __future__ import annotations
 
 import ctypes
+import logging
 import os
 import socket
 import sys
@@ -184,9 +185,12 @@ def local_cluster(workers: int) -> Any:
     # one thread per worker: the models run with torch.set_num_threads(1), so N workers use N cores. No
     # sampling profiler (it feeds the dashboard, which is off): it wakes every 10 ms to walk the task
     # thread's stack, a few per cent on per-tick Python loops.
+    # Logs below CRITICAL silenced: a task's error reaches the client through its future (recorded, re-raised
+    # under fail_fast), so what the workers log at ERROR is the teardown race (a heartbeat to the scheduler
+    # that has just closed), which printed a traceback after a finished run.
     with dask.config.set({"distributed.worker.profile.enabled": False}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                            dashboard_address=None, silence_logs=40)
+                            dashboard_address=None, silence_logs=logging.CRITICAL)
 
 
 def _run_dask(tasks: Sequence[Task], records: dict[str, TaskRecord], bar: _Progress,
