@@ -75,7 +75,8 @@ def main() -> None:
     print(f"{args.task}, scored on {args.eval_set}: coverage % / radius over oracle; coverage by band of k")
     grid = [(float(g), float(r)) for g in args.gammas.split(",") for r in args.rhos.split(",")]
     for gamma, rho in grid:
-        bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=gamma, k_power=rho), cal, dv)
+        bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", gamma=gamma,
+                                         k_power=rho), cal, dv)
         cells, bands = score(dv, bound, trials, seeds)
         by_k = " ".join(f"{lo}-{hi or ''}: {100 * a / max(n, 1):.1f}" for (lo, hi), (a, n) in bands.items())
         print(f"gamma {gamma:g} rho {rho:g}: {' '.join(cells)} | {by_k}", flush=True)

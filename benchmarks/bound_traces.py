@@ -35,7 +35,7 @@ def main() -> None:
     split = split_by_user(load_task(args.data, args.task))
     dv = make_estimator("damped-velocity").fit(fit_streams(split.train))
     cal = [s for c in CONDITIONS for s in make_streams(split.val, c, range(100, 105))]
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_), cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference"), cal, dv)
     trials, seeds = (split.val, range(105, 125)) if args.users == "C" else (split.test, range(5, 25))
     rng = np.random.default_rng(0)
     for cond in args.conditions.split(","):

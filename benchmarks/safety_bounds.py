@@ -91,13 +91,14 @@ def select_score(split, dv):
           + "---|" * (len(BETAS) + 3))
     table, best = {}, None
     for lam in LAMS:
-        probe = ConformalBound(dv.gain_, dv.tau_, lam=lam, gamma=0.0)
+        probe = ConformalBound(dv.gain_, dv.tau_, feedback="reference", lam=lam, gamma=0.0)
         cal_scores = calibration_scores(probe, cal, dv)
         k, err, sig, _ = calibration_scores(probe, sel, dv)
         bins, arm = k_bin(k), np.tile([0, 1], len(k) // 2)
         radii, covs = [], []
         for beta in BETAS:
-            bd = fit_quantiles(ConformalBound(dv.gain_, dv.tau_, lam=lam, power=beta, gamma=0.0), *cal_scores)
+            bd = fit_quantiles(ConformalBound(dv.gain_, dv.tau_, feedback="reference", lam=lam, power=beta,
+                                              gamma=0.0), *cal_scores)
             r = bd.quantiles[bins] * np.where(np.isnan(sig), bd.sigma_default[arm], sig) ** beta
             radii.append(r)
             covs.append(err <= r)
@@ -185,7 +186,7 @@ def select_online(split, dv, score, np_val):
           "band miss |\n|---|---|---|---|---|---|---|---|")
     table = {}
     for gamma, carry, H in ONLINE:
-        bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=gamma, carry=carry,
+        bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", gamma=gamma, carry=carry,
                                          feedback_horizon=H, **score), cal, dv)
         kt = _online_rows(split, dv, bound, split.val, SEL_SEEDS)
         npc = _online_rows(split, dv, bound, np_val, SEL_SEEDS)
@@ -204,7 +205,7 @@ def setup(task: str, config: dict | None = None):
     split = split_by_user(load_task(root, task))
     dv = make_estimator("damped-velocity").fit(fit_streams(split.train))
     cal = [s for c in CONDITIONS for s in make_streams(split.val, c, CAL_SEEDS)]
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, **(config or {})), cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", **(config or {})), cal, dv)
     return split, dv, bound
 
 

@@ -74,7 +74,7 @@ def check_damped_velocity(kt, conds=("c6", "b2"), seeds=range(5)) -> dict:
     """Damped velocity bounded by itself: the two quantile sets must coincide and its numbers not move
     (coverage and radius with ``ref_quantiles`` = without them, on the test users)."""
     dv = reference(kt)
-    bound = calibrate_bound(dv, kt)
+    bound = calibrate_bound(dv, kt, feedback="reference")
     rel = float(np.max(np.abs(bound.ref_quantiles / bound.quantiles - 1.0)))
     old = ConformalBound.from_dict({**bound.to_dict(), "ref_quantiles": None})
     out = {"max_rel_diff_quantiles": rel, "conditions": {}}
@@ -119,7 +119,7 @@ def main() -> None:
         t0 = time.time()
         est = NeuralEstimator.from_checkpoint(ckpt).fit(fit_streams(kt.train))
         before, _ = load_calibration(calibration_path(ckpt))
-        after = calibrate_bound(est, kt)
+        after = calibrate_bound(est, kt, feedback="reference")
         same = np.allclose(before.quantiles, after.quantiles, rtol=1e-9)
         print(f"\n{ckpt}: calibrated in {time.time() - t0:.0f} s; the file's quantiles reproduced: {same}; "
               f"ref_quantiles / quantiles per bin: {np.round(after.ref_quantiles / after.quantiles, 3)}",

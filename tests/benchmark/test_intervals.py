@@ -64,17 +64,20 @@ def test_columns_exist_and_are_in_range(cells):
 def test_coverage_is_a_count_by_hand(cells, fitted):
     """Re-step a fresh copy of the calibrated bound through the cell's streams (trace 0's trials first, as a
     receiver running on meets them) and count the lost (step, arm) pairs inside the radius."""
-    _, bound = fitted
+    dv, bound = fitted
     cell = cells[1]  # b2: long outages
     b = ConformalBound.from_dict(bound.to_dict())
+    assert b.feedback == "own"  # the default: the online update checks damped velocity's own shadows
     order = sorted(range(len(cell.streams)), key=lambda i: (cell.streams[i].seed, i))
     inside = total = 0
     rad_sum = 0.0
     for i in order:
         s, est = cell.streams[i], cell.estimates[i]
+        tables = dv.lost_tables(s, b.reference.horizon)
         b.reset()
         for t in range(len(s)):
-            r = b.step(s.trial.frames[t] if s.received[t] else None, est[t])
+            frame = s.trial.frames[t] if s.received[t] else None
+            r = b.step(frame, est[t], None if frame is None else tables[t])
             if frames_since_received(s.received)[t] >= 1:
                 for arm in (0, 1):
                     err = np.linalg.norm(est[t, 3 * arm:3 * arm + 3] - s.truth[t, 3 * arm:3 * arm + 3])

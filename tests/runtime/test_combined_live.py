@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from tests.runtime.helpers import cover, random_stream
 from tests.runtime.test_safe_live import live_run
@@ -31,17 +32,20 @@ def test_the_demo_runs_combined_around_a_checkpoint_by_default(tiny_checkpoint: 
     assert isinstance(bare, NeuralEstimator) and bare.name == "informer"
 
 
-def test_combined_safe_output_live_equals_offline(tiny_checkpoint: Path) -> None:
+@pytest.mark.parametrize("feedback", ["reference", "own"])
+def test_combined_safe_output_live_equals_offline(tiny_checkpoint: Path, feedback: str) -> None:
     train = [random_stream(seed=s) for s in (1, 2)]
     cal = [random_stream(seed=s) for s in (4, 5)]
     stream = random_stream(T=300, seed=12)
     ce = make_estimator("combined", neural=NeuralEstimator.from_checkpoint(tiny_checkpoint), k_max=20)
     ce = cover(ce.fit(train, weight_streams=[random_stream(seed=3)]), *train, *cal, stream)
     dv = make_estimator("damped-velocity").fit(train)
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_), cal, ce)  # the combination's own errors
+    # the combination's own errors
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback=feedback), cal, ce)
     limits = Limits.from_trials([s.trial for s in train + cal + [stream]])
-    ticks = live_run(ce, LiveSafety(bound, limits), stream)
-    offline = offline_safety(stream, ce.estimate(stream), LiveSafety(bound, limits))
+    ticks = live_run(ce, LiveSafety(bound, limits), stream, prepare=True)
+    tables = ce.lost_tables(stream, bound.reference.horizon) if feedback == "own" else None
+    offline = offline_safety(stream, ce.estimate(stream), LiveSafety(bound, limits), tables)
     np.testing.assert_allclose(np.stack([x.estimate for x in ticks]), offline.estimate, rtol=0, atol=1e-9)
     radius = np.stack([x.radius for x in ticks])
     finite = np.isfinite(offline.radius)

@@ -26,7 +26,7 @@ def fitted():
     rng = np.random.default_rng(0)
     train, cal, test = streams(rng, 3), streams(rng, 6), streams(rng, 6)
     dv = make_estimator("damped-velocity").fit(train)
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0), cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0, feedback="reference"), cal, dv)
     return dv, bound, cal, test
 
 
@@ -100,7 +100,7 @@ def test_coverage_near_nominal_and_online_update_restores_it():
     # the 3x faster walks would trip the plausibility gate learned on the slow ones (its job, tested in
     # tests/estimators/test_gate.py); here every packet must reach the estimator, as the bound assumes
     dv.set_gate(PlausibilityGate.learn([s.trial for s in train + cal + same + faster]))
-    static = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0), cal, dv)
+    static = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0, feedback="reference"), cal, dv)
     adaptive = ConformalBound.from_dict({**static.to_dict(), "gamma": 0.05, "carry": False})
 
     def coverage(bound, ss):

@@ -73,6 +73,9 @@ def test_limits_from_trials_and_plain_data():
     assert np.all(lim.lo < pos.min(axis=0)) and np.all(lim.hi > pos.max(axis=0))
     steps = np.linalg.norm(np.diff(trials[0].psm_position, axis=0).reshape(-1, 2, 3), axis=-1)
     assert np.all(lim.step <= steps.max(axis=0) * 1.5) and np.all(lim.step > np.median(steps, axis=0))
+    # one ε_sync for both arms (the study's): the larger arm's p99.9; per arm on request
+    per_arm = Limits.from_trials(trials, shared_step=False)
+    assert lim.step[0] == lim.step[1] == per_arm.step.max() and per_arm.step[0] != per_arm.step[1]
     assert Limits.from_dict(lim.to_dict()).to_dict() == lim.to_dict()
     # the truth itself breaks its own p99.9 limits now and then: the counter is not trivially zero
     assert count_violations(np.concatenate([t.psm_position for t in trials]), lim) > 0

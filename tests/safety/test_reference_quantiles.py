@@ -85,7 +85,7 @@ def test_damped_velocity_quantile_sets_coincide_and_radii_do_not_move(data, dv):
     """For damped velocity the reference *is* the estimator: the two quantile sets agree to rounding and
     the online bound's radii are those of the old check (estimator quantiles) on every tick."""
     _, cal, test = data
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.05), cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", gamma=0.05), cal, dv)
     assert bound.ref_quantiles is not None
     np.testing.assert_allclose(bound.ref_quantiles, bound.quantiles, rtol=1e-9)
     k, err, _, _ = calibration_scores(bound, cal, dv)
@@ -104,13 +104,13 @@ def test_estimator_twice_as_good_no_longer_inflates_theta(data):
     train, cal, test = data
     half = HalfTheReference(1.0, 8.0).fit(train).set_gate(_wide_gate(data))
     ests = [half.estimate(s) for s in test]
-    bound = calibrate(ConformalBound(1.0, 8.0, gamma=0.05, carry=True), cal, half)
+    bound = calibrate(ConformalBound(1.0, 8.0, gamma=0.05, carry=True, feedback="reference"), cal, half)
     np.testing.assert_allclose(bound.ref_quantiles, 2 * bound.quantiles, rtol=1e-9)  # twice the errors
     theta_new, cov_new = _theta_after(bound, test, ests)
     theta_old, cov_old = _theta_after(ConformalBound.from_dict({**bound.to_dict(), "ref_quantiles": None}),
                                       test, ests)
     ref = DampedVelocity(gain=1.0, tau=8.0).fit(train).set_gate(_wide_gate(data))
-    ref_bound = calibrate(ConformalBound(1.0, 8.0, gamma=0.05, carry=True), cal, ref)
+    ref_bound = calibrate(ConformalBound(1.0, 8.0, gamma=0.05, carry=True, feedback="reference"), cal, ref)
     theta_ref, _ = _theta_after(ref_bound, test, [ref.estimate(s) for s in test])
     np.testing.assert_allclose(theta_new, theta_ref, rtol=0, atol=1e-12)
     short = slice(0, 5)  # the bins 1..5, which the walks' bursts fill
@@ -122,7 +122,7 @@ def test_estimator_twice_as_good_no_longer_inflates_theta(data):
 def test_old_calibration_file_without_reference_quantiles_still_loads(tmp_path, data, dv):
     """A calibration.json written before ``ref_quantiles`` existed loads and checks against ``quantiles``."""
     _, cal, test = data
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.05), cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", gamma=0.05), cal, dv)
     d = bound.to_dict()
     assert json.loads(json.dumps(d))["ref_quantiles"] == [float(q) for q in bound.ref_quantiles]
     path = tmp_path / "calibration.json"
@@ -151,7 +151,8 @@ def _forged(s, t: int):
 
 def test_refused_frame_is_a_lost_tick_for_bound_and_governor(data, dv):
     _, cal, test = data
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.05, carry=False), cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", gamma=0.05, carry=False),
+                      cal, dv)
     s = test[1]
     rec = s.received
     t = int(np.flatnonzero(rec[20:-20] & rec[19:-21] & rec[21:-19])[0]) + 20  # received, with neighbours
@@ -193,7 +194,8 @@ def test_bound_stream_equals_stepping(data, dv, gamma, carry):
     """``bound_stream`` (vectorised) gives the radii of ``reset`` + ``step`` per tick, and leaves the same θ
     for the next stream; the calibration's σ (offline) is the stepped one."""
     _, cal, test = data
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=gamma, carry=carry), cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", gamma=gamma, carry=carry),
+                      cal, dv)
     fast, slow = ConformalBound.from_dict(bound.to_dict()), ConformalBound.from_dict(bound.to_dict())
     for s in test[:6]:
         e = dv.estimate(s)

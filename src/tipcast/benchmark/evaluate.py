@@ -113,21 +113,33 @@ def _receiver_order(streams: Sequence[ReceivedStream]) -> list[int]:
     return sorted(range(len(streams)), key=lambda i: (streams[i].seed, i))
 
 
+def own_tables(est: Estimator, streams: Sequence[ReceivedStream], bound: ConformalBound
+               ) -> list[np.ndarray] | None:
+    """The estimator's lost tables of each stream when the bound's online update checks its own shadows
+    (feedback "own"), else None."""
+    if bound.feedback != "own":
+        return None
+    return [est.lost_tables(s, bound.reference.horizon) for s in streams]
+
+
 def safety_columns(streams: Sequence[ReceivedStream], estimates: Sequence[np.ndarray], bound: ConformalBound,
                    safety: Safety, limits: Limits | None,
-                   admitted: Sequence[np.ndarray] | None = None) -> tuple[dict, list[SafetyTrace]]:
+                   admitted: Sequence[np.ndarray] | None = None,
+                   tables: Sequence[np.ndarray] | None = None) -> tuple[dict, list[SafetyTrace]]:
     """Bound (and governor) through ``streams`` causally, tick by tick; the columns and the traces (in the
     streams' order). ``estimates`` are the estimator's own (``estimate`` equals stepping it: the contract).
     ``admitted``: per stream, the ticks whose frame the estimator's gate let through
     (``Estimator.admitted``; default ``received``): a refused frame is a lost tick for the bound and the
-    governor, as for the estimator, and is scored as one."""
+    governor, as for the estimator, and is scored as one. ``tables``: per stream, the estimator's
+    ``lost_tables`` (``own_tables``), which a bound with feedback "own" needs."""
     bound = ConformalBound.from_dict(bound.to_dict())  # the online update restarts for each cell
     governed = safety.governor and limits is not None
     receiveds = [s.received for s in streams] if admitted is None else [np.asarray(a, bool) for a in admitted]
     radii: list[np.ndarray] = [np.empty(0)] * len(streams)
     for i in _receiver_order(streams):
         s, rec = streams[i], receiveds[i]
-        radii[i] = bound_stream(bound, s if admitted is None else replace(s, received=rec), estimates[i])
+        radii[i] = bound_stream(bound, s if admitted is None else replace(s, received=rec), estimates[i],
+                                None if tables is None else tables[i])
     if governed:
         assert limits is not None
         done = command_traces(estimates, radii, receiveds, limits, safety.r_max)
@@ -213,7 +225,8 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
                                       train_mean, train_std)
             if bound is not None:
                 metrics.update(safety_columns(streams, estimates, bound, safety, limits,
-                                              [est.admitted(s) for s in streams])[0])
+                                              [est.admitted(s) for s in streams],
+                                              own_tables(est, streams, bound))[0])
             preset = CONDITIONS.get(condition)
             yield Cell(
                 metrics={

@@ -44,7 +44,14 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.benchmark.evaluate import Safety, command_traces, evaluate, fit_estimator, safety_columns
+from tipcast.benchmark.evaluate import (
+    Safety,
+    command_traces,
+    evaluate,
+    fit_estimator,
+    own_tables,
+    safety_columns,
+)
 from tipcast.benchmark.playout import fixed_lag
 from tipcast.benchmark.profiles import COMBINED, PROPOSED, Ablation, Profile
 from tipcast.estimators import DampedVelocity, Estimator, make_estimator
@@ -326,7 +333,8 @@ def _safety(cfg: BenchmarkConfig, key: CellKey, cell, est: Estimator, split: Spl
     limits = Limits.from_trials(split.train)
     admitted = [est.admitted(s) for s in cell.streams]
     safety = Safety(alpha=bound.alpha, governor=True)
-    cols, traces = safety_columns(cell.streams, cell.estimates, bound, safety, limits, admitted)
+    cols, traces = safety_columns(cell.streams, cell.estimates, bound, safety, limits, admitted,
+                                  own_tables(est, cell.streams, bound))
     out: dict[str, Any] = {"metrics": cols, "calibration_seeds": list(calibration_seeds(cfg.profile))}
     if key.condition == cfg.profile.figure_condition:
         truths = [s.truth for s in cell.streams]

@@ -98,6 +98,25 @@ def every_estimator_table(path: Path) -> str:
         ["estimator", *(f"{c} %" for c in conds), "max radius / oracle", "violations"], body)
 
 
+def evaluate_safety_table(path: Path) -> str:
+    """Per estimator × condition: the bound's coverage (%), its radius over the oracle's and the governor's
+    command / raw lost-step RMSE, from a ``tipcast evaluate --intervals --governor --json`` file."""
+    d = json.loads(path.read_text())
+    estimators, conditions, cell = _rows_by(d["results"])
+    body = []
+    for e in estimators:
+        rows = [cell[e, c] for c in conditions]
+        body.append([f"{e}: coverage %", *(fmt(100 * r["coverage_lost"], 1) for r in rows)])
+        body.append([f"{e}: radius / oracle",
+                     *(fmt(r["radius_mean_mm"] / r["oracle_radius_mm"], 2) for r in rows)])
+        if all("cmd_rmse_lost_mm" in r for r in rows):
+            body.append([f"{e}: command / raw lost RMSE",
+                         *(fmt(r["cmd_rmse_lost_mm"] / r["raw_rmse_lost_mm"], 3) for r in rows)])
+    rel = f"docs/results/{path.parent.name}/{path.name}"
+    return (f"From `{rel}` (`{d.get('command', '')}`; test users, {d.get('traces')} traces):\n\n"
+            + markdown(["estimator", *conditions], body))
+
+
 def latency_table(path: Path) -> str:
     """Per-tick latency p50 / p99 (µs, wall clock and thread CPU, all ticks) per estimator, backend and path,
     from a ``tipcast bench-latency --json`` file."""
@@ -123,6 +142,7 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "full-coverage": (coverage_table, "full/tables/safety_coverage.json"),
     "full-safety-every": (every_estimator_table, "full/tables/safety_every_estimator.json"),
     "latency": (latency_table, "combined/latency_kt_s0_deferred.json"),
+    "safety-own": (evaluate_safety_table, "safety/kt_eval_own_kt_s0.json"),
     "cross-task-ratios": (benchmark_table, "cross-task/tables/ratio_to_best_classical.json"),
     "louo-rmse": (benchmark_table, "louo/tables/rmse_lost_by_condition.json"),
     "louo-ratios": (benchmark_table, "louo/tables/ratio_to_best_classical.json"),

@@ -20,6 +20,7 @@ network built with ``from_parts`` and not ``fit``) has no gate and runs unguarde
 
 from __future__ import annotations
 
+import copy
 import inspect
 from abc import ABC, abstractmethod
 from collections import Counter
@@ -201,6 +202,53 @@ class Estimator(ABC):
         is already O(1)). It must never change any estimate, only when the work is done."""
         return None  # a deliberate no-op default, not an abstract method: most estimators need nothing
 
+    def lost_table(self, horizon: int) -> np.ndarray:
+        """(horizon, 6): what ``step(None)`` would return at each of the next ``horizon`` ticks were they all
+        lost, without changing the state (clipped by the gate as ``step`` clips). At a received tick these
+        are the estimator's own shadow forecasts from that anchor: the safe output scores them when later
+        packets arrive (``tipcast.safety`` ``feedback="own"``)."""
+        self._check_fitted("lost_table")
+        if horizon < 1:
+            raise ValueError(f"lost_table: horizon must be >= 1, got {horizon}")
+        out = self._lost_table(int(horizon))
+        gate = self.__dict__.get("gate_")
+        return out if gate is None else gate.clamp(out, self.mean_position_)[0]
+
+    def _lost_table(self, horizon: int) -> np.ndarray:
+        """Default: step a deep copy (correct for any estimator; the ones here override it with a formula)."""
+        twin = copy.deepcopy(self)
+        return np.stack([twin._step(None, None) for _ in range(horizon)])
+
+    def lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
+        """(T, horizon, 6): ``lost_table(horizon)`` after every tick whose packet reached the estimator (the
+        gate's refusals excluded), NaN at the other ticks: the estimator's own shadow forecasts of a whole
+        stream. By default one ``step`` per tick; an estimator may vectorise it (``_lost_tables``, same
+        numbers: tested)."""
+        self._check_fitted("lost_tables")
+        if type(self)._lost_tables is Estimator._lost_tables:
+            return self._lost_tables(stream, horizon)
+        gated, _ = self._gated(stream)
+        out = self._lost_tables(gated, horizon)
+        gate = self.__dict__.get("gate_")
+        if gate is not None:
+            rows = gated.received
+            out[rows] = gate.clamp(out[rows].reshape(-1, N_TARGETS), self.mean_position_)[0].reshape(
+                out[rows].shape)
+        return out
+
+    def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
+        """Default: ``step`` (gate included) through the stream, ``lost_table`` at each admitted tick."""
+        T = len(stream)
+        out = np.full((T, horizon, N_TARGETS), np.nan)
+        self.reset()
+        frames, received, features = stream.trial.frames, stream.received, stream.features
+        for t in range(T):
+            frame = frames[t] if received[t] else None
+            self.step(frame, features[t])
+            if frame is not None and self.last_rejected is None:
+                out[t] = self.lost_table(horizon)
+        return out
+
     def estimate(self, stream: ReceivedStream) -> np.ndarray:
         """T x 6 estimates of a whole stream, causally: the same numbers as ``reset`` and ``step`` per tick,
         the gate included (implausible frames removed from the received mask, the output clipped)."""
@@ -208,6 +256,19 @@ class Estimator(ABC):
         gate = self.__dict__.get("gate_")
         if gate is None:
             return self._estimate(stream)
+        stream, counts = self._gated(stream)
+        out, clamped = gate.clamp(self._estimate(stream), self.mean_position_)
+        if clamped:
+            counts["clamped"] = clamped
+        self.reset()  # this stream's counts, readable as ``gate_counts`` (a fresh state, as after a stream)
+        self._gate.counts.update(counts)
+        return out
+
+    def _gated(self, stream: ReceivedStream) -> tuple[ReceivedStream, Counter[str]]:
+        """The stream as the gate lets it reach the estimator, and the refusals by reason (no gate: as is)."""
+        gate = self.__dict__.get("gate_")
+        if gate is None:
+            return stream, Counter()
         frames = stream.trial.frames
         codes = gate.reasons(frames)
         admitted, counts = gate.admit(frames, stream.received, codes)
@@ -218,12 +279,7 @@ class Estimator(ABC):
         if wipe.any():
             frames = np.where(wipe[:, None], 0.0, frames)
             stream = replace(stream, trial=replace(stream.trial, frames=frames), received=admitted)
-        out, clamped = gate.clamp(self._estimate(stream), self.mean_position_)
-        if clamped:
-            counts["clamped"] = clamped
-        self.reset()  # this stream's counts, readable as ``gate_counts`` (a fresh state, as after a stream)
-        self._gate.counts.update(counts)
-        return out
+        return stream, counts
 
     @abstractmethod
     def _reset(self) -> None:

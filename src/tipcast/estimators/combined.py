@@ -257,6 +257,27 @@ class CombinedEstimator(Estimator):
                                   self.bounded_)
         return out
 
+    def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
+        """``lost_table`` after every received tick, batched: the weights of each next k after tick t (the
+        discounted losses once t's shadows are scored) on the candidates' own lost tables."""
+        p = self._pieces(self.__dict__, stream)
+        L = _losses(p, self.scale2_, self.init_loss_, self.discount_)  # (T, bins, J) after each tick
+        rx = np.flatnonzero(stream.received)
+        out = np.full((len(stream), horizon, N_TARGETS), np.nan)
+        if not len(rx):
+            return out
+        # (n, K, J, 6): every candidate's table after each received tick
+        tabs = np.stack([c.lost_tables(stream, horizon)[rx] for c in self.candidates_], axis=2)
+        k = np.arange(1, horizon + 1)
+        b = _bin_of(self.bins_, self.k_max)[np.minimum(k, self.k_max)]
+        z = -self.eta_[b][None, :, None] * L[rx][:, b]  # (n, K, J), as ``_weights_at`` per k
+        w = np.exp(z - z.max(axis=-1, keepdims=True))
+        far = k > self.k_max
+        w[:, far] = np.where(self.bounded_, w[:, far], 0.0) + 1e-300 * self.bounded_
+        w /= w.sum(axis=-1, keepdims=True)
+        out[rx] = np.einsum("nkj,nkjd->nkd", w, tabs)
+        return out
+
     def estimate_all(self, stream: ReceivedStream) -> dict[str, np.ndarray]:
         """{name: (T, 6)} every candidate's estimate and the combination's (``self.name``), from one pass:
         a paired benchmark scores them all on the same traces at the cost of one."""
@@ -369,6 +390,16 @@ class CombinedEstimator(Estimator):
         self._fill()
         outs = np.stack([c.peek_lost() for c in self.candidates_])
         return self._weights_at(self._k + 1) @ outs
+
+    def _lost_table(self, horizon: int) -> np.ndarray:
+        """Each next k's weights on the candidates' own lost tables (the weights a lost run would use)."""
+        if self._k < 0:
+            return np.repeat(self.mean_position_[None], horizon, axis=0)
+        self._score_pending()
+        self._fill()
+        tabs = np.stack([c.lost_table(horizon) for c in self.candidates_], axis=1)  # (horizon, J, 6)
+        w = np.stack([self._weights_at(self._k + i) for i in range(1, horizon + 1)])  # (horizon, J)
+        return np.einsum("kj,kjd->kd", w, tabs)
 
     def _shadow(self, t: int, p: np.ndarray) -> None:
         age = t - self._anchor

@@ -45,6 +45,9 @@ class HoldLast(Estimator):
         self._check_fitted("peek_lost")
         return (self.mean_position_ if self._p is None else self._p).copy()
 
+    def _lost_table(self, horizon: int) -> np.ndarray:
+        return np.repeat((self.mean_position_ if self._p is None else self._p)[None], horizon, axis=0)
+
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         last = last_received_index(stream.received)
         out = stream.trial.frames[np.maximum(last, 0)][:, SCHEMA.psm_position]
@@ -81,6 +84,12 @@ class LinearExtrapolation(Estimator):
         """The estimate ``step(None)`` would return now, without consuming the tick (O(1), no copy)."""
         self._check_fitted("peek_lost")
         return self.mean_position_.copy() if self._p is None else self._p + self._slope * (self._k + 1)
+
+    def _lost_table(self, horizon: int) -> np.ndarray:
+        if self._p is None:
+            return np.repeat(self.mean_position_[None], horizon, axis=0)
+        k = self._k + np.arange(1, horizon + 1)
+        return self._p + self._slope * k[:, None]
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         received = stream.received
@@ -132,6 +141,21 @@ class _VelocityBase(Estimator):
         if self._p is None:
             return self.mean_position_.copy()
         return self._p + (self.gain_ * DT * float(self._basis(np.array(self._k + 1)))) * self._v
+
+    def _lost_table(self, horizon: int) -> np.ndarray:
+        if self._p is None:
+            return np.repeat(self.mean_position_[None], horizon, axis=0)
+        coef = self.gain_ * DT * self._basis(self._k + np.arange(1, horizon + 1))
+        return self._p + coef[:, None] * self._v
+
+    def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
+        out = np.full((len(stream), horizon, N_TARGETS), np.nan)
+        rx = np.flatnonzero(stream.received)
+        frames = stream.trial.frames[rx]
+        coef = self.gain_ * DT * self._basis(np.arange(1, horizon + 1))
+        p, v = frames[:, None, SCHEMA.psm_position], frames[:, None, SCHEMA.psm_velocity]
+        out[rx] = p + coef[None, :, None] * v
+        return out
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         frames = stream.trial.frames

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.estimators.base import Estimator
+from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream
 
@@ -116,6 +116,17 @@ class _KalmanFilter(Estimator):
         self._check_fitted("peek_lost")
         bank = self._bank
         return self.mean_position_.copy() if bank.x is None else bank.F[0] @ bank.x[0]
+
+    def _lost_table(self, horizon: int) -> np.ndarray:
+        """The prediction F^k·x of the posterior (a lost tick updates nothing else the output reads)."""
+        bank = self._bank
+        if bank.x is None:
+            return np.repeat(self.mean_position_[None], horizon, axis=0)
+        x, out = bank.x[0], np.empty((horizon, N_TARGETS))
+        for i in range(horizon):
+            x = bank.F @ x
+            out[i] = x[0]
+        return out
 
     def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         if self.process_noise is not None and self.measurement_noise is not None:

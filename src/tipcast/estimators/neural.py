@@ -248,6 +248,26 @@ class NeuralEstimator(Estimator):
         self.prepare()
         return self._lookup(st["k"] + 1, st["p"], st["v"], self._fc)
 
+    def _lost_table(self, horizon: int) -> np.ndarray:
+        """The pending forecast at k+1..k+horizon (and the beyond-horizon rule past H), one lookup each."""
+        st = self._state
+        if st["p"] is None:
+            return np.repeat(self.mean_position_[None], horizon, axis=0)
+        self.prepare()
+        p, v, fc = st["p"], st["v"], self._fc
+        H = len(fc)
+        k = st["k"] + np.arange(1, horizon + 1)
+        out = np.empty((horizon, N_TARGETS))
+        within = k <= H
+        out[within] = fc[k[within] - 1]
+        far = k[~within]
+        if len(far):  # ``_lookup``'s rule past H, for all the far k at once (the same float expressions)
+            out[~within] = p + self.prior.basis(far)[:, None] * v
+            w = self.beyond_weight(far)
+            if w is not None:
+                out[~within] += w[:, None] * (fc[H - 1] - (p + self._basis_h[H - 1] * v))
+        return out
+
     def beyond_weight(self, k: np.ndarray) -> np.ndarray | None:
         """w(k) for steps k > H: the share of the step-H correction kept there (``beyond_horizon``), or
         None for ``"prior"`` (nothing kept: the estimate is the bare prior). The step path, the batched
@@ -277,6 +297,30 @@ class NeuralEstimator(Estimator):
         src = build_source([stream], self.prior, self.stats, self.feature_config, anchors="loss")
         fc, _ = predict_source(self.model, src, self.prior, self.stats, self.batch_size, proj=self._proj)
         return src.anchors - (self.feature_config.seq_len - 1), fc
+
+    def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
+        """``lost_table`` after every received tick, with the forecasts batched (one window per received
+        tick, as the step path runs one forward per packet)."""
+        src = build_source([stream], self.prior, self.stats, self.feature_config, anchors="all")
+        if torch.get_num_threads() != self.num_threads:
+            torch.set_num_threads(self.num_threads)
+        fc, _ = predict_source(self.model, src, self.prior, self.stats, self.batch_size, proj=self._proj)
+        s = src.anchors - (self.feature_config.seq_len - 1)
+        out = np.full((len(stream), horizon, N_TARGETS), np.nan)
+        H = self.feature_config.horizon
+        frames = stream.trial.frames
+        p, v = frames[s][:, SCHEMA.psm_position], frames[s][:, SCHEMA.psm_velocity]
+        n = min(H, horizon)
+        out[s, :n] = fc[:, :n]
+        if horizon > H:  # ``_lookup``'s rule past H
+            far = np.arange(H + 1, horizon + 1)
+            tail = p[:, None] + self.prior.basis(far)[None, :, None] * v[:, None]
+            w = self.beyond_weight(far)
+            if w is not None:
+                corr = fc[:, H - 1] - (p + self._basis_h[H - 1] * v)
+                tail = tail + w[None, :, None] * corr[:, None]
+            out[s, H:] = tail
+        return out
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         received = stream.received

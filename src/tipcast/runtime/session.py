@@ -121,11 +121,21 @@ def safety_summary(live: dict, safety: LiveSafety, same_pattern: SafetyTrace) ->
     }
 
 
-def offline_safety(stream: ReceivedStream, estimates: np.ndarray, safety: LiveSafety) -> SafetyTrace:
-    """Bound and governor stepped offline over ``estimates`` of ``stream`` (the order ``run_safety`` uses)."""
+def offline_safety(stream: ReceivedStream, estimates: np.ndarray, safety: LiveSafety,
+                   tables: np.ndarray | None = None) -> SafetyTrace:
+    """Bound and governor stepped offline over ``estimates`` of ``stream`` (the order ``run_safety`` uses);
+    ``tables``: the estimator's ``lost_tables`` of the stream, which a bound with feedback "own" needs."""
     safety.reset()
     frames, received = stream.trial.frames, stream.received
-    ticks = [safety.step(frames[t] if received[t] else None, estimates[t]) for t in range(len(stream))]
+    own = safety.bound.feedback == "own"
+    if own and tables is None:
+        raise ValueError("offline_safety: the bound's feedback 'own' needs the estimator's lost tables")
+    ticks = []
+    for t in range(len(stream)):
+        frame = frames[t] if received[t] else None
+        ticks.append(safety.step(frame, estimates[t]))
+        if own and frame is not None:
+            safety.bound.supply_table(tables[t])
     return SafetyTrace(estimates, np.stack([x.radius for x in ticks]), np.stack([x.command for x in ticks]),
                        np.stack([x.state for x in ticks]))
 
@@ -249,7 +259,9 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
     same_stream = _same_pattern_stream(trial, live)
     same = est.estimate(same_stream)
     # a fresh copy of the calibration: the live run's online update has moved its own copy's θ
-    same_safe = offline_safety(same_stream, same, LiveSafety(bound, limits, adaptive, r_max))
+    same_tables = (est.lost_tables(same_stream, bound.reference.horizon) if bound.feedback == "own"
+                   else None)
+    same_safe = offline_safety(same_stream, same, LiveSafety(bound, limits, adaptive, r_max), same_tables)
     mean, std = training_stats(split.train)
     truth = live["truth"]
     m_live = compute_metrics(truth, live["estimates"], live["received"], mean, std)

@@ -79,8 +79,17 @@ class LiveSafety:
         self.bound.reset()
         self.governor.reset()
 
-    def prepare(self) -> None:
-        """Between ticks: the bound's deferred shadow work (its online update). Changes no number."""
+    def settle(self, estimator: Estimator) -> None:
+        """Give the bound the estimator's lost table of the last (received) tick, if it owes one (feedback
+        "own"): before the estimator steps again, so the table is the one from that anchor."""
+        if self.bound.owes_table:
+            self.bound.supply_table(estimator.lost_table(self.bound.reference.horizon))
+
+    def prepare(self, estimator: Estimator | None = None) -> None:
+        """Between ticks: the bound's deferred shadow work (its online update; with feedback "own" it
+        first takes the estimator's lost table, which may run a neural forecast). Changes no number."""
+        if estimator is not None:
+            self.settle(estimator)
         self.bound.prepare()
 
     def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> SafeTick:
@@ -145,6 +154,8 @@ class StreamingEstimator:
         slot = self.tick_index % self.capacity
         # A copy: the slot is reused ``capacity`` ticks later, and an estimator may keep the frame it got.
         frame = self._frames[slot].copy() if self._seqs[slot] == self.tick_index else None
+        if self.safety is not None:  # a lost table owed from the last tick, taken before the state moves on
+            self.safety.settle(self.estimator)
         estimate = self.estimator.step(frame, features)
         self.last_rejected = self.estimator.last_rejected if frame is not None else None
         if self.last_rejected is not None:
@@ -174,7 +185,7 @@ class StreamingEstimator:
         online update (``LiveSafety.prepare``). Changes no estimate, radius or command."""
         self.estimator.prepare()
         if self.safety is not None:
-            self.safety.prepare()
+            self.safety.prepare(self.estimator)
 
 
 __all__ = ["DUPLICATE", "LATE", "STORED", "TOO_EARLY", "LiveSafety", "SafeTick", "StreamingEstimator"]

@@ -42,6 +42,21 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   Informer's bound over-covered (95.0-97.9 %, radius/oracle up to 1.21). For damped velocity itself the
   two quantile sets coincide. A calibration without ``ref_quantiles`` (older files) checks against
   ``quantiles``, as before.
+- Feedback "own" (the default; ``feedback="reference"`` is the above): the checks are the *bounded
+  estimator's own* shadows instead — at each received tick the estimator's ``lost_table`` (what it would
+  output at k = 1..H_fb had every later packet been lost: a formula on a classical estimator's state, a
+  neural model's forecast from that anchor, the combination's weights on its candidates' tables) is kept,
+  and scored when the packet h ticks later arrives, against the bound's own ``quantiles``. The reference
+  still gives σ. Why: how much better than the reference the estimator is differs per user and per task,
+  and the reference's checks cannot see it (the Informer over-covered c1, c4 on E, I at 96.1-96.3 %, and
+  linear / Kalman over-cover c1..c4 at 97-98 %). Chosen on validation user C of both tasks
+  (Knot_Tying checkpoint seed 0, calibrated on KT C's traces 100-102, scored on KT C's and Needle_Passing
+  C's 103-104): the Informer's coverage nearer 95 % on 14 of 18 (task, condition) pairs, Σ|cov − 95| 5.7
+  → 5.0 points on KT C and 8.1 → 6.5 on NP C (c1..c4 on NP C 95.2-95.8 → 94.7-95.1 %). For damped
+  velocity the two are the same numbers (its own shadows are the reference's; tested). Live, the table
+  of a received tick is taken in ``prepare`` (after a neural forward that runs there anyway), or before
+  the estimator's next step if ``prepare`` was skipped; offline ``Estimator.lost_tables`` gives a whole
+  stream's (batched for the neural model).
 
 Received ticks: the packet is the truth, so r = ‖p̂ − packet‖ (0 for the classical estimators, which
 output the packet). Before the first packet r = ∞ (nothing known; not scored).
@@ -70,6 +85,10 @@ BIN_EDGES = np.array([hi for _, _, hi in GAP_BINS[:-1]])
 DEFAULT_POWER = (0.4,) * (len(GAP_BINS) - 1) + (0.2,)
 #: ρ, the radius's growth with k inside a bin, chosen on user C (see above)
 DEFAULT_K_POWER = 0.75
+#: what the online update checks: the damped-velocity reference's shadows ("reference") or the bounded
+#: estimator's own (``Estimator.lost_table`` at each anchor, "own")
+FEEDBACKS = ("reference", "own")
+DEFAULT_FEEDBACK = "own"
 
 
 def k_bin(k: np.ndarray | int) -> np.ndarray:
@@ -97,13 +116,17 @@ class ConformalBound:
                  power: float | Sequence[float] = DEFAULT_POWER,
                  gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
                  sigma_default: np.ndarray | Sequence | None = None, carry: bool = True,
-                 ref_quantiles: Sequence[float] | None = None, k_power: float = DEFAULT_K_POWER) -> None:
+                 ref_quantiles: Sequence[float] | None = None, k_power: float = DEFAULT_K_POWER,
+                 feedback: str = DEFAULT_FEEDBACK) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
             raise ValueError(f"ConformalBound: need gamma >= 0 and feedback_horizon >= 1, got {gamma}, "
                              f"{feedback_horizon}")
+        if feedback not in FEEDBACKS:
+            raise ValueError(f"ConformalBound: feedback must be one of {FEEDBACKS}, got {feedback!r}")
         self.alpha, self.gamma = float(alpha), float(gamma)
+        self.feedback = feedback
         # β per k-bin (one number is every bin's): how strongly the difficulty scales the radius there
         self.power = np.broadcast_to(np.asarray(power, float), (len(GAP_BINS),)).copy()
         self.carry = bool(carry)
@@ -111,7 +134,8 @@ class ConformalBound:
         # radius is not one number for its short and its long outages (see the module docstring)
         self.k_power = float(k_power)
         self._theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
-        self._pending: tuple[np.ndarray | None] | None = None  # a tick whose shadow work waits (``prepare``)
+        # a tick whose shadow work waits (``prepare``): its frame and, with feedback "own", its lost table
+        self._pending: list | None = None
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
         self.quantiles = None if quantiles is None else np.asarray(quantiles, float)
         # the reference's own quantiles, what the online update checks its shadow errors against
@@ -141,6 +165,10 @@ class ConformalBound:
         """Forget the stream; with ``carry`` the online update's θ is kept (a live receiver runs on)."""
         self.prepare()  # the last tick's update belongs to the stream that ends (θ carries it on)
         self.reference.reset()
+        H = self.reference.horizon
+        # feedback "own": the bounded estimator's lost tables of the last H ticks, row j = j+1 ticks back
+        self._tables = np.zeros((H, H, 6))
+        self._diag = (np.arange(H), np.arange(H))  # (age h−1, step h−1): each anchor's forecast for now
         if not self.carry:
             self._theta = np.zeros((len(GAP_BINS), 2))
         self._k = -1  # frames since the last packet; -1 before the first one
@@ -159,15 +187,20 @@ class ConformalBound:
         b = int(k_bin(k))
         return self.quantiles[b] * sigma ** self.power[b] * float(k) ** self.k_power * np.exp(theta[b])
 
-    def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> np.ndarray:
+    def step(self, frame: np.ndarray | None, estimate: np.ndarray, table: np.ndarray | None = None
+             ) -> np.ndarray:
         """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t.
+
+        ``table`` (feedback "own", at a received tick): the estimator's ``lost_table(feedback_horizon)``
+        after this tick, its own shadow forecasts from this anchor; it may come later, by ``supply_table``
+        before ``prepare`` (a neural forecast is then off the critical path too).
 
         The tick's shadow work (the reference's scoring and the online update, O(H) numpy) changes only
         what *later* ticks use, so it is deferred: ``prepare`` runs it between ticks, off the critical
         path, and the next ``step`` (or any read of θ / σ) runs it first if ``prepare`` was not called.
         The numbers are the same either way (tested)."""
         self.prepare()
-        self._pending = (frame,)
+        self._pending = [frame, table]
         if frame is not None:
             self._k = 0
             return arm_norms(estimate - frame[SCHEMA.psm_position])
@@ -179,36 +212,71 @@ class ConformalBound:
         # σ is not changed by a lost tick's (deferred) reference step, so reading it first is exact
         return self._radius(self._k, self._sigma(), self._theta)
 
+    def supply_table(self, table: np.ndarray) -> None:
+        """The last received tick's lost table, when ``step`` did not get it (feedback "own")."""
+        pending = self.__dict__.get("_pending")
+        if pending is not None and pending[0] is not None:
+            pending[1] = table
+
+    @property
+    def owes_table(self) -> bool:
+        """Whether the last tick was received and its lost table (feedback "own") is not given yet."""
+        pending = self.__dict__.get("_pending")
+        return (self.feedback == "own" and pending is not None and pending[0] is not None
+                and pending[1] is None)
+
     def prepare(self) -> None:
         """Run the last tick's deferred shadow work (see ``step``); a no-op when nothing waits."""
         pending = self.__dict__.get("_pending")
         if pending is None:
             return
         self._pending = None
-        (frame,) = pending
+        frame, table = pending
+        own = self.feedback == "own"
         if frame is None:
+            if own:
+                self._tables[1:] = self._tables[:-1]  # age the anchors' tables by one tick
             self.reference.step(None)
             return
+        if own:
+            if table is None:
+                raise ValueError("ConformalBound(feedback='own'): a received tick needs the estimator's "
+                                 "lost_table (step(..., table) or supply_table before prepare)")
+            # row h−1 is the anchor h ticks back (as the reference's shift register): its step-h forecast
+            own_err = arm_norms(self._tables[self._diag] - frame[SCHEMA.psm_position])
         adapt = self.gamma > 0 and self.calibrated
         if adapt:  # σ as it was after each anchor: what a real outage from there would have used
             sigma = self.reference.anchor_sigma
         self.reference.step(frame)
+        if own:
+            self._tables[1:] = self._tables[:-1]
+            table = np.asarray(table, float)
+            if table.shape != self._tables.shape[1:]:
+                raise ValueError(f"ConformalBound: a lost table of shape {table.shape}, expected "
+                                 f"{self._tables.shape[1:]} (the estimator's lost_table(feedback_horizon))")
+            self._tables[0] = table
         if adapt and self.reference.shadow_ok.any():
-            self._adapt(sigma)
+            self._adapt(sigma, own_err if own else self.reference.shadow_errors)
 
-    def _adapt(self, sigma: np.ndarray) -> None:
+    def _check_quantiles(self) -> np.ndarray:
+        """What the online update checks its shadows against: the bound's own quantiles for feedback "own"
+        (its own shadows), else the reference's (``ref_quantiles``, where the calibration has them)."""
+        q = self.quantiles if self.feedback == "own" or self.ref_quantiles is None else self.ref_quantiles
+        assert q is not None
+        return q
+
+    def _adapt(self, sigma: np.ndarray, errors: np.ndarray) -> None:
         """ACI per bin: each shadow forecast from h = 1..H_fb ticks back is a lost tick at k = h that the
         bound would have covered or missed; θ_bin ← θ_bin + γ · (miss rate of the bin's shadows − α)."""
         ref = self.reference
         ok = ref.shadow_ok
         H = len(ok)
         sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
-        q = self.quantiles if self.ref_quantiles is None else self.ref_quantiles
-        assert q is not None
+        q = self._check_quantiles()
         hb = k_bin(np.arange(1, H + 1))
         kh = np.arange(1, H + 1, dtype=float) ** self.k_power
         r = q[hb, None] * sig ** self.power[hb, None] * kh[:, None] * np.exp(self._theta[hb])
-        miss = (ref.shadow_errors > r) & ok[:, None]
+        miss = (errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
         seen = counts > 0
@@ -220,7 +288,7 @@ class ConformalBound:
         return {"kind": "mondrian-normalised-conformal", "alpha": self.alpha, "gamma": self.gamma,
                 "power": self.power.tolist(), "k_power": self.k_power, "carry": self.carry,
                 "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
-                "feedback_horizon": ref.horizon,
+                "feedback_horizon": ref.horizon, "feedback": self.feedback,
                 "bins": [label for label, _, _ in GAP_BINS],
                 "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
                 "ref_quantiles": (None if self.ref_quantiles is None
@@ -236,29 +304,44 @@ class ConformalBound:
                    power=d["power"], gamma=d["gamma"], quantiles=d["quantiles"],
                    sigma_default=d["sigma_default"], carry=d.get("carry", True),
                    ref_quantiles=d.get("ref_quantiles"),  # absent in older files: checks use quantiles
-                   k_power=d.get("k_power", 0.0))  # absent in older files: a radius flat in each bin
+                   k_power=d.get("k_power", 0.0),  # absent in older files: a radius flat in each bin
+                   feedback=d.get("feedback", "reference"))  # older files: the reference's shadows
 
 
-def bound_stream_steps(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
+def bound_stream_steps(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray,
+                       tables: np.ndarray | None = None) -> np.ndarray:
     """(T, 2) radii of a whole stream, one causal ``step`` per tick (the live path; ``bound_stream`` is
-    its vectorised twin)."""
+    its vectorised twin). ``tables``: feedback "own", ``lost_tables`` of the estimator on the stream."""
     bound.reset()
     frames, received = stream.trial.frames, stream.received
-    return np.stack([bound.step(frames[t] if received[t] else None, estimates[t])
+    own = bound.feedback == "own"
+    if own and tables is None:
+        raise ValueError("bound_stream_steps: feedback 'own' needs the estimator's lost tables")
+    return np.stack([bound.step(frames[t] if received[t] else None, estimates[t],
+                                tables[t] if own and received[t] else None)
                      for t in range(len(stream))])
 
 
-def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray) -> np.ndarray:
+def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray,
+                 tables: np.ndarray | None = None) -> np.ndarray:
     """(T, 2) radii of a whole stream: the numbers of ``reset`` + one ``step`` per tick (tested equal),
     with θ left as stepping leaves it (carried to the next stream); the rest of the per-stream state is
     reset, not advanced. Why vectorised: stepping costs ~30 small numpy calls per tick, which made the
     bound the slowest part of offline scoring. Only the online update (θ) is a tick-by-tick loop, over
-    the received ticks, on precomputed arrays; the shadows and σ_1 are ``ShadowReference.offline``."""
+    the received ticks, on precomputed arrays; the shadows and σ_1 are ``ShadowReference.offline``.
+    ``tables`` (T, H_fb, 6): feedback "own", the estimator's lost table at each received tick
+    (``tipcast.safety.shadow.lost_tables``); its anchors' forecasts are the shadows then."""
+    if bound.feedback == "own" and tables is None:
+        raise ValueError("bound_stream: feedback 'own' needs the estimator's lost tables "
+                         "(Estimator.lost_tables)")
     bound.reset()
     T = len(stream)
     received = np.asarray(stream.received, bool)
     pos = stream.trial.frames[:, SCHEMA.psm_position]
     err, ok, sigma1 = bound.reference.offline(stream.trial.frames, received)
+    if bound.feedback == "own":
+        assert tables is not None
+        err = own_shadow_errors(tables, pos, ok)
     out = np.full((T, 2), np.inf)
     out[received] = arm_norms(estimates[received] - pos[received])
     last = last_received_index(received)
@@ -280,13 +363,25 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
     return out
 
 
+def own_shadow_errors(tables: np.ndarray, pos: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """(T, H, 2): at tick t, row h−1 is the error of the lost table of tick t − h at its step h (0 where
+    ``ok``, the reference's anchor mask, is False): the bounded estimator's own shadow errors, as
+    ``ConformalBound.prepare`` scores them tick by tick."""
+    T, H = ok.shape
+    if tables.shape != (T, H, 6):
+        raise ValueError(f"lost tables of shape {tables.shape}, expected {(T, H, 6)}")
+    src = np.arange(T)[:, None] - np.arange(1, H + 1)[None, :]
+    fc = tables[np.maximum(src, 0), np.arange(H)[None, :]]  # (T, H, 6)
+    return np.where(ok[:, :, None], arm_norms(np.where(ok[:, :, None], fc, 0.0) - pos[:, None, :]), 0.0)
+
+
 def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma1: np.ndarray,
                    theta_at: np.ndarray) -> None:
     """``ConformalBound._adapt`` at every received tick with a shadow, in order, on the whole stream's
     arrays; fills ``theta_at`` (θ after each tick) and leaves ``bound.theta`` at the stream's end."""
     T, H = ok.shape
     hb = k_bin(np.arange(1, H + 1))
-    q = bound.quantiles if bound.ref_quantiles is None else bound.ref_quantiles
+    q = bound._check_quantiles()
     # σ_1 right after each anchor, row h−1 for the anchor h ticks back (``anchor_sigma``), NaN → default
     src = np.arange(T)[:, None] - np.arange(1, H + 1)[None, :]
     sig = np.where((src >= 0)[:, :, None], sigma1[np.maximum(src, 0)], np.nan)

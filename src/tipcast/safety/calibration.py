@@ -20,7 +20,7 @@ from tipcast.io import write_json
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import ConformalBound, calibrate
+from tipcast.safety.bounds import DEFAULT_FEEDBACK, ConformalBound, calibrate
 from tipcast.safety.governor import Limits
 
 #: trace seeds of the calibration streams (user C, all nine conditions): disjoint from the test seeds 0..K-1
@@ -37,7 +37,7 @@ def reference(split: Split) -> DampedVelocity:
 
 
 def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05,
-                    seeds: Sequence[int] = CAL_SEEDS) -> ConformalBound:
+                    seeds: Sequence[int] = CAL_SEEDS, feedback: str = DEFAULT_FEEDBACK) -> ConformalBound:
     """``tipcast.safety.calibrate`` of ``est`` (fitted) on the validation users' fresh traces of every
     condition (trace ``seeds``, default ``CAL_SEEDS``; the benchmark's quick profile uses fewer); never on
     the test users."""
@@ -45,7 +45,7 @@ def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05,
         raise ValueError("the bound is calibrated on the validation user, and this split has none")
     ref = reference(split)
     cal = [s for c in CONDITIONS for s in make_streams(split.val, c, seeds)]
-    return calibrate(ConformalBound(ref.gain_, ref.tau_, alpha=alpha), cal, est)
+    return calibrate(ConformalBound(ref.gain_, ref.tau_, alpha=alpha, feedback=feedback), cal, est)
 
 
 def save_calibration(path: Path | str, bound: ConformalBound, task: str, split: Split,

@@ -57,13 +57,15 @@ def run_safety(stream: ReceivedStream, estimator: Estimator, bound: ConformalBou
     if governor is not None:
         governor.reset()
     frames, received = stream.trial.frames, stream.received
+    own, H = bound.feedback == "own", bound.reference.horizon
     for t in range(T):
         frame = frames[t] if received[t] else None
         est[t] = estimator.step(frame)
         if frame is not None and getattr(estimator, "last_rejected", None) is not None:
             frame = None  # the gate refused it: lost for the bound and the governor too
         seen[t] = frame is not None
-        rad[t] = bound.step(frame, est[t])
+        table = estimator.lost_table(H) if own and frame is not None else None
+        rad[t] = bound.step(frame, est[t], table)
         if governor is not None:
             cmd[t], state[t] = governor.step(est[t], rad[t], frame is not None)
     if governor is None:

@@ -69,16 +69,24 @@ class Limits:
 
     @classmethod
     def from_trials(cls, trials: Sequence[Trial], q: float = 0.999, margin: float = 0.01,
-                    accel_q: float | None = 1.0) -> Limits:
+                    accel_q: float | None = 1.0, shared_step: bool = True) -> Limits:
         """The training users' own motion: q-quantile of per-tick step and speed, ``accel_q``-quantile
         (None: q) of the acceleration, per arm, and the box of all their positions ± ``margin`` metres.
 
         Why the acceleration defaults to the training maximum: it is a second difference of 30 Hz
         positions, and the surgeons break their own p99.9 once in a thousand ticks; each time the command
         lags for several ticks more (chosen on validation user C, ``benchmarks/safety_bounds.py``
-        selection 3). The step (ε_sync) stays the p99.9: it is the study's own constraint."""
+        selection 3). The step (ε_sync) stays the p99.9: it is the study's own constraint, and the study
+        states it as one number for both arms: ``shared_step`` (default) gives both arms the larger arm's
+        p99.9 (Knot_Tying: 3.93 mm, where the left arm's own is 3.19), so neither arm is cut below what
+        the surgeons' hands do at p99.9. Chosen on validation user C: the command's lost-step RMSE over
+        the raw estimate's, C's traces 100-101, damped velocity, per arm → shared: c1 1.833 → 1.405, c3
+        1.295 → 1.203, c5 1.168 → 1.110, c6 1.194 → 1.170 (the pooled p99.9 of both arms, 3.62 mm: 1.642,
+        1.287, 1.145, 1.194); BENCHMARKS.md "governor excess"."""
         steps, accels = zip(*(_arm_steps(t.psm_position) for t in trials), strict=True)
         step = np.quantile(np.concatenate(steps), q, axis=0)
+        if shared_step:
+            step = np.full(2, step.max())
         pos = np.concatenate([t.psm_position for t in trials])
         accel = np.quantile(np.concatenate(accels), q if accel_q is None else accel_q, axis=0)
         return cls(step=step, speed=step / DT, accel=accel,
