@@ -167,8 +167,11 @@ class ConformalBound:
         self.reference.reset()
         H = self.reference.horizon
         # feedback "own": the bounded estimator's lost tables of the last H ticks, row j = j+1 ticks back
+        # feedback "own": a ring of the last H ticks' lost tables (slot ``_head`` is the newest tick's; a lost
+        # tick's slot keeps stale numbers that the reference's anchor mask never lets through)
         self._tables = np.zeros((H, H, 6))
-        self._diag = (np.arange(H), np.arange(H))  # (age h−1, step h−1): each anchor's forecast for now
+        self._head = 0
+        self._steps = np.arange(H)  # column h−1 of the anchor h ticks back: its forecast for now
         if not self.carry:
             self._theta = np.zeros((len(GAP_BINS), 2))
         self._k = -1  # frames since the last packet; -1 before the first one
@@ -234,27 +237,28 @@ class ConformalBound:
         frame, table = pending
         own = self.feedback == "own"
         if frame is None:
-            if own:
-                self._tables[1:] = self._tables[:-1]  # age the anchors' tables by one tick
+            if own:  # the tick takes a slot (no anchor: the reference's mask excludes it)
+                self._head = (self._head + 1) % len(self._tables)
             self.reference.step(None)
             return
         if own:
             if table is None:
                 raise ValueError("ConformalBound(feedback='own'): a received tick needs the estimator's "
                                  "lost_table (step(..., table) or supply_table before prepare)")
-            # row h−1 is the anchor h ticks back (as the reference's shift register): its step-h forecast
-            own_err = arm_norms(self._tables[self._diag] - frame[SCHEMA.psm_position])
+            table = np.asarray(table, float)
+            if table.shape != self._tables.shape[1:]:  # checked before any state moves
+                raise ValueError(f"ConformalBound: a lost table of shape {table.shape}, expected "
+                                 f"{self._tables.shape[1:]} (the estimator's lost_table(feedback_horizon))")
+            # the anchor h ticks back sits h−1 slots before the newest: its step-h forecast, for h = 1..H
+            slots = (self._head - self._steps) % len(self._tables)
+            own_err = arm_norms(self._tables[slots, self._steps] - frame[SCHEMA.psm_position])
         adapt = self.gamma > 0 and self.calibrated
         if adapt:  # σ as it was after each anchor: what a real outage from there would have used
             sigma = self.reference.anchor_sigma
         self.reference.step(frame)
         if own:
-            self._tables[1:] = self._tables[:-1]
-            table = np.asarray(table, float)
-            if table.shape != self._tables.shape[1:]:
-                raise ValueError(f"ConformalBound: a lost table of shape {table.shape}, expected "
-                                 f"{self._tables.shape[1:]} (the estimator's lost_table(feedback_horizon))")
-            self._tables[0] = table
+            self._head = (self._head + 1) % len(self._tables)
+            self._tables[self._head] = table
         if adapt and self.reference.shadow_ok.any():
             self._adapt(sigma, own_err if own else self.reference.shadow_errors)
 
