@@ -196,7 +196,9 @@ def section_safety(cfg: BenchmarkConfig, tables: ReportTables, paths: FigurePath
     L.append(
         "Every estimate gets a radius per arm (`tipcast.safety`: split conformal per band of frames since "
         "the last packet, normalised by the recent shadow error of a damped-velocity reference, with an "
-        "online update from the shadows of received ticks). It is calibrated for 95 % on the validation "
+        "online update from the bounded estimator's own shadows: what it would have output at each "
+        "received tick had the packets since an earlier one been lost). It is calibrated for 95 % on the "
+        "validation "
         f"user only (every condition, trace seeds {seeds}) — never on the test users — and scored here on "
         "the same test streams as the tables above, exactly as `tipcast evaluate --intervals 0.95 "
         "--governor` scores it. The governor turns (estimate, radius) into the command sent to the robot: "
