@@ -27,16 +27,10 @@ from tipcast.network import CONDITIONS
 from tipcast.network.stream import frames_since_received
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import (
-    ConformalBound,
-    bound_stream,
-    calibrate,
-    calibration_scores,
-    fit_quantiles,
-    k_bin,
-)
+from tipcast.safety.bounds import ConformalBound, calibrate, calibration_scores, fit_quantiles, k_bin
 from tipcast.safety.evaluate import SafetyTrace, governor_metrics, interval_metrics, run_safety
 from tipcast.safety.governor import Governor, Limits
+from tipcast.safety.offline import bound_stream
 from tipcast.safety.shadow import arm_norms
 
 torch.set_num_threads(1)

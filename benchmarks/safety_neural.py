@@ -34,9 +34,10 @@ from tipcast.io import write_json
 from tipcast.kinematics import load_task, split_by_user
 from tipcast.network import CONDITIONS
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import ConformalBound, bound_stream
+from tipcast.safety.bounds import ConformalBound
 from tipcast.safety.calibration import calibrate_bound, calibration_path, load_calibration, reference
 from tipcast.safety.evaluate import SafetyTrace, interval_metrics
+from tipcast.safety.offline import bound_stream
 
 torch.set_num_threads(1)
 NAMES = ("static", "before", "after")

@@ -37,3 +37,13 @@ def stream(trial: Trial, received: np.ndarray) -> ReceivedStream:
 
 def streams(rng: np.random.Generator, n: int, T: int = 400, scale: float = 1.0) -> list[ReceivedStream]:
     return [stream(walk_trial(rng, T, f"T_C00{i}", scale), bursty(rng, T)) for i in range(n)]
+
+
+def changed_after(s: ReceivedStream, cut: int, seed: int = 1) -> ReceivedStream:
+    """``s`` with every frame after ``cut`` perturbed and every loss after it flipped (causality tests)."""
+    frames = s.trial.frames.copy()
+    frames[cut + 1:] += np.random.default_rng(seed).normal(0, 0.05, size=frames[cut + 1:].shape)
+    received = s.received.copy()
+    received[cut + 1:] = ~received[cut + 1:]
+    return ReceivedStream(trial=Trial(name=s.trial.name, task=s.trial.task, user=s.trial.user, frames=frames),
+                          received=received, features=s.features)

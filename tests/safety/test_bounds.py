@@ -12,11 +12,12 @@ from tipcast.estimators import make_estimator
 from tipcast.estimators.gate import PlausibilityGate
 from tipcast.network.stream import frames_since_received
 from tipcast.protocol.metrics import GAP_BINS
-from tipcast.safety.bounds import ConformalBound, bound_stream, calibrate, calibration_scores, k_bin
+from tipcast.safety.bounds import ConformalBound, calibrate, calibration_scores, k_bin
 from tipcast.safety.evaluate import SafetyTrace, interval_metrics
+from tipcast.safety.offline import bound_stream
 from tipcast.safety.shadow import peek_lost
 
-from .helpers import streams
+from .helpers import changed_after, streams
 
 crepes = pytest.importorskip("crepes")
 
@@ -59,12 +60,7 @@ def test_radius_is_causal(fitted):
     est = dv.estimate(s)
     r = bound_stream(ConformalBound.from_dict(online), s, est)
     cut = len(s) // 2
-    frames = s.trial.frames.copy()
-    frames[cut + 1:] += np.random.default_rng(1).normal(0, 0.05, size=frames[cut + 1:].shape)
-    received = s.received.copy()
-    received[cut + 1:] = ~received[cut + 1:]
-    s2 = type(s)(trial=type(s.trial)(name=s.trial.name, task=s.trial.task, user=s.trial.user, frames=frames),
-                 received=received, features=s.features)
+    s2 = changed_after(s, cut)
     r2 = bound_stream(ConformalBound.from_dict(online), s2, dv.estimate(s2))
     np.testing.assert_array_equal(r[:cut + 1], r2[:cut + 1])
     assert not np.array_equal(r[cut + 1:], r2[cut + 1:])

@@ -20,12 +20,13 @@ from tests.training.helpers import random_stream, short_trials
 from tipcast.estimators import make_estimator
 from tipcast.estimators.combined import CombinedEstimator
 from tipcast.kinematics.schema import SCHEMA
-from tipcast.safety.bounds import ConformalBound, bound_stream, bound_stream_steps, calibrate
+from tipcast.safety.bounds import ConformalBound, calibrate
 from tipcast.safety.evaluate import run_safety
 from tipcast.safety.governor import Governor, Limits
+from tipcast.safety.offline import bound_stream, bound_stream_steps
 from tipcast.safety.shadow import lost_tables
 
-from .helpers import streams
+from .helpers import changed_after, streams
 
 torch.set_num_threads(1)
 CLASSICAL = ["hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca"]
@@ -128,12 +129,7 @@ def test_own_radius_is_causal(calibrated):
     H = bound.reference.horizon
     r = bound_stream(_own(bound), s, lin.estimate(s), lost_tables(lin, s, H))
     cut = len(s) // 2
-    frames = s.trial.frames.copy()
-    frames[cut + 1:] += np.random.default_rng(1).normal(0, 0.05, size=frames[cut + 1:].shape)
-    received = s.received.copy()
-    received[cut + 1:] = ~received[cut + 1:]
-    s2 = type(s)(trial=type(s.trial)(name=s.trial.name, task=s.trial.task, user=s.trial.user, frames=frames),
-                 received=received, features=s.features)
+    s2 = changed_after(s, cut)
     r2 = bound_stream(_own(bound), s2, lin.estimate(s2), lost_tables(lin, s2, H))
     np.testing.assert_array_equal(r[:cut + 1], r2[:cut + 1])
 

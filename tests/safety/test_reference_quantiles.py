@@ -16,17 +16,11 @@ from tipcast.estimators.gate import PlausibilityGate
 from tipcast.kinematics import split_by_user, synthetic_task
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.safety import Governor, Limits
-from tipcast.safety.bounds import (
-    ConformalBound,
-    bound_stream,
-    bound_stream_steps,
-    calibrate,
-    calibration_scores,
-    reference_errors,
-)
+from tipcast.safety.bounds import ConformalBound, calibrate, calibration_scores, reference_errors
 from tipcast.safety.calibration import load_calibration, save_calibration
 from tipcast.safety.evaluate import SafetyTrace, interval_metrics, run_safety
 from tipcast.safety.governor import PREDICTING, REJOINING, TRACKING
+from tipcast.safety.offline import bound_stream, bound_stream_steps
 
 from .helpers import stream, streams
 

@@ -124,7 +124,7 @@ class ShadowReference:
         back (``shadow_errors``; 0 where ``ok`` is False), ``ok`` (T, H) (``shadow_ok``, False at lost
         ticks), and ``sigma1`` (T, 2): σ_1 right after each tick (``sigma[0]``). The errors are the same float
         expressions as ``step``'s; σ_1 is the same recurrence on the same floats. For offline scoring
-        (``bounds.bound_stream``), where stepping ~60-row numpy arrays per tick dominated the cost."""
+        (``offline.bound_stream``), where stepping ~60-row numpy arrays per tick dominated the cost."""
         T, H = len(received), self.horizon
         received = np.asarray(received, bool)
         pos, vel = frames[:, SCHEMA.psm_position], frames[:, SCHEMA.psm_velocity]
