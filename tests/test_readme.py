@@ -3,9 +3,10 @@ is typed by hand."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
-from tipcast.benchmark.readme import BLOCK, render_readme
+from tipcast.benchmark.readme import BLOCK, evaluate_safety_table, render_readme
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -17,10 +18,6 @@ def test_readme_tables_are_rendered_from_committed_results() -> None:
 
 
 def test_evaluate_safety_table_renders_coverage_sharpness_and_command_cost(tmp_path: Path) -> None:
-    import json
-
-    from tipcast.benchmark.readme import evaluate_safety_table
-
     rows = [{"estimator": e, "condition": c, "coverage_lost": 0.9512, "radius_mean_mm": 2.0,
              "oracle_radius_mm": 2.5, "cmd_rmse_lost_mm": 1.1, "raw_rmse_lost_mm": 1.0}
             for e in ("a", "b") for c in ("c1", "b2")]

@@ -18,6 +18,7 @@ from tests.estimators.test_combined import _neural
 from tests.training.helpers import random_stream, short_trials
 
 from tipcast.estimators import make_estimator
+from tipcast.estimators.base import Estimator
 from tipcast.estimators.combined import CombinedEstimator
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.safety.bounds import ConformalBound, calibrate
@@ -155,8 +156,6 @@ def test_a_received_tick_without_its_table_is_a_clear_error(calibrated):
 
 def test_neural_lost_tables_batched_equal_stepping():
     """The batched forecasts of ``lost_tables`` are the step path's, the gate's refusals included."""
-    from tipcast.estimators.base import Estimator
-
     trials = short_trials(3, T=90)
     rng = np.random.default_rng(4)
     train = [random_stream(t, rng) for t in trials[:2]]
@@ -174,8 +173,6 @@ def test_neural_lost_tables_batched_equal_stepping():
 
 @pytest.mark.parametrize("which", ["damped-velocity", "velocity", "combined"])
 def test_vectorised_lost_tables_equal_stepping(which):
-    from tipcast.estimators.base import Estimator
-
     trials = short_trials(3, T=120)
     rng = np.random.default_rng(6)
     train = [random_stream(t, rng) for t in trials[:2]]
