@@ -25,7 +25,6 @@ from tipcast.safety.bounds import ConformalBound, calibrate
 from tipcast.safety.evaluate import run_safety
 from tipcast.safety.governor import Governor, Limits
 from tipcast.safety.offline import bound_stream, bound_stream_steps
-from tipcast.safety.shadow import lost_tables
 
 from .helpers import changed_after, streams
 
@@ -94,7 +93,7 @@ def test_offline_equals_stepping_and_differs_from_the_reference(calibrated):
     lin, _, bound, test = calibrated
     H = bound.reference.horizon
     for s in test:
-        est, tabs = lin.estimate(s), lost_tables(lin, s, H)
+        est, tabs = lin.estimate(s), lin.lost_tables(s, H)
         own = bound_stream(_own(bound), s, est, tabs)
         np.testing.assert_array_equal(own, bound_stream_steps(_own(bound), s, est, tabs))
         lost = ~s.received & (np.cumsum(s.received) > 0)
@@ -109,7 +108,7 @@ def test_damped_velocity_own_shadows_are_the_reference(calibrated):
     H = b.reference.horizon
     for s in test:
         est = dv.estimate(s)
-        np.testing.assert_allclose(bound_stream(_own(b), s, est, lost_tables(dv, s, H)),
+        np.testing.assert_allclose(bound_stream(_own(b), s, est, dv.lost_tables(s, H)),
                                    bound_stream(b, s, est), rtol=1e-12)
 
 
@@ -121,17 +120,17 @@ def test_run_safety_passes_the_tables(calibrated):
     H = bound.reference.horizon
     seen = replace(s, received=lin.admitted(s))  # what the bound sees: the gate's refusals are lost ticks
     np.testing.assert_array_equal(tr.radius, bound_stream(_own(bound), seen, lin.estimate(s),
-                                                          lost_tables(lin, s, H)))
+                                                          lin.lost_tables(s, H)))
 
 
 def test_own_radius_is_causal(calibrated):
     lin, _, bound, test = calibrated
     s = test[1]
     H = bound.reference.horizon
-    r = bound_stream(_own(bound), s, lin.estimate(s), lost_tables(lin, s, H))
+    r = bound_stream(_own(bound), s, lin.estimate(s), lin.lost_tables(s, H))
     cut = len(s) // 2
     s2 = changed_after(s, cut)
-    r2 = bound_stream(_own(bound), s2, lin.estimate(s2), lost_tables(lin, s2, H))
+    r2 = bound_stream(_own(bound), s2, lin.estimate(s2), lin.lost_tables(s2, H))
     np.testing.assert_array_equal(r[:cut + 1], r2[:cut + 1])
 
 

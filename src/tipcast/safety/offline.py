@@ -35,7 +35,7 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
     bound the slowest part of offline scoring. Only the online update (θ) is a tick-by-tick loop, over
     the received ticks, on precomputed arrays; the shadows and σ_1 are ``ShadowReference.offline``.
     ``tables`` (T, H_fb, 6): feedback "own", the estimator's lost table at each received tick
-    (``tipcast.safety.shadow.lost_tables``); its anchors' forecasts are the shadows then."""
+    (``Estimator.lost_tables``); its anchors' forecasts are the shadows then."""
     if bound.feedback == "own" and tables is None:
         raise ValueError("bound_stream: feedback 'own' needs the estimator's lost tables "
                          "(Estimator.lost_tables)")

@@ -21,7 +21,7 @@ import numpy as np
 
 from tipcast.estimators.base import Estimator
 from tipcast.kinematics.schema import DT, SCHEMA
-from tipcast.network.stream import ReceivedStream, damped_basis
+from tipcast.network.stream import damped_basis
 
 
 def peek_lost(est: Estimator) -> np.ndarray:
@@ -35,13 +35,6 @@ def peek_lost(est: Estimator) -> np.ndarray:
     if callable(own):
         return own()
     return copy.deepcopy(est).step(None)
-
-
-def lost_tables(est: Estimator, stream: ReceivedStream, horizon: int) -> np.ndarray:
-    """(T, horizon, 6): the estimator's own shadow forecasts of a whole stream (``Estimator.lost_tables``:
-    its ``lost_table`` after every tick whose packet reached it, NaN elsewhere), for ``bound_stream`` with
-    feedback "own"."""
-    return est.lost_tables(stream, horizon)
 
 
 def arm_norms(x: np.ndarray) -> np.ndarray:
