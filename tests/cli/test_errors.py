@@ -98,6 +98,10 @@ CASES = [
     (["train", "--out", "{tmp}/run", "--max-minutes", "0"], ["max_minutes"]),
     (["train", "--out", "{tmp}/run", "--max-steps", "-1"], ["max_steps"]),
     (["train"], ["Missing option", "--out"]),
+    # fit-head
+    (["fit-head", "--checkpoint", "{tmp}"], ["{tmp}", "no best.pt"]),
+    (["fit-head", "--checkpoint", str(CHECKPOINT.parent), "--data", MISSING], ["--data", MISSING]),
+    (["fit-head"], ["Missing option", "--checkpoint"]),
     # benchmark
     (["benchmark", "--out", "{tmp}/b", "--data", MISSING], [MISSING, "not found"]),
     (["benchmark", "--out", "{tmp}/b", "--profile", "nope"], ["--profile", "unknown profile 'nope'"]),

@@ -113,25 +113,36 @@ def _receiver_order(streams: Sequence[ReceivedStream]) -> list[int]:
     return sorted(range(len(streams)), key=lambda i: (streams[i].seed, i))
 
 
-def own_tables(est: Estimator, streams: Sequence[ReceivedStream], bound: ConformalBound
-               ) -> list[np.ndarray] | None:
-    """The estimator's lost tables of each stream when the bound's online update checks its own shadows
-    (feedback "own"), else None."""
-    if bound.feedback != "own":
-        return None
-    return [est.lost_tables(s, bound.reference.horizon) for s in streams]
+@dataclass(frozen=True)
+class BoundInputs:
+    """What a bound needs from the estimator beyond its estimates, per stream: the lost tables (feedback
+    "own") and the error head's scales (``bound.scaled``); None where the bound needs none."""
+
+    tables: list[np.ndarray] | None
+    scales: list[np.ndarray] | None
+
+
+def bound_inputs(est: Estimator, streams: Sequence[ReceivedStream], bound: ConformalBound) -> BoundInputs:
+    """The estimator's lost tables (feedback "own") and error scales (with an error head) of each stream,
+    from one pass per stream where the estimator shares it."""
+    own = bound.feedback == "own"
+    if not own and not bound.scaled:
+        return BoundInputs(None, None)
+    pairs = [est.lost_tables_and_scales(s, bound.reference.horizon, scales=bound.scaled) for s in streams]
+    return BoundInputs([t for t, _ in pairs] if own else None,
+                       [sc for _, sc in pairs] if bound.scaled else None)
 
 
 def safety_columns(streams: Sequence[ReceivedStream], estimates: Sequence[np.ndarray], bound: ConformalBound,
                    safety: Safety, limits: Limits | None,
                    admitted: Sequence[np.ndarray] | None = None,
-                   tables: Sequence[np.ndarray] | None = None) -> tuple[dict, list[SafetyTrace]]:
+                   inputs: BoundInputs | None = None) -> tuple[dict, list[SafetyTrace]]:
     """Bound (and governor) through ``streams`` causally, tick by tick; the columns and the traces (in the
     streams' order). ``estimates`` are the estimator's own (``estimate`` equals stepping it: the contract).
     ``admitted``: per stream, the ticks whose frame the estimator's gate let through
     (``Estimator.admitted``; default ``received``): a refused frame is a lost tick for the bound and the
-    governor, as for the estimator, and is scored as one. ``tables``: per stream, the estimator's
-    ``lost_tables`` (``own_tables``), which a bound with feedback "own" needs."""
+    governor, as for the estimator, and is scored as one. ``inputs``: the estimator's lost tables and error
+    scales per stream (``bound_inputs``), which a bound with feedback "own" or an error head needs."""
     bound = ConformalBound.from_dict(bound.to_dict())  # the online update restarts for each cell
     governed = safety.governor and limits is not None
     receiveds = [s.received for s in streams] if admitted is None else [np.asarray(a, bool) for a in admitted]
@@ -139,7 +150,8 @@ def safety_columns(streams: Sequence[ReceivedStream], estimates: Sequence[np.nda
     for i in _receiver_order(streams):
         s, rec = streams[i], receiveds[i]
         radii[i] = bound_stream(bound, s if admitted is None else replace(s, received=rec), estimates[i],
-                                None if tables is None else tables[i])
+                                None if inputs is None or inputs.tables is None else inputs.tables[i],
+                                None if inputs is None or inputs.scales is None else inputs.scales[i])
     if governed:
         assert limits is not None
         done = command_traces(estimates, radii, receiveds, limits, safety.r_max)
@@ -226,7 +238,7 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
             if bound is not None:
                 metrics.update(safety_columns(streams, estimates, bound, safety, limits,
                                               [est.admitted(s) for s in streams],
-                                              own_tables(est, streams, bound))[0])
+                                              bound_inputs(est, streams, bound))[0])
             preset = CONDITIONS.get(condition)
             yield Cell(
                 metrics={

@@ -46,10 +46,10 @@ import numpy as np
 
 from tipcast.benchmark.evaluate import (
     Safety,
+    bound_inputs,
     command_traces,
     evaluate,
     fit_estimator,
-    own_tables,
     safety_columns,
 )
 from tipcast.benchmark.playout import fixed_lag
@@ -251,6 +251,7 @@ def ensure_trained(
 ) -> tuple[Path, bool]:
     """Checkpoint dir of ``key``'s model; trains it (or resumes a killed training) unless finished."""
     # local: loads torch (a report renders without it); also what tests monkeypatch to skip training
+    from tipcast.training.error_head import fit_checkpoint_head, supports_error_head
     from tipcast.training.trainer import train
 
     ck = out / "checkpoints" / key.model_id
@@ -259,6 +260,9 @@ def ensure_trained(
         return ck, False
     tcfg = train_config(cfg.profile, key.estimator, key.seed, _ablation(cfg.profile, key.variant))
     r = train(tcfg, split.train, split.val, ck, resume=True, progress=progress)
+    # as `tipcast train` does: the bound's error head, for a base network that has an output projection
+    if key.variant == BASE and (ck / "best.pt").is_file() and supports_error_head(ck):
+        fit_checkpoint_head(ck, split.train, seed=key.seed)
     write_json(
         {
             "model": key.estimator,
@@ -334,7 +338,7 @@ def _safety(cfg: BenchmarkConfig, key: CellKey, cell, est: Estimator, split: Spl
     admitted = [est.admitted(s) for s in cell.streams]
     safety = Safety(alpha=bound.alpha, governor=True)
     cols, traces = safety_columns(cell.streams, cell.estimates, bound, safety, limits, admitted,
-                                  own_tables(est, cell.streams, bound))
+                                  bound_inputs(est, cell.streams, bound))
     out: dict[str, Any] = {"metrics": cols, "calibration_seeds": list(calibration_seeds(cfg.profile))}
     if key.condition == cfg.profile.figure_condition:
         truths = [s.truth for s in cell.streams]

@@ -16,6 +16,7 @@ from tipcast.protocol.streams import fit_streams
 from tipcast.safety.calibration import CALIBRATION_FILE, calibrate_bound, save_calibration
 from tipcast.training import TrainConfig, train
 from tipcast.training.data import load_tasks, parse_tasks
+from tipcast.training.error_head import fit_checkpoint_head, supports_error_head
 
 
 @app.command("train")
@@ -36,6 +37,9 @@ def train_command(
     max_steps: Annotated[int | None, typer.Option(help="optimisation steps")] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads while training")] = None,
     resume: Annotated[bool, typer.Option(help="continue from OUT/last.pt when it exists")] = True,
+    error_head: Annotated[bool, typer.Option(help="fit the error head (the bound's second difficulty score) "
+                                             "after training, when the network has one (the Informer)")
+                          ] = True,
 ) -> None:
     """Train on users B, D, F, G, H; early stopping and model choice on user C; test users are not touched."""
     # a bad config file, option or task raises a ValueError naming it (one line, exit code 2: cli.errors),
@@ -53,14 +57,49 @@ def train_command(
     write_json(cfg.to_dict(), out / "config.json")
     res = train(cfg, train_trials, val_trials, out, resume=resume)
     write_json(res.history, out / "history.json")
-    # the checkpoint carries the error bound of the (first) task it was trained on, calibrated on that task's
-    # user C only, for `tipcast evaluate --intervals` and the live path
-    split = load_split(data, tasks[0])
-    est = NeuralEstimator.from_checkpoint(out).fit(fit_streams(split.train))
-    save_calibration(out / CALIBRATION_FILE, calibrate_bound(est, split),
-                     tasks[0] if data is not None else "synthetic", split)
+    if error_head and supports_error_head(out):
+        fit_checkpoint_head(out, train_trials, seed=cfg.seed)
+    _calibrate(out, data, tasks[0])
     capped = " (stopped by the wall-clock cap: not reproducible)" if res.stopped_by == "time" else ""
+    head = " with its error head" if error_head and supports_error_head(out) else ""
     typer.echo(f"{model}: best validation score {res.best_score:.4f} (model RMSE / prior RMSE on lost "
                f"steps, mean over conditions) at step {res.best_step}; {res.steps} steps{capped}, "
                f"{res.elapsed_s / 60:.1f} min, {res.steps_per_s:.2f} steps/s -> {out / 'best.pt'} "
-               f"(error bound: {out / CALIBRATION_FILE})")
+               f"{head} (error bound: {out / CALIBRATION_FILE})")
+
+
+def _calibrate(out: Path, data: Path | None, task: str) -> None:
+    """The checkpoint carries the error bound of the (first) task it was trained on, calibrated on that
+    task's user C only, for ``tipcast evaluate --intervals`` and the live path."""
+    split = load_split(data, task)
+    est = NeuralEstimator.from_checkpoint(out).fit(fit_streams(split.train))
+    save_calibration(out / CALIBRATION_FILE, calibrate_bound(est, split),
+                     task if data is not None else "synthetic", split)
+
+
+@app.command("fit-head")
+def fit_head_command(
+    checkpoint: Annotated[Path, typer.Option(help="a `tipcast train` run directory")],
+    data: Annotated[Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: built-in "
+                                              "synthetic data")] = None,
+    task: Annotated[str, typer.Option(help="the task(s) the checkpoint was trained on (as given to train)")
+                    ] = "Knot_Tying",
+    seed: Annotated[int, typer.Option(help="the head's seed")] = 0,
+) -> None:
+    """Fit an existing checkpoint's error head on the training users (replacing any head it has) and
+    recalibrate its error bound on the first task's user C."""
+    if not (checkpoint / "best.pt").is_file():
+        raise typer.BadParameter(f"{checkpoint}: no best.pt (not a `tipcast train` run directory)",
+                                 param_hint="--checkpoint")
+    if not supports_error_head(checkpoint):
+        raise typer.BadParameter(f"{checkpoint}: its network has no output projection for an error head "
+                                 "(only the Informer has one)", param_hint="--checkpoint")
+    tasks = parse_tasks(task)
+    try:
+        train_trials, _ = load_tasks(data, tasks)
+    except KinematicsError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--data") from None
+    fit_checkpoint_head(checkpoint, train_trials, seed=seed)
+    _calibrate(checkpoint, data, tasks[0])
+    typer.echo(f"{checkpoint}: error head fitted on {len(train_trials)} training trials; error bound "
+               f"recalibrated -> {checkpoint / CALIBRATION_FILE}")

@@ -224,17 +224,52 @@ class Estimator(ABC):
         gate's refusals excluded), NaN at the other ticks: the estimator's own shadow forecasts of a whole
         stream. By default one ``step`` per tick; an estimator may vectorise it (``_lost_tables``, same
         numbers: tested)."""
+        return self.lost_tables_and_scales(stream, horizon, scales=False)[0]
+
+    def lost_tables_and_scales(self, stream: ReceivedStream, horizon: int, scales: bool = True
+                               ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(``lost_tables``, ``error_scale_tables`` or None), from one pass where the estimator can share
+        it (a neural model's forecasts give both)."""
         self._check_fitted("lost_tables")
         if type(self)._lost_tables is Estimator._lost_tables:
-            return self._lost_tables(stream, horizon)
+            return self._lost_tables(stream, horizon), (self.error_scale_tables(stream) if scales else None)
         gated, _ = self._gated(stream)
-        out = self._lost_tables(gated, horizon)
+        out, sc = self._lost_tables_scales(gated, horizon, scales)
         gate = self.__dict__.get("gate_")
         if gate is not None:
             rows = gated.received
             out[rows] = gate.clamp(out[rows].reshape(-1, N_TARGETS), self.mean_position_)[0].reshape(
                 out[rows].shape)
-        return out
+        return out, sc
+
+    def _lost_tables_scales(self, stream: ReceivedStream, horizon: int, scales: bool
+                            ) -> tuple[np.ndarray, np.ndarray | None]:
+        return self._lost_tables(stream, horizon), (self._error_scale_tables(stream) if scales else None)
+
+    # -- the error head's scales (a neural model's difficulty score for the error bound) -------------------
+    @property
+    def error_head_steps(self) -> int:
+        """H_s, the steps an error head gives scales for (``error_scales``); 0: no error head."""
+        return 0
+
+    def error_scales(self) -> np.ndarray | None:
+        """(H, 2) the error head's s (metres) per step k = 1..H and arm at the current anchor (the last
+        admitted packet), or None: the estimator has no error head (every classical one), or no packet yet."""
+        self._check_fitted("error_scales")
+        return self._error_scales()
+
+    def _error_scales(self) -> np.ndarray | None:
+        return None
+
+    def error_scale_tables(self, stream: ReceivedStream) -> np.ndarray | None:
+        """(T, H, 2): ``error_scales`` after every admitted tick (NaN elsewhere), or None without a head."""
+        self._check_fitted("error_scale_tables")
+        if type(self)._error_scale_tables is Estimator._error_scale_tables:
+            return None
+        return self._error_scale_tables(self._gated(stream)[0])
+
+    def _error_scale_tables(self, stream: ReceivedStream) -> np.ndarray | None:
+        return None
 
     def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
         """Default: ``step`` (gate included) through the stream, ``lost_table`` at each admitted tick."""

@@ -258,16 +258,25 @@ class CombinedEstimator(Estimator):
         return out
 
     def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
+        return self._lost_tables_scales(stream, horizon, scales=False)[0]
+
+    def _lost_tables_scales(self, stream: ReceivedStream, horizon: int, scales: bool
+                            ) -> tuple[np.ndarray, np.ndarray | None]:
         """``lost_table`` after every received tick, batched: the weights of each next k after tick t (the
-        discounted losses once t's shadows are scored) on the candidates' own lost tables."""
+        discounted losses once t's shadows are scored) on the candidates' own lost tables; and the neural
+        candidate's error scales (the combination's difficulty score: its head reads the surgeon's motion,
+        whichever candidate the weights favour)."""
         p = self._pieces(self.__dict__, stream)
         L = _losses(p, self.scale2_, self.init_loss_, self.discount_)  # (T, bins, J) after each tick
         rx = np.flatnonzero(stream.received)
         out = np.full((len(stream), horizon, N_TARGETS), np.nan)
+        pairs = [c.lost_tables_and_scales(stream, horizon, scales=scales and j == 0)
+                 for j, c in enumerate(self.candidates_)]
+        sc = pairs[0][1]
         if not len(rx):
-            return out
+            return out, sc
         # (n, K, J, 6): every candidate's table after each received tick
-        tabs = np.stack([c.lost_tables(stream, horizon)[rx] for c in self.candidates_], axis=2)
+        tabs = np.stack([t[rx] for t, _ in pairs], axis=2)
         k = np.arange(1, horizon + 1)
         b = _bin_of(self.bins_, self.k_max)[np.minimum(k, self.k_max)]
         z = -self.eta_[b][None, :, None] * L[rx][:, b]  # (n, K, J), as ``_weights_at`` per k
@@ -276,7 +285,18 @@ class CombinedEstimator(Estimator):
         w[:, far] = np.where(self.bounded_, w[:, far], 0.0) + 1e-300 * self.bounded_
         w /= w.sum(axis=-1, keepdims=True)
         out[rx] = np.einsum("nkj,nkjd->nkd", w, tabs)
-        return out
+        return out, sc
+
+    @property
+    def error_head_steps(self) -> int:
+        cands = self.__dict__.get("candidates_")
+        return cands[0].error_head_steps if cands else 0
+
+    def _error_scales(self) -> np.ndarray | None:
+        return self.candidates_[0].error_scales()
+
+    def _error_scale_tables(self, stream: ReceivedStream) -> np.ndarray | None:
+        return self.candidates_[0].error_scale_tables(stream)
 
     def estimate_all(self, stream: ReceivedStream) -> dict[str, np.ndarray]:
         """{name: (T, 6)} every candidate's estimate and the combination's (``self.name``), from one pass:

@@ -44,6 +44,7 @@ from tipcast.estimators.base import N_TARGETS, Estimator, NotFittedError
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
 from tipcast.neural.checkpoint import load_checkpoint
+from tipcast.neural.error_head import ErrorHead, WithErrorHead, output_scales, split_output
 from tipcast.neural.features import ROW, FeatureConfig, FeatureStats, assemble, step_row
 from tipcast.neural.forecast import predict_source
 from tipcast.neural.models import build_model
@@ -68,6 +69,9 @@ class TrainedNetwork:
     prior: DampedPrior
     # optional constraint projection of every forecast (as trained with TrainConfig.projection)
     projection: dict[str, list[float]] | None = None
+    # whether the model's output carries an error head's log s after the correction ([B, H, 6 + 2];
+    # ``tipcast.neural.error_head``): the error bound's second difficulty score
+    error_head: bool = False
 
 
 class NeuralEstimator(Estimator):
@@ -114,8 +118,12 @@ class NeuralEstimator(Estimator):
         # trained without one
         model = build_model(ck["model_name"], fcfg, {**STAGE_OFF, **ck["model_params"]}, source=str(path))
         model.load_state_dict(ck["model_state"])
+        head = ck.get("error_head")  # absent in checkpoints written before the head existed
+        if head is not None:
+            model = WithErrorHead(model, ErrorHead.from_dict(head, source=str(path)))
         network = TrainedNetwork(model=model, feature_config=fcfg, stats=FeatureStats.from_dict(ck["stats"]),
-                                 prior=DampedPrior.from_dict(ck["prior"]), projection=ck.get("projection"))
+                                 prior=DampedPrior.from_dict(ck["prior"]), projection=ck.get("projection"),
+                                 error_head=head is not None)
         return cls.from_parts(network, **{"name": ck["model_name"], **params})
 
     def with_model(self, model: nn.Module, **params: Any) -> NeuralEstimator:
@@ -140,6 +148,7 @@ class NeuralEstimator(Estimator):
         self._order = (np.arange(L)[:, None] + np.arange(L)[None, :]) % L  # _order[h] = oldest..newest
         self._win = np.zeros((1, L, ROW))
         self._fc = np.zeros((H, N_TARGETS))
+        self._s = np.full((H, 2), np.nan)  # the error head's s (metres) per step and arm, at the anchor
         self._basis_h = net.prior.basis(np.arange(1, H + 1))
 
     # Shortcuts into the trained network (read-only; change it with ``with_model`` / ``from_parts``).
@@ -193,16 +202,20 @@ class NeuralEstimator(Estimator):
         self._head = 0  # next slot to write = the oldest row
         self._state = {"p": None, "v": None, "k": 0, "t": 0}
         self._fc[:] = 0.0
+        self._s[:] = np.nan
         self._pending = False  # a received tick's window in ``_win`` whose forecast is not computed yet
         self.forwards = 0  # forward passes since the last reset (tests / benchmarks count them)
 
-    def _forecast(self, x_enc: np.ndarray, x_dec: np.ndarray, err: np.ndarray) -> np.ndarray:
+    def _forecast(self, x_enc: np.ndarray, x_dec: np.ndarray, err: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(correction in metres [B, H, 6], the error head's output [B, H, 2] or None)."""
         if torch.get_num_threads() != self.num_threads:
             torch.set_num_threads(self.num_threads)
         self.forwards += 1
         with torch.inference_mode():
-            delta = self.model(torch.from_numpy(x_enc), torch.from_numpy(x_dec), torch.from_numpy(err))
-        return delta.double().numpy() * self._scale
+            out = self.model(torch.from_numpy(x_enc), torch.from_numpy(x_dec), torch.from_numpy(err))
+        delta, log_s = split_output(out.double().numpy())
+        return delta * self._scale, log_s
 
     def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         net = np.zeros(3) if features is None else features
@@ -233,7 +246,10 @@ class NeuralEstimator(Estimator):
         # p, v are still the anchor's: only a received tick changes them, and it would replace the window.
         p, v = self._state["p"], self._state["v"]
         x_enc, x_dec, err = assemble(self._win, self.feature_config)
-        self._fc[:] = p + self._basis_h[:, None] * v + self._forecast(x_enc, x_dec, err)[0]
+        corr, log_s = self._forecast(x_enc, x_dec, err)
+        self._fc[:] = p + self._basis_h[:, None] * v + corr[0]
+        if log_s is not None:
+            self._s[:] = output_scales(log_s[0])
         if self._proj is not None:
             self._fc[:] = project_forecast_np(self._proj, self._fc[None], p[None])[0]
 
@@ -299,13 +315,24 @@ class NeuralEstimator(Estimator):
         return src.anchors - (self.feature_config.seq_len - 1), fc
 
     def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
-        """``lost_table`` after every received tick, with the forecasts batched (one window per received
-        tick, as the step path runs one forward per packet)."""
+        return self._lost_tables_scales(stream, horizon, scales=False)[0]
+
+    def _all_forecasts(self, stream: ReceivedStream) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(received ticks s, forecasts (n, H, 6), the error head's s (n, H, 2) or None) at every received
+        tick, batched (one window per received tick, as the step path runs one forward per packet)."""
         src = build_source([stream], self.prior, self.stats, self.feature_config, anchors="all")
         if torch.get_num_threads() != self.num_threads:
             torch.set_num_threads(self.num_threads)
-        fc, _ = predict_source(self.model, src, self.prior, self.stats, self.batch_size, proj=self._proj)
+        fc, keep = predict_source(self.model, src, self.prior, self.stats, self.batch_size, proj=self._proj)
+        head = keep.get("log_scale")
         s = src.anchors - (self.feature_config.seq_len - 1)
+        return s, fc, None if head is None else output_scales(head)
+
+    def _lost_tables_scales(self, stream: ReceivedStream, horizon: int, scales: bool
+                            ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``lost_table`` after every received tick, and the error head's scales there, from one batched
+        pass over the forecasts."""
+        s, fc, sc = self._all_forecasts(stream)
         out = np.full((len(stream), horizon, N_TARGETS), np.nan)
         H = self.feature_config.horizon
         frames = stream.trial.frames
@@ -320,7 +347,31 @@ class NeuralEstimator(Estimator):
                 corr = fc[:, H - 1] - (p + self._basis_h[H - 1] * v)
                 tail = tail + w[None, :, None] * corr[:, None]
             out[s, H:] = tail
+        return out, (self._scale_rows(len(stream), s, sc) if scales else None)
+
+    def _scale_rows(self, T: int, s: np.ndarray, sc: np.ndarray | None) -> np.ndarray | None:
+        if sc is None:
+            return None
+        out = np.full((T, self.feature_config.horizon, 2), np.nan)
+        out[s] = sc
         return out
+
+    def _error_scale_tables(self, stream: ReceivedStream) -> np.ndarray | None:
+        if not self.network_.error_head:
+            return None
+        s, _, sc = self._all_forecasts(stream)
+        return self._scale_rows(len(stream), s, sc)
+
+    @property
+    def error_head_steps(self) -> int:
+        net = self.__dict__.get("network_")
+        return net.feature_config.horizon if net is not None and net.error_head else 0
+
+    def _error_scales(self) -> np.ndarray | None:
+        if not self.network_.error_head or self._state["p"] is None:
+            return None
+        self.prepare()
+        return self._s.copy()
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         received = stream.received

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from tipcast.neural.error_head import split_output
 from tipcast.neural.features import FeatureStats
 from tipcast.neural.prior import DampedPrior
 from tipcast.neural.projection import project_forecast_np
@@ -30,14 +31,18 @@ def forward(model: nn.Module, t: dict[str, torch.Tensor]) -> torch.Tensor:
 @torch.inference_mode()
 def predict_source(model: nn.Module, source: WindowSource, prior: DampedPrior, stats: FeatureStats,
                    batch_size: int = 512, proj=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Forecasts (N, H, 6) in metres for every window of ``source`` plus the concatenated batch fields."""
+    """Forecasts (N, H, 6) in metres for every window of ``source`` plus the concatenated batch fields; a
+    model with an error head (``tipcast.neural.error_head``) adds its log s (N, H, 2) as ``log_scale``."""
     was_training = model.training
     model.eval()
     scale = np.asarray(stats.target_scale)
     preds, keep = [], {"prior": [], "truth": [], "lost": [], "group": []}
+    log_scale = []
     for i in range(0, len(source), batch_size):
         b = source.batch(np.arange(i, min(i + batch_size, len(source))), prior, stats)
-        delta = forward(model, to_tensors(b)).double().numpy()
+        delta, log_s = split_output(forward(model, to_tensors(b)).double().numpy())
+        if log_s is not None:
+            log_scale.append(log_s)
         fc = b["prior"] + scale * delta
         preds.append(fc if proj is None else project_forecast_np(proj, fc, b["anchor"]))
         for k in keep:
@@ -47,4 +52,7 @@ def predict_source(model: nn.Module, source: WindowSource, prior: DampedPrior, s
     if not preds:
         return np.zeros((0, H, 6)), {"prior": np.zeros((0, H, 6)), "truth": np.zeros((0, H, 6)),
                                      "lost": np.zeros((0, H), bool), "group": np.zeros(0, int)}
-    return np.concatenate(preds), {k: np.concatenate(v) for k, v in keep.items()}
+    out = {k: np.concatenate(v) for k, v in keep.items()}
+    if log_scale:
+        out["log_scale"] = np.concatenate(log_scale)
+    return np.concatenate(preds), out

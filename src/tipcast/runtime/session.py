@@ -122,20 +122,23 @@ def safety_summary(live: dict, safety: LiveSafety, same_pattern: SafetyTrace) ->
 
 
 def offline_safety(stream: ReceivedStream, estimates: np.ndarray, safety: LiveSafety,
-                   tables: np.ndarray | None = None) -> SafetyTrace:
+                   tables: np.ndarray | None = None, scales: np.ndarray | None = None) -> SafetyTrace:
     """Bound and governor stepped offline over ``estimates`` of ``stream`` (the order ``run_safety`` uses);
-    ``tables``: the estimator's ``lost_tables`` of the stream, which a bound with feedback "own" needs."""
+    ``tables``: the estimator's ``lost_tables`` of the stream, which a bound with feedback "own" needs;
+    ``scales``: its ``error_scale_tables``, which a bound with an error head needs."""
     safety.reset()
     frames, received = stream.trial.frames, stream.received
-    own = safety.bound.feedback == "own"
+    own, scaled = safety.bound.feedback == "own", safety.bound.scaled
     if own and tables is None:
         raise ValueError("offline_safety: the bound's feedback 'own' needs the estimator's lost tables")
+    if scaled and scales is None:
+        raise ValueError("offline_safety: the bound's error head needs the estimator's error scales")
     ticks = []
     for t in range(len(stream)):
         frame = frames[t] if received[t] else None
         ticks.append(safety.step(frame, estimates[t]))
-        if own and frame is not None:
-            safety.bound.supply_table(tables[t])
+        if (own or scaled) and frame is not None:
+            safety.bound.supply_table(tables[t] if own else None, scales[t] if scaled else None)
     return SafetyTrace(estimates, np.stack([x.radius for x in ticks]), np.stack([x.command for x in ticks]),
                        np.stack([x.state for x in ticks]))
 
@@ -259,9 +262,10 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
     same_stream = _same_pattern_stream(trial, live)
     same = est.estimate(same_stream)
     # a fresh copy of the calibration: the live run's online update has moved its own copy's θ
-    same_tables = (est.lost_tables(same_stream, bound.reference.horizon) if bound.feedback == "own"
-                   else None)
-    same_safe = offline_safety(same_stream, same, LiveSafety(bound, limits, adaptive, r_max), same_tables)
+    same_tables, same_scales = est.lost_tables_and_scales(same_stream, bound.reference.horizon,
+                                                          scales=bound.scaled)
+    same_safe = offline_safety(same_stream, same, LiveSafety(bound, limits, adaptive, r_max),
+                               same_tables if bound.feedback == "own" else None, same_scales)
     mean, std = training_stats(split.train)
     truth = live["truth"]
     m_live = compute_metrics(truth, live["estimates"], live["received"], mean, std)

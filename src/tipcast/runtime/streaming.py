@@ -80,10 +80,13 @@ class LiveSafety:
         self.governor.reset()
 
     def settle(self, estimator: Estimator) -> None:
-        """Give the bound the estimator's lost table of the last (received) tick, if it owes one (feedback
-        "own"): before the estimator steps again, so the table is the one from that anchor."""
-        if self.bound.owes_table:
-            self.bound.supply_table(estimator.lost_table(self.bound.reference.horizon))
+        """Give the bound the estimator's lost table (feedback "own") and error scales (with an error head)
+        of the last (received) tick, if it owes them: before the estimator steps again, so both are the
+        ones from that anchor."""
+        b = self.bound
+        if b.owes_table:
+            b.supply_table(estimator.lost_table(b.reference.horizon) if b.feedback == "own" else None,
+                           estimator.error_scales() if b.scaled else None)
 
     def prepare(self, estimator: Estimator | None = None) -> None:
         """Between ticks: the bound's deferred shadow work (its online update; with feedback "own" it

@@ -6,6 +6,8 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
 
     score = ‖p̂ − p‖ / (σ^β · k^ρ),     r(t) = q_bin(k) · σ^β · k^ρ · e^θ_bin(k)
 
+(with an error head, σ^β · s(min(k, H_s))^β_s · max(k / H_s, 1)^ρ in place of σ^β · k^ρ: see below)
+
 - σ: the EWMA (weight λ) of the damped-velocity reference's 1-step shadow error
   (``tipcast.safety.shadow.ShadowReference``), frozen at the last packet: how badly *this* surgeon's
   motion, right now, departs from the forecast. Causal (only packets ≤ t) and free. β may differ per
@@ -58,6 +60,19 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   the estimator's next step if ``prepare`` was skipped; offline ``Estimator.lost_tables`` gives a whole
   stream's (batched for the neural model).
 
+- The error head (an estimator with one, ``Estimator.error_head_steps`` = H_s > 0: the Informer, and
+  ``combined`` around it; ``tipcast.neural.error_head``): the network's own Gaussian-NLL scale s(h) per
+  forecast step and arm, read off its hidden state at the anchor, multiplies the radius as s(min(k, H_s))^β_s
+  (β_s = ``scale_power``), and the growth with k becomes max(k / H_s, 1)^ρ (s itself grows with k up to
+  H_s). The same factor of each anchor normalises the calibration scores and the online update's shadows.
+  Chosen on validation user C (``benchmarks/bound_head.py``, then the shipped bound with its online update):
+  the head alone is a worse score than σ; σ and the head with β_s = 0.5 are narrower than σ alone at the
+  same coverage on 26 of 27 (seed, condition) cells (static), and with the online update the Informer's
+  radius is 2–4 % narrower on c1..c6 of KT C at the same Σ|cov − 95| (5.0), and on Needle_Passing C narrower
+  on every condition with Σ|cov − 95| 6.6 → 4.4. Live, the scales come with the lost table (``prepare``);
+  offline ``Estimator.lost_tables_and_scales`` gives both from one batched pass. A calibration without
+  ``scale_power`` (older files) loads without the head.
+
 Received ticks: the packet is the truth, so r = ‖p̂ − packet‖ (0 for the classical estimators, which
 output the packet). Before the first packet r = ∞ (nothing known; not scored).
 
@@ -89,6 +104,8 @@ DEFAULT_K_POWER = 0.75
 #: estimator's own (``Estimator.lost_table`` at each anchor, "own")
 FEEDBACKS = ("reference", "own")
 DEFAULT_FEEDBACK = "own"
+#: β_s, the exponent of the error head's s in the radius of an estimator that has a head (see above)
+DEFAULT_SCALE_POWER = 0.5
 
 
 def k_bin(k: np.ndarray | int) -> np.ndarray:
@@ -117,7 +134,7 @@ class ConformalBound:
                  gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
                  sigma_default: np.ndarray | Sequence | None = None, carry: bool = True,
                  ref_quantiles: Sequence[float] | None = None, k_power: float = DEFAULT_K_POWER,
-                 feedback: str = DEFAULT_FEEDBACK) -> None:
+                 feedback: str = DEFAULT_FEEDBACK, scale_power: float = 0.0, scale_horizon: int = 0) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
@@ -125,6 +142,9 @@ class ConformalBound:
                              f"{feedback_horizon}")
         if feedback not in FEEDBACKS:
             raise ValueError(f"ConformalBound: feedback must be one of {FEEDBACKS}, got {feedback!r}")
+        if scale_power < 0 or (scale_power > 0 and scale_horizon < 1):
+            raise ValueError(f"ConformalBound: need scale_power >= 0 and, with it, scale_horizon >= 1 (the "
+                             f"error head's steps), got {scale_power}, {scale_horizon}")
         self.alpha, self.gamma = float(alpha), float(gamma)
         self.feedback = feedback
         # β per k-bin (one number is every bin's): how strongly the difficulty scales the radius there
@@ -133,6 +153,10 @@ class ConformalBound:
         # ρ: the radius grows as k^ρ inside each bin (the scores are err / (σ^β k^ρ)), so a wide bin's
         # radius is not one number for its short and its long outages (see the module docstring)
         self.k_power = float(k_power)
+        # β_s and H_s: with an error head (scale_power > 0) the radius is also scaled by the head's
+        # s(min(k, H_s))^β_s at the anchor, and the growth with k is max(k / H_s, 1)^ρ (s grows with k
+        # up to H_s itself)
+        self.scale_power, self.scale_horizon = float(scale_power), int(scale_horizon)
         self._theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         # a tick whose shadow work waits (``prepare``): its frame and, with feedback "own", its lost table
         self._pending: list | None = None
@@ -149,6 +173,22 @@ class ConformalBound:
     @property
     def calibrated(self) -> bool:
         return self.quantiles is not None
+
+    @property
+    def scaled(self) -> bool:
+        """Whether the radius uses an error head's scales (the estimator must supply them)."""
+        return self.scale_power > 0
+
+    def k_factor(self, k: np.ndarray | int) -> np.ndarray:
+        """The radius's growth with k (≥ 1): k^ρ, or max(k / H_s, 1)^ρ with an error head."""
+        k = np.asarray(k, float)
+        return (np.maximum(k / self.scale_horizon, 1.0) if self.scaled else k) ** self.k_power
+
+    def scale_factor(self, scales: np.ndarray, k: np.ndarray | int) -> np.ndarray:
+        """s(min(k, H_s))^β_s from an anchor's (H_s, 2) scales (or (n, H_s, 2) with k (n,)): (…, 2)."""
+        k = np.minimum(np.asarray(k), self.scale_horizon) - 1
+        rows = scales[k] if scales.ndim == 2 else scales[np.arange(len(k)), k]
+        return rows ** self.scale_power
 
     @property
     def theta(self) -> np.ndarray:
@@ -170,6 +210,9 @@ class ConformalBound:
         # feedback "own": a ring of the last H ticks' lost tables (slot ``_head`` is the newest tick's; a lost
         # tick's slot keeps stale numbers that the reference's anchor mask never lets through)
         self._tables = np.zeros((H, H, 6))
+        # with an error head: the same ring of the anchors' scales, and the newest anchor's
+        self._scales = np.ones((H, max(self.scale_horizon, 1), 2))
+        self._s_anchor = np.ones((max(self.scale_horizon, 1), 2))
         self._head = 0
         self._steps = np.arange(H)  # column h−1 of the anchor h ticks back: its forecast for now
         if not self.carry:
@@ -188,10 +231,11 @@ class ConformalBound:
     def _radius(self, k: int, sigma: np.ndarray, theta: np.ndarray) -> np.ndarray:
         assert self.quantiles is not None
         b = int(k_bin(k))
-        return self.quantiles[b] * sigma ** self.power[b] * float(k) ** self.k_power * np.exp(theta[b])
+        r = self.quantiles[b] * sigma ** self.power[b] * float(self.k_factor(k)) * np.exp(theta[b])
+        return r * self.scale_factor(self._s_anchor, k) if self.scaled else r
 
-    def step(self, frame: np.ndarray | None, estimate: np.ndarray, table: np.ndarray | None = None
-             ) -> np.ndarray:
+    def step(self, frame: np.ndarray | None, estimate: np.ndarray, table: np.ndarray | None = None,
+             scales: np.ndarray | None = None) -> np.ndarray:
         """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t.
 
         ``table`` (feedback "own", at a received tick): the estimator's ``lost_table(feedback_horizon)``
@@ -201,9 +245,11 @@ class ConformalBound:
         The tick's shadow work (the reference's scoring and the online update, O(H) numpy) changes only
         what *later* ticks use, so it is deferred: ``prepare`` runs it between ticks, off the critical
         path, and the next ``step`` (or any read of θ / σ) runs it first if ``prepare`` was not called.
-        The numbers are the same either way (tested)."""
+        The numbers are the same either way (tested). ``scales`` (with an error head, at a received
+        tick): the estimator's ``error_scales()`` after this tick; like ``table``, it may come by
+        ``supply_table``."""
         self.prepare()
-        self._pending = [frame, table]
+        self._pending = [frame, table, scales]
         if frame is not None:
             self._k = 0
             return arm_norms(estimate - frame[SCHEMA.psm_position])
@@ -215,18 +261,23 @@ class ConformalBound:
         # σ is not changed by a lost tick's (deferred) reference step, so reading it first is exact
         return self._radius(self._k, self._sigma(), self._theta)
 
-    def supply_table(self, table: np.ndarray) -> None:
-        """The last received tick's lost table, when ``step`` did not get it (feedback "own")."""
+    def supply_table(self, table: np.ndarray | None, scales: np.ndarray | None = None) -> None:
+        """The last received tick's lost table (feedback "own") and error scales (with an error head), when
+        ``step`` did not get them."""
         pending = self.__dict__.get("_pending")
         if pending is not None and pending[0] is not None:
-            pending[1] = table
+            if table is not None:
+                pending[1] = table
+            if scales is not None:
+                pending[2] = scales
 
     @property
     def owes_table(self) -> bool:
-        """Whether the last tick was received and its lost table (feedback "own") is not given yet."""
+        """Whether the last tick was received and its lost table (feedback "own") or its error scales (with
+        an error head) are not given yet."""
         pending = self.__dict__.get("_pending")
-        return (self.feedback == "own" and pending is not None and pending[0] is not None
-                and pending[1] is None)
+        return (pending is not None and pending[0] is not None
+                and ((self.feedback == "own" and pending[1] is None) or (self.scaled and pending[2] is None)))
 
     def prepare(self) -> None:
         """Run the last tick's deferred shadow work (see ``step``); a no-op when nothing waits."""
@@ -234,33 +285,53 @@ class ConformalBound:
         if pending is None:
             return
         self._pending = None
-        frame, table = pending
+        frame, table, scales = pending
         own = self.feedback == "own"
         if frame is None:
-            if own:  # the tick takes a slot (no anchor: the reference's mask excludes it)
+            if own or self.scaled:  # the tick takes a slot (no anchor: the reference's mask excludes it)
                 self._head = (self._head + 1) % len(self._tables)
             self.reference.step(None)
             return
+        table, scales = self._checked(table, scales)  # before any state moves
+        # the anchor h ticks back sits h−1 slots before the newest: its step-h forecast, for h = 1..H
+        slots = (self._head - self._steps) % len(self._tables)
         if own:
+            own_err = arm_norms(self._tables[slots, self._steps] - frame[SCHEMA.psm_position])
+        adapt = self.gamma > 0 and self.calibrated
+        if adapt:  # σ (and s) as they were after each anchor: what a real outage from there would have used
+            sigma = self.reference.anchor_sigma
+            anchor_scales = self._scales[slots] if self.scaled else None
+        self.reference.step(frame)
+        if own or self.scaled:  # the tick's slot: the anchor h ticks back sits h−1 slots before the newest
+            self._head = (self._head + 1) % len(self._tables)
+        if own:
+            self._tables[self._head] = table
+        if self.scaled:
+            self._scales[self._head] = scales
+            self._s_anchor = scales
+        if adapt and self.reference.shadow_ok.any():
+            self._adapt(sigma, own_err if own else self.reference.shadow_errors, anchor_scales)
+
+    def _checked(self, table: np.ndarray | None, scales: np.ndarray | None
+                 ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """A received tick's lost table (feedback "own") and error scales (with a head), checked."""
+        if self.feedback == "own":
             if table is None:
                 raise ValueError("ConformalBound(feedback='own'): a received tick needs the estimator's "
                                  "lost_table (step(..., table) or supply_table before prepare)")
             table = np.asarray(table, float)
-            if table.shape != self._tables.shape[1:]:  # checked before any state moves
+            if table.shape != self._tables.shape[1:]:
                 raise ValueError(f"ConformalBound: a lost table of shape {table.shape}, expected "
                                  f"{self._tables.shape[1:]} (the estimator's lost_table(feedback_horizon))")
-            # the anchor h ticks back sits h−1 slots before the newest: its step-h forecast, for h = 1..H
-            slots = (self._head - self._steps) % len(self._tables)
-            own_err = arm_norms(self._tables[slots, self._steps] - frame[SCHEMA.psm_position])
-        adapt = self.gamma > 0 and self.calibrated
-        if adapt:  # σ as it was after each anchor: what a real outage from there would have used
-            sigma = self.reference.anchor_sigma
-        self.reference.step(frame)
-        if own:
-            self._head = (self._head + 1) % len(self._tables)
-            self._tables[self._head] = table
-        if adapt and self.reference.shadow_ok.any():
-            self._adapt(sigma, own_err if own else self.reference.shadow_errors)
+        if self.scaled:
+            if scales is None:
+                raise ValueError("ConformalBound: a received tick needs the estimator's error_scales (its "
+                                 "error head's; step(..., scales=...) or supply_table before prepare)")
+            scales = np.asarray(scales, float)
+            if scales.shape != self._s_anchor.shape:
+                raise ValueError(f"ConformalBound: error scales of shape {scales.shape}, expected "
+                                 f"{self._s_anchor.shape} (the head's steps H_s, 2 arms)")
+        return table, scales
 
     def _check_quantiles(self) -> np.ndarray:
         """What the online update checks its shadows against: the bound's own quantiles for feedback "own"
@@ -269,7 +340,7 @@ class ConformalBound:
         assert q is not None
         return q
 
-    def _adapt(self, sigma: np.ndarray, errors: np.ndarray) -> None:
+    def _adapt(self, sigma: np.ndarray, errors: np.ndarray, scales: np.ndarray | None = None) -> None:
         """ACI per bin: each shadow forecast from h = 1..H_fb ticks back is a lost tick at k = h that the
         bound would have covered or missed; θ_bin ← θ_bin + γ · (miss rate of the bin's shadows − α)."""
         ref = self.reference
@@ -278,8 +349,11 @@ class ConformalBound:
         sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
         q = self._check_quantiles()
         hb = k_bin(np.arange(1, H + 1))
-        kh = np.arange(1, H + 1, dtype=float) ** self.k_power
-        r = q[hb, None] * sig ** self.power[hb, None] * kh[:, None] * np.exp(self._theta[hb])
+        h = np.arange(1, H + 1)
+        r = q[hb, None] * sig ** self.power[hb, None] * self.k_factor(h)[:, None]
+        if scales is not None:  # (H, H_s, 2): the anchor h ticks back's scales, at its step h
+            r = r * self.scale_factor(scales, h)
+        r = r * np.exp(self._theta[hb])  # the products in ``bound_stream``'s order: the same floats
         miss = (errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
@@ -293,6 +367,7 @@ class ConformalBound:
                 "power": self.power.tolist(), "k_power": self.k_power, "carry": self.carry,
                 "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
                 "feedback_horizon": ref.horizon, "feedback": self.feedback,
+                "scale_power": self.scale_power, "scale_horizon": self.scale_horizon,
                 "bins": [label for label, _, _ in GAP_BINS],
                 "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
                 "ref_quantiles": (None if self.ref_quantiles is None
@@ -309,7 +384,9 @@ class ConformalBound:
                    sigma_default=d["sigma_default"], carry=d.get("carry", True),
                    ref_quantiles=d.get("ref_quantiles"),  # absent in older files: checks use quantiles
                    k_power=d.get("k_power", 0.0),  # absent in older files: a radius flat in each bin
-                   feedback=d.get("feedback", "reference"))  # older files: the reference's shadows
+                   feedback=d.get("feedback", "reference"),  # older files: the reference's shadows
+                   scale_power=d.get("scale_power", 0.0),  # older files: no error head
+                   scale_horizon=d.get("scale_horizon", 0))
 
 
 def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
@@ -349,12 +426,32 @@ def reference_errors(bound: ConformalBound, streams: Sequence[ReceivedStream],
     return np.concatenate(out) if out else np.zeros(0)
 
 
+def head_factors(bound: ConformalBound, streams: Sequence[ReceivedStream], estimator: Estimator
+                 ) -> np.ndarray:
+    """Per (lost tick, arm), in ``calibration_scores``' order: s(min(k, H_s))^β_s, the error head's factor
+    at the lost tick's anchor (``bound.scaled``; the estimator must have a head)."""
+    out = []
+    for s in streams:
+        scales = estimator.error_scale_tables(s)
+        if scales is None:
+            raise ValueError(f"calibrate: the bound uses an error head's scales (scale_power "
+                             f"{bound.scale_power}), and {estimator.name} has no error head")
+        received = estimator.admitted(s)
+        last = last_received_index(received)
+        k = np.where(last >= 0, np.arange(len(s)) - last, -1)
+        lost = k >= 1
+        out.append(bound.scale_factor(scales[last[lost]], k[lost]).ravel())
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
               estimator: Estimator) -> ConformalBound:
     """Fit ``bound.quantiles`` (per k-bin), ``ref_quantiles`` (the same on the reference's own errors)
-    and ``sigma_default`` on calibration streams (user C only)."""
+    and ``sigma_default`` on calibration streams (user C only); with ``bound.scaled`` the scores are
+    normalised by the estimator's error head too."""
+    head = head_factors(bound, streams, estimator) if bound.scaled else None
     return fit_quantiles(bound, *calibration_scores(bound, streams, estimator),
-                         ref_err=reference_errors(bound, streams, estimator))
+                         ref_err=reference_errors(bound, streams, estimator), head=head)
 
 
 def _bin_quantiles(scores: np.ndarray, bins: np.ndarray, alpha: float) -> np.ndarray:
@@ -367,9 +464,11 @@ def _bin_quantiles(scores: np.ndarray, bins: np.ndarray, alpha: float) -> np.nda
 
 
 def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: np.ndarray,
-                  finals: np.ndarray, ref_err: np.ndarray | None = None) -> ConformalBound:
+                  finals: np.ndarray, ref_err: np.ndarray | None = None,
+                  head: np.ndarray | None = None) -> ConformalBound:
     """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes); ``ref_err``
-    (``reference_errors``) fits ``ref_quantiles`` too (None: left None, the checks use ``quantiles``)."""
+    (``reference_errors``) fits ``ref_quantiles`` too (None: left None, the checks use ``quantiles``);
+    ``head`` (``head_factors``) is the error head's factor per score (required when ``bound.scaled``)."""
     if len(k) == 0:
         raise ValueError("calibrate: the calibration streams have no lost tick after a packet")
     with np.errstate(all="ignore"):
@@ -378,7 +477,11 @@ def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: 
     arm = np.tile([0, 1], len(k) // 2)
     sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
     bins = k_bin(k)
-    scale = np.maximum(sigma, 1e-9) ** bound.power[bins] * k.astype(float) ** bound.k_power
+    scale = np.maximum(sigma, 1e-9) ** bound.power[bins] * bound.k_factor(k)
+    if bound.scaled:
+        if head is None or len(head) != len(err):
+            raise ValueError("fit_quantiles: a bound with an error head needs its factor per score (head)")
+        scale = scale * head
     bound.quantiles = _bin_quantiles(err / scale, bins, bound.alpha)
     bound.ref_quantiles = None
     if ref_err is not None:

@@ -20,7 +20,7 @@ from tipcast.io import write_json
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import DEFAULT_FEEDBACK, ConformalBound, calibrate
+from tipcast.safety.bounds import DEFAULT_FEEDBACK, DEFAULT_SCALE_POWER, ConformalBound, calibrate
 from tipcast.safety.governor import Limits
 
 #: trace seeds of the calibration streams (user C, all nine conditions): disjoint from the test seeds 0..K-1
@@ -45,7 +45,11 @@ def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05,
         raise ValueError("the bound is calibrated on the validation user, and this split has none")
     ref = reference(split)
     cal = [s for c in CONDITIONS for s in make_streams(split.val, c, seeds)]
-    return calibrate(ConformalBound(ref.gain_, ref.tau_, alpha=alpha, feedback=feedback), cal, est)
+    # an estimator with an error head gets its scales as a second difficulty score (DEFAULT_SCALE_POWER)
+    steps = est.error_head_steps
+    bound = ConformalBound(ref.gain_, ref.tau_, alpha=alpha, feedback=feedback,
+                           scale_power=DEFAULT_SCALE_POWER if steps else 0.0, scale_horizon=steps)
+    return calibrate(bound, cal, est)
 
 
 def save_calibration(path: Path | str, bound: ConformalBound, task: str, split: Split,

@@ -65,7 +65,8 @@ def run_safety(stream: ReceivedStream, estimator: Estimator, bound: ConformalBou
             frame = None  # the gate refused it: lost for the bound and the governor too
         seen[t] = frame is not None
         table = estimator.lost_table(H) if own and frame is not None else None
-        rad[t] = bound.step(frame, est[t], table)
+        scales = estimator.error_scales() if bound.scaled and frame is not None else None
+        rad[t] = bound.step(frame, est[t], table, scales)
         if governor is not None:
             cmd[t], state[t] = governor.step(est[t], rad[t], frame is not None)
     if governor is None:

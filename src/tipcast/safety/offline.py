@@ -14,31 +14,40 @@ from tipcast.safety.shadow import arm_norms
 
 
 def bound_stream_steps(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray,
-                       tables: np.ndarray | None = None) -> np.ndarray:
+                       tables: np.ndarray | None = None, scales: np.ndarray | None = None) -> np.ndarray:
     """(T, 2) radii of a whole stream, one causal ``step`` per tick (the live path; ``bound_stream`` is
-    its vectorised twin). ``tables``: feedback "own", ``lost_tables`` of the estimator on the stream."""
+    its vectorised twin). ``tables``: feedback "own", ``lost_tables`` of the estimator on the stream;
+    ``scales``: with an error head, its ``error_scale_tables``."""
     bound.reset()
     frames, received = stream.trial.frames, stream.received
     own = bound.feedback == "own"
-    if own and tables is None:
-        raise ValueError("bound_stream_steps: feedback 'own' needs the estimator's lost tables")
+    _check_inputs(bound, tables, scales, "bound_stream_steps")
     return np.stack([bound.step(frames[t] if received[t] else None, estimates[t],
-                                tables[t] if own and received[t] else None)
+                                tables[t] if own and received[t] else None,
+                                scales[t] if bound.scaled and received[t] else None)
                      for t in range(len(stream))])
 
 
+def _check_inputs(bound: ConformalBound, tables: np.ndarray | None, scales: np.ndarray | None,
+                  where: str) -> None:
+    if bound.feedback == "own" and tables is None:
+        raise ValueError(f"{where}: feedback 'own' needs the estimator's lost tables (Estimator.lost_tables)")
+    if bound.scaled and scales is None:
+        raise ValueError(f"{where}: a bound with an error head needs the estimator's error scales "
+                         "(Estimator.error_scale_tables)")
+
+
 def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray,
-                 tables: np.ndarray | None = None) -> np.ndarray:
+                 tables: np.ndarray | None = None, scales: np.ndarray | None = None) -> np.ndarray:
     """(T, 2) radii of a whole stream: the numbers of ``reset`` + one ``step`` per tick (tested equal),
     with θ left as stepping leaves it (carried to the next stream); the rest of the per-stream state is
     reset, not advanced. Why vectorised: stepping costs ~30 small numpy calls per tick, which made the
     bound the slowest part of offline scoring. Only the online update (θ) is a tick-by-tick loop, over
     the received ticks, on precomputed arrays; the shadows and σ_1 are ``ShadowReference.offline``.
     ``tables`` (T, H_fb, 6): feedback "own", the estimator's lost table at each received tick
-    (``Estimator.lost_tables``); its anchors' forecasts are the shadows then."""
-    if bound.feedback == "own" and tables is None:
-        raise ValueError("bound_stream: feedback 'own' needs the estimator's lost tables "
-                         "(Estimator.lost_tables)")
+    (``Estimator.lost_tables``); its anchors' forecasts are the shadows then. ``scales`` (T, H_s, 2): with
+    an error head (``bound.scaled``), the estimator's ``error_scale_tables``."""
+    _check_inputs(bound, tables, scales, "bound_stream")
     bound.reset()
     T = len(stream)
     received = np.asarray(stream.received, bool)
@@ -58,13 +67,17 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
     theta_at = np.empty((T, len(GAP_BINS), 2))  # θ after each tick's update (read at the lost ticks)
     theta_at[:] = bound.theta
     if bound.gamma > 0:
-        _adapt_offline(bound, err, ok, sigma1, theta_at)
+        _adapt_offline(bound, err, ok, sigma1, theta_at, scales)
     k = np.arange(T) - last
-    b = k_bin(np.maximum(k[lost], 1))
+    kl = np.maximum(k[lost], 1)
+    b = k_bin(kl)
     sig = np.where(np.isnan(sigma1[lost]), bound.sigma_default, sigma1[lost])
     th = theta_at[last[lost], b]
-    kr = np.maximum(k[lost], 1).astype(float) ** bound.k_power
-    out[lost] = bound.quantiles[b, None] * sig ** bound.power[b, None] * kr[:, None] * np.exp(th)
+    out[lost] = (bound.quantiles[b, None] * sig ** bound.power[b, None] * bound.k_factor(kl)[:, None]
+                 * np.exp(th))
+    if bound.scaled:
+        assert scales is not None
+        out[lost] *= bound.scale_factor(scales[last[lost]], kl)
     return out
 
 
@@ -81,7 +94,7 @@ def own_shadow_errors(tables: np.ndarray, pos: np.ndarray, ok: np.ndarray) -> np
 
 
 def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma1: np.ndarray,
-                   theta_at: np.ndarray) -> None:
+                   theta_at: np.ndarray, scales: np.ndarray | None = None) -> None:
     """``ConformalBound._adapt`` at every received tick with a shadow, in order, on the whole stream's
     arrays; fills ``theta_at`` (θ after each tick) and leaves ``bound.theta`` at the stream's end."""
     T, H = ok.shape
@@ -93,8 +106,13 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
     sig = np.where(np.isnan(sig), bound.sigma_default, sig)
     ticks = np.flatnonzero(ok.any(axis=1))
     # (n, H, 2): r before the e^θ factor
-    kh = np.arange(1, H + 1, dtype=float) ** bound.k_power
-    base = q[hb, None] * sig[ticks] ** bound.power[hb, None] * kh[:, None]
+    h = np.arange(1, H + 1)
+    base = q[hb, None] * sig[ticks] ** bound.power[hb, None] * bound.k_factor(h)[:, None]
+    if bound.scaled:  # the anchor h ticks back's scales at its step h (1 where there is no anchor: unused)
+        assert scales is not None
+        col = np.minimum(h, bound.scale_horizon) - 1
+        rows = np.where((src[ticks] >= 0)[:, :, None], scales[np.maximum(src[ticks], 0), col[None, :]], 1.0)
+        base = base * np.where(np.isnan(rows), 1.0, rows) ** bound.scale_power
     okf = ok[ticks].astype(float)
     counts = okf @ bound._bin_of_h.T  # (n, bins)
     theta = bound.theta
