@@ -101,5 +101,5 @@ def test_calibrate_bound_uses_the_error_head_when_the_estimator_has_one(tiny_che
     neural = NeuralEstimator.from_checkpoint(tmp_path).fit(fit)
     bound = calibrate_bound(neural, split, seeds=(100,))
     assert bound.scaled and bound.scale_horizon == neural.feature_config.horizon
-    assert bound.scale_power == DEFAULT_SCALE_POWER
+    assert bound.scale_power.tolist() == list(DEFAULT_SCALE_POWER)
     assert not calibrate_bound(make_estimator("damped-velocity").fit(fit), split, seeds=(100,)).scaled

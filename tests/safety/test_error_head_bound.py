@@ -97,6 +97,6 @@ def test_clear_errors_and_round_trip(setup):
     with pytest.raises(ValueError, match="has no error head"):
         calibrate(ConformalBound(dv.gain_, dv.tau_, scale_power=0.5, scale_horizon=HS), ss[:1], dv)
     again = ConformalBound.from_dict(bound.to_dict())
-    assert (again.scale_power, again.scale_horizon) == (0.5, HS)
+    assert again.scale_power.tolist() == [0.5] * 11 and again.scale_horizon == HS
     old = {k: v for k, v in bound.to_dict().items() if k not in ("scale_power", "scale_horizon")}
     assert not ConformalBound.from_dict(old).scaled

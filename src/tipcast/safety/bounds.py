@@ -104,8 +104,10 @@ DEFAULT_K_POWER = 0.75
 #: estimator's own (``Estimator.lost_table`` at each anchor, "own")
 FEEDBACKS = ("reference", "own")
 DEFAULT_FEEDBACK = "own"
-#: β_s, the exponent of the error head's s in the radius of an estimator that has a head (see above)
-DEFAULT_SCALE_POWER = 0.5
+#: β_s per bin, the exponent of the error head's s in the radius of an estimator that has a head (see
+#: above): 0.5 in every bin (0 in the open bin 31+ was tried on user C: Σ|cov − 95| 21.4 over KT C and NP C,
+#: seeds 0-1, against 20.1; BENCHMARKS.md "A distributional head")
+DEFAULT_SCALE_POWER = (0.5,) * len(GAP_BINS)
 
 
 def k_bin(k: np.ndarray | int) -> np.ndarray:
@@ -134,7 +136,8 @@ class ConformalBound:
                  gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
                  sigma_default: np.ndarray | Sequence | None = None, carry: bool = True,
                  ref_quantiles: Sequence[float] | None = None, k_power: float = DEFAULT_K_POWER,
-                 feedback: str = DEFAULT_FEEDBACK, scale_power: float = 0.0, scale_horizon: int = 0) -> None:
+                 feedback: str = DEFAULT_FEEDBACK, scale_power: float | Sequence[float] = 0.0,
+                 scale_horizon: int = 0) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
@@ -142,7 +145,8 @@ class ConformalBound:
                              f"{feedback_horizon}")
         if feedback not in FEEDBACKS:
             raise ValueError(f"ConformalBound: feedback must be one of {FEEDBACKS}, got {feedback!r}")
-        if scale_power < 0 or (scale_power > 0 and scale_horizon < 1):
+        sp = np.broadcast_to(np.asarray(scale_power, float), (len(GAP_BINS),)).copy()
+        if np.any(sp < 0) or (np.any(sp > 0) and scale_horizon < 1):
             raise ValueError(f"ConformalBound: need scale_power >= 0 and, with it, scale_horizon >= 1 (the "
                              f"error head's steps), got {scale_power}, {scale_horizon}")
         self.alpha, self.gamma = float(alpha), float(gamma)
@@ -156,7 +160,7 @@ class ConformalBound:
         # β_s and H_s: with an error head (scale_power > 0) the radius is also scaled by the head's
         # s(min(k, H_s))^β_s at the anchor, and the growth with k is max(k / H_s, 1)^ρ (s grows with k
         # up to H_s itself)
-        self.scale_power, self.scale_horizon = float(scale_power), int(scale_horizon)
+        self.scale_power, self.scale_horizon = sp, int(scale_horizon)
         self._theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         # a tick whose shadow work waits (``prepare``): its frame and, with feedback "own", its lost table
         self._pending: list | None = None
@@ -177,7 +181,7 @@ class ConformalBound:
     @property
     def scaled(self) -> bool:
         """Whether the radius uses an error head's scales (the estimator must supply them)."""
-        return self.scale_power > 0
+        return bool(np.any(self.scale_power > 0))
 
     def k_factor(self, k: np.ndarray | int) -> np.ndarray:
         """The radius's growth with k (≥ 1): k^ρ, or max(k / H_s, 1)^ρ with an error head."""
@@ -185,10 +189,13 @@ class ConformalBound:
         return (np.maximum(k / self.scale_horizon, 1.0) if self.scaled else k) ** self.k_power
 
     def scale_factor(self, scales: np.ndarray, k: np.ndarray | int) -> np.ndarray:
-        """s(min(k, H_s))^β_s from an anchor's (H_s, 2) scales (or (n, H_s, 2) with k (n,)): (…, 2)."""
-        k = np.minimum(np.asarray(k), self.scale_horizon) - 1
-        rows = scales[k] if scales.ndim == 2 else scales[np.arange(len(k)), k]
-        return rows ** self.scale_power
+        """s(min(k, H_s))^β_s(bin of k) from an anchor's (H_s, 2) scales (or (n, H_s, 2) with k (n,)):
+        (…, 2)."""
+        k = np.asarray(k)
+        col = np.minimum(k, self.scale_horizon) - 1
+        rows = scales[col] if scales.ndim == 2 else scales[np.arange(len(k)), col]
+        beta = self.scale_power[k_bin(k)]
+        return rows ** (beta[..., None] if beta.ndim else beta)
 
     @property
     def theta(self) -> np.ndarray:
@@ -367,7 +374,7 @@ class ConformalBound:
                 "power": self.power.tolist(), "k_power": self.k_power, "carry": self.carry,
                 "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
                 "feedback_horizon": ref.horizon, "feedback": self.feedback,
-                "scale_power": self.scale_power, "scale_horizon": self.scale_horizon,
+                "scale_power": self.scale_power.tolist(), "scale_horizon": self.scale_horizon,
                 "bins": [label for label, _, _ in GAP_BINS],
                 "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
                 "ref_quantiles": (None if self.ref_quantiles is None
@@ -435,7 +442,7 @@ def head_factors(bound: ConformalBound, streams: Sequence[ReceivedStream], estim
         scales = estimator.error_scale_tables(s)
         if scales is None:
             raise ValueError(f"calibrate: the bound uses an error head's scales (scale_power "
-                             f"{bound.scale_power}), and {estimator.name} has no error head")
+                             f"{bound.scale_power.tolist()}), and {estimator.name} has no error head")
         received = estimator.admitted(s)
         last = last_received_index(received)
         k = np.where(last >= 0, np.arange(len(s)) - last, -1)

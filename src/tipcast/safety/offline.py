@@ -112,7 +112,7 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
         assert scales is not None
         col = np.minimum(h, bound.scale_horizon) - 1
         rows = np.where((src[ticks] >= 0)[:, :, None], scales[np.maximum(src[ticks], 0), col[None, :]], 1.0)
-        base = base * np.where(np.isnan(rows), 1.0, rows) ** bound.scale_power
+        base = base * np.where(np.isnan(rows), 1.0, rows) ** bound.scale_power[hb][None, :, None]
     okf = ok[ticks].astype(float)
     counts = okf @ bound._bin_of_h.T  # (n, bins)
     theta = bound.theta
