@@ -68,10 +68,11 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   Chosen on validation user C (``benchmarks/bound_head.py``, then the shipped bound with its online update):
   the head alone is a worse score than σ; σ and the head with β_s = 0.5 are narrower than σ alone at the
   same coverage on 26 of 27 (seed, condition) cells (static), and with the online update the Informer's
-  radius is 2–4 % narrower on c1..c6 of KT C at the same Σ|cov − 95| (5.0), and on Needle_Passing C narrower
-  on every condition with Σ|cov − 95| 6.6 → 4.4. Live, the scales come with the lost table (``prepare``);
-  offline ``Estimator.lost_tables_and_scales`` gives both from one batched pass. A calibration without
-  ``scale_power`` (older files) loads without the head.
+  radius is 1–4 % narrower on c1..c6 of KT C at the same Σ|cov − 95| (5.0), and on Needle_Passing C narrower
+  on every condition with Σ|cov − 95| 6.6 → 4.4 (``benchmarks/bound_head_online.py``; on the test users E, I
+  it is about neutral, radius / oracle −0.03 to +0.05). Live, the scales come with the lost table
+  (``prepare``); offline ``Estimator.lost_tables_and_scales`` gives both from one batched pass. A calibration
+  without ``scale_power`` (older files) loads without the head.
 
 Received ticks: the packet is the truth, so r = ‖p̂ − packet‖ (0 for the classical estimators, which
 output the packet). Before the first packet r = ∞ (nothing known; not scored).
