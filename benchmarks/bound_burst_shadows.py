@@ -26,7 +26,8 @@ from tipcast.network import CONDITIONS
 from tipcast.network.stream import frames_since_received, last_received_index
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import ConformalBound, calibrate, k_bin
+from tipcast.safety.bounds import ConformalBound, k_bin
+from tipcast.safety.conformal import calibrate
 from tipcast.safety.offline import bound_stream, own_shadow_errors
 from tipcast.safety.shadow import arm_norms
 

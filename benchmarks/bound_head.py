@@ -42,7 +42,8 @@ from tipcast.neural.forecast import predict_source
 from tipcast.neural.windows import build_source
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.protocol.streams import make_streams
-from tipcast.safety.bounds import ConformalBound, _bin_quantiles, k_bin
+from tipcast.safety.bounds import ConformalBound, k_bin
+from tipcast.safety.conformal import _bin_quantiles
 from tipcast.safety.shadow import arm_norms
 
 

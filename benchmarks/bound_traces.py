@@ -21,7 +21,8 @@ from tipcast.kinematics import load_task, split_by_user
 from tipcast.network import CONDITIONS
 from tipcast.network.stream import frames_since_received
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import ConformalBound, calibrate
+from tipcast.safety.bounds import ConformalBound
+from tipcast.safety.conformal import calibrate
 from tipcast.safety.offline import bound_stream
 from tipcast.safety.shadow import arm_norms
 

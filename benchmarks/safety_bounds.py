@@ -27,7 +27,8 @@ from tipcast.network import CONDITIONS
 from tipcast.network.stream import frames_since_received
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import ConformalBound, calibrate, calibration_scores, fit_quantiles, k_bin
+from tipcast.safety.bounds import ConformalBound, k_bin
+from tipcast.safety.conformal import calibrate, calibration_scores, fit_quantiles
 from tipcast.safety.evaluate import SafetyTrace, governor_metrics, interval_metrics, run_safety
 from tipcast.safety.governor import Governor, Limits
 from tipcast.safety.offline import bound_stream

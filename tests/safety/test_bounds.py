@@ -12,7 +12,8 @@ from tipcast.estimators import make_estimator
 from tipcast.estimators.gate import PlausibilityGate
 from tipcast.network.stream import frames_since_received
 from tipcast.protocol.metrics import GAP_BINS
-from tipcast.safety.bounds import ConformalBound, calibrate, calibration_scores, k_bin
+from tipcast.safety.bounds import ConformalBound, k_bin
+from tipcast.safety.conformal import calibrate, calibration_scores
 from tipcast.safety.evaluate import SafetyTrace, interval_metrics
 from tipcast.safety.offline import bound_stream
 from tipcast.safety.shadow import peek_lost

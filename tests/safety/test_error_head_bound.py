@@ -14,7 +14,8 @@ import torch
 
 from tipcast.estimators import make_estimator
 from tipcast.network.stream import frames_since_received, last_received_index
-from tipcast.safety.bounds import ConformalBound, calibrate
+from tipcast.safety.bounds import ConformalBound
+from tipcast.safety.conformal import calibrate
 from tipcast.safety.offline import bound_stream, bound_stream_steps
 
 from .helpers import changed_after, streams

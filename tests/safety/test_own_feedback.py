@@ -21,7 +21,8 @@ from tipcast.estimators import make_estimator
 from tipcast.estimators.base import Estimator
 from tipcast.estimators.combined import CombinedEstimator
 from tipcast.kinematics.schema import SCHEMA
-from tipcast.safety.bounds import ConformalBound, calibrate
+from tipcast.safety.bounds import ConformalBound
+from tipcast.safety.conformal import calibrate
 from tipcast.safety.evaluate import run_safety
 from tipcast.safety.governor import Governor, Limits
 from tipcast.safety.offline import bound_stream, bound_stream_steps

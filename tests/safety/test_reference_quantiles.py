@@ -16,8 +16,9 @@ from tipcast.estimators.gate import PlausibilityGate
 from tipcast.kinematics import split_by_user, synthetic_task
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.safety import Governor, Limits
-from tipcast.safety.bounds import ConformalBound, calibrate, calibration_scores, reference_errors
+from tipcast.safety.bounds import ConformalBound
 from tipcast.safety.calibration import load_calibration, save_calibration
+from tipcast.safety.conformal import calibrate, calibration_scores, reference_errors
 from tipcast.safety.evaluate import SafetyTrace, interval_metrics, run_safety
 from tipcast.safety.governor import PREDICTING, REJOINING, TRACKING
 from tipcast.safety.offline import bound_stream, bound_stream_steps

@@ -24,7 +24,7 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   tasks (KT 94.4 %, NP 96.1 %; ρ = 0: 79.0 %, 91.8 %), every shorter band unchanged (±0.5 point). A
   calibration file without ``k_power`` (older) loads with ρ = 0, the radius it was calibrated for.
 - q_bin: the conformal quantile ⌈(n+1)(1−α)⌉-th smallest score of the bin, on calibration streams of
-  validation user C only (fresh traces of all nine conditions) — ``calibrate``.
+  validation user C only (fresh traces of all nine conditions) — ``tipcast.safety.conformal.calibrate``.
 - θ: the online adaptive update (adaptive conformal inference, Gibbs & Candès 2021, on a log-scale
   multiplier per bin and arm rather than on α, so the lookup stays one number): at each received tick the
   reference's forecasts from the anchors h = 1..H_fb ticks back are lost ticks at k = h that the bound would
@@ -89,9 +89,7 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.estimators.base import Estimator
-from tipcast.kinematics.schema import DT, SCHEMA
-from tipcast.network.stream import ReceivedStream, damped_basis, frames_since_received, last_received_index
+from tipcast.kinematics.schema import SCHEMA
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.safety.shadow import ShadowReference, arm_norms
 
@@ -395,105 +393,3 @@ class ConformalBound:
                    feedback=d.get("feedback", "reference"),  # older files: the reference's shadows
                    scale_power=d.get("scale_power", 0.0),  # older files: no error head
                    scale_horizon=d.get("scale_horizon", 0))
-
-
-def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
-                       estimator: Estimator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per (lost tick, arm) of the calibration streams: k, error ‖p̂ − p‖ and σ (NaN where unscored yet),
-    plus the (n_streams, 2) σ at each stream's end (for ``sigma_default``)."""
-    ks, errs, sigmas, finals = [], [], [], []
-    for s in streams:
-        est = estimator.estimate(s)
-        received = estimator.admitted(s)  # a frame the estimator's gate refuses is a lost tick here too
-        k = frames_since_received(received)
-        _, _, sig = bound.reference.offline(s.trial.frames, received)  # σ_1 after each tick, as stepped
-        lost = k >= 1
-        ks.append(np.repeat(k[lost], 2))
-        errs.append(arm_norms(est - s.truth)[lost].ravel())
-        sigmas.append(sig[lost].ravel())
-        finals.append(sig[-1].copy() if len(s) else np.full(2, np.nan))
-    return np.concatenate(ks), np.concatenate(errs), np.concatenate(sigmas), np.stack(finals)
-
-
-def reference_errors(bound: ConformalBound, streams: Sequence[ReceivedStream],
-                     estimator: Estimator | None = None) -> np.ndarray:
-    """Per (lost tick, arm), in ``calibration_scores``' order: the error of the bound's damped-velocity
-    reference itself (its forecast from the newest packet, ``ShadowReference.forecast_last``), the errors
-    its online update will meet as shadows. Vectorised: the same float expression as the shadows'."""
-    ref = bound.reference
-    out = []
-    for s in streams:
-        received = s.received if estimator is None else estimator.admitted(s)
-        last = last_received_index(received)
-        k = np.where(last >= 0, np.arange(len(s)) - last, -1)
-        lost = k >= 1
-        anchor = s.trial.frames[last[lost]]
-        coef = ref.gain * DT * damped_basis(k[lost], ref.tau)
-        fc = anchor[:, SCHEMA.psm_position] + coef[:, None] * anchor[:, SCHEMA.psm_velocity]
-        out.append(arm_norms(fc - s.truth[lost]).ravel())
-    return np.concatenate(out) if out else np.zeros(0)
-
-
-def head_factors(bound: ConformalBound, streams: Sequence[ReceivedStream], estimator: Estimator
-                 ) -> np.ndarray:
-    """Per (lost tick, arm), in ``calibration_scores``' order: s(min(k, H_s))^β_s, the error head's factor
-    at the lost tick's anchor (``bound.scaled``; the estimator must have a head)."""
-    out = []
-    for s in streams:
-        scales = estimator.error_scale_tables(s)
-        if scales is None:
-            raise ValueError(f"calibrate: the bound uses an error head's scales (scale_power "
-                             f"{bound.scale_power.tolist()}), and {estimator.name} has no error head")
-        received = estimator.admitted(s)
-        last = last_received_index(received)
-        k = np.where(last >= 0, np.arange(len(s)) - last, -1)
-        lost = k >= 1
-        out.append(bound.scale_factor(scales[last[lost]], k[lost]).ravel())
-    return np.concatenate(out) if out else np.zeros(0)
-
-
-def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
-              estimator: Estimator) -> ConformalBound:
-    """Fit ``bound.quantiles`` (per k-bin), ``ref_quantiles`` (the same on the reference's own errors)
-    and ``sigma_default`` on calibration streams (user C only); with ``bound.scaled`` the scores are
-    normalised by the estimator's error head too."""
-    head = head_factors(bound, streams, estimator) if bound.scaled else None
-    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator),
-                         ref_err=reference_errors(bound, streams, estimator), head=head)
-
-
-def _bin_quantiles(scores: np.ndarray, bins: np.ndarray, alpha: float) -> np.ndarray:
-    q = np.array([conformal_quantile(scores[bins == b], alpha) for b in range(len(GAP_BINS))])
-    # a bin with too few calibration points to bound at this α borrows the next shorter bin's quantile
-    for b in range(1, len(GAP_BINS)):
-        if not np.isfinite(q[b]):
-            q[b] = q[b - 1]
-    return q
-
-
-def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: np.ndarray,
-                  finals: np.ndarray, ref_err: np.ndarray | None = None,
-                  head: np.ndarray | None = None) -> ConformalBound:
-    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes); ``ref_err``
-    (``reference_errors``) fits ``ref_quantiles`` too (None: left None, the checks use ``quantiles``);
-    ``head`` (``head_factors``) is the error head's factor per score (required when ``bound.scaled``)."""
-    if len(k) == 0:
-        raise ValueError("calibrate: the calibration streams have no lost tick after a packet")
-    with np.errstate(all="ignore"):
-        default = np.nanmedian(finals, axis=0)  # (2,); NaN only if no stream had two packets in a row
-    bound.sigma_default = np.where(np.isnan(default), 1e-3, default)
-    arm = np.tile([0, 1], len(k) // 2)
-    sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
-    bins = k_bin(k)
-    scale = np.maximum(sigma, 1e-9) ** bound.power[bins] * bound.k_factor(k)
-    if bound.scaled:
-        if head is None or len(head) != len(err):
-            raise ValueError("fit_quantiles: a bound with an error head needs its factor per score (head)")
-        scale = scale * head
-    bound.quantiles = _bin_quantiles(err / scale, bins, bound.alpha)
-    bound.ref_quantiles = None
-    if ref_err is not None:
-        if len(ref_err) != len(err):
-            raise ValueError(f"fit_quantiles: {len(ref_err)} reference errors for {len(err)} scores")
-        bound.ref_quantiles = _bin_quantiles(ref_err / scale, bins, bound.alpha)
-    return bound

@@ -20,7 +20,8 @@ from tipcast.io import write_json
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import DEFAULT_FEEDBACK, DEFAULT_SCALE_POWER, ConformalBound, calibrate
+from tipcast.safety.bounds import DEFAULT_FEEDBACK, DEFAULT_SCALE_POWER, ConformalBound
+from tipcast.safety.conformal import calibrate
 from tipcast.safety.governor import Limits
 
 #: trace seeds of the calibration streams (user C, all nine conditions): disjoint from the test seeds 0..K-1
