@@ -160,6 +160,7 @@ class ConformalBound:
         # s(min(k, H_s))^β_s at the anchor, and the growth with k is max(k / H_s, 1)^ρ (s grows with k
         # up to H_s itself)
         self.scale_power, self.scale_horizon = sp, int(scale_horizon)
+        self._scaled = bool(np.any(sp > 0))  # read per tick (``_radius``, ``owes_table``): computed once
         self._theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
         # a tick whose shadow work waits (``prepare``): its frame and, with feedback "own", its lost table
         self._pending: list | None = None
@@ -180,7 +181,7 @@ class ConformalBound:
     @property
     def scaled(self) -> bool:
         """Whether the radius uses an error head's scales (the estimator must supply them)."""
-        return bool(np.any(self.scale_power > 0))
+        return self._scaled
 
     def k_factor(self, k: np.ndarray | int) -> np.ndarray:
         """The radius's growth with k (≥ 1): k^ρ, or max(k / H_s, 1)^ρ with an error head."""
