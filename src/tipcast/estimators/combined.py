@@ -293,6 +293,7 @@ class CombinedEstimator(Estimator):
         return cands[0].error_head_steps if cands else 0
 
     def _error_scales(self) -> np.ndarray | None:
+        self._catch_up()  # the neural candidate's scales are the ones after the last packet
         return self.candidates_[0].error_scales()
 
     def _error_scale_tables(self, stream: ReceivedStream) -> np.ndarray | None:
@@ -335,6 +336,8 @@ class CombinedEstimator(Estimator):
         self._t, self._k = 0, -1
         self._pending = -1  # ring slot whose table waits for ``_fill`` (states in ``_pending_state``)
         self._pending_shadow: tuple[int, np.ndarray] | None = None  # a received tick not yet scored
+        # a received tick whose packet the candidates have not stepped on yet: (t, frame, features)
+        self._pending_frame: tuple[int, np.ndarray, np.ndarray | None] | None = None
 
     def prepare(self) -> None:
         """Between ticks: the pending neural forecast (the newest shadow anchor's, and the neural
@@ -361,9 +364,23 @@ class CombinedEstimator(Estimator):
         far_w = self._far_weight(self.candidates_)
         self._tab[r] = shadow_tables(self.laws_, self.k_max, P, V, slope, kx, fc, far_w)[0]
 
+    def _catch_up(self) -> None:
+        """Step the candidates on the last received tick's packet (deferred: a received tick outputs its
+        packet, and the candidates' new states matter only from the next tick on, so ``prepare`` runs them
+        off the critical path; anything that reads a candidate's state runs them first otherwise)."""
+        if self._pending_frame is not None:
+            t, frame, features = self._pending_frame
+            self._pending_frame = None
+            for c in self.candidates_:
+                c.step(frame, features)
+            if t % self.shadow_every == 0:
+                self._store(t, frame)  # reads the states the candidates have just reached
+
     def _score_pending(self) -> None:
         """Score the last received tick's shadows (deferred: they change only the weights of later ticks,
-        so ``prepare`` runs them off the critical path; the next tick runs them first otherwise)."""
+        so ``prepare`` runs them off the critical path; the next tick runs them first otherwise). The
+        candidates catch up on that tick's packet first (every caller needs their states next)."""
+        self._catch_up()
         if self._pending_shadow is not None:
             t, p = self._pending_shadow
             self._pending_shadow = None
@@ -381,13 +398,11 @@ class CombinedEstimator(Estimator):
                 return self.mean_position_.copy()
             self._k += 1
             return self._weights_at(self._k) @ outs
-        for c in cands:
-            c.step(frame, features)
         p = frame[SCHEMA.psm_position]
         self._k = 0
         self._pending_shadow = (t, p)
-        if t % self.shadow_every == 0:
-            self._store(t, frame)
+        # the candidates step on it in ``_catch_up`` (the features copied: a caller may reuse its buffer)
+        self._pending_frame = (t, frame, None if features is None else np.array(features, float))
         return p.copy()
 
     def _weights_at(self, k: int) -> np.ndarray:
