@@ -204,6 +204,8 @@ class NeuralEstimator(Estimator):
         self._fc[:] = 0.0
         self._s[:] = np.nan
         self._pending = False  # a received tick's window in ``_win`` whose forecast is not computed yet
+        # a received tick's (frame, features) whose feature row is not written yet (``_catch_up``)
+        self._pending_row: tuple[np.ndarray, np.ndarray] | None = None
         self.forwards = 0  # forward passes since the last reset (tests / benchmarks count them)
 
     def _forecast(self, x_enc: np.ndarray, x_dec: np.ndarray, err: np.ndarray
@@ -218,20 +220,32 @@ class NeuralEstimator(Estimator):
         return delta * self._scale, log_s
 
     def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
+        self._catch_up()
         net = np.zeros(3) if features is None else features
+        if frame is not None:
+            # The estimate of a received tick is its packet; its feature row, its window and the forecast
+            # are needed only from the next tick on, so ``prepare`` (or the next tick) computes them. The
+            # features are copied: a caller may reuse its buffer.
+            self._pending_row = (frame, np.array(net, float))
+            return frame[SCHEMA.psm_position].copy()
         step_row(frame, net, self._state, self.prior, self._st, self._ring[self._head])
         self._head = (self._head + 1) % len(self._ring)
         st = self._state
-        if frame is not None:
-            # Only store the window ending at s: the estimate of a received tick is its packet, and the
-            # forecast is needed only from the next tick on (``prepare`` or the first lost tick runs it).
-            np.take(self._ring, self._order[self._head], axis=0, out=self._win[0])
-            self._pending = True
-            return frame[SCHEMA.psm_position].copy()
         if st["p"] is None:
             return self.mean_position_.copy()
         self.prepare()  # no-op when ``prepare`` already ran after the anchor's tick
         return self._lookup(st["k"], st["p"], st["v"], self._fc)
+
+    def _catch_up(self) -> None:
+        """Write the last received tick's feature row and keep its window (the forecast's input)."""
+        if self._pending_row is None:
+            return
+        frame, net = self._pending_row
+        self._pending_row = None
+        step_row(frame, net, self._state, self.prior, self._st, self._ring[self._head])
+        self._head = (self._head + 1) % len(self._ring)
+        np.take(self._ring, self._order[self._head], axis=0, out=self._win[0])
+        self._pending = True
 
     def prepare(self) -> None:
         """Run the pending forecast now (the window of the last received tick, anchored at its packet).
@@ -240,6 +254,8 @@ class NeuralEstimator(Estimator):
         a table lookup. Skipping it changes no number (a lost tick runs a pending forecast itself), only when
         the forward pass is paid. A no-op when nothing is pending.
         """
+        if self.__dict__.get("_pending_row") is not None:
+            self._catch_up()
         if not self.__dict__.get("_pending"):  # also before any tick (or on an unfitted estimator)
             return
         self._pending = False
@@ -258,18 +274,18 @@ class NeuralEstimator(Estimator):
         pending forecast (running it first if a received tick left it pending — ``prepare``, which changes
         no number), no copy of the state."""
         self._check_fitted("peek_lost")
+        self.prepare()
         st = self._state
         if st["p"] is None:
             return self.mean_position_.copy()
-        self.prepare()
         return self._lookup(st["k"] + 1, st["p"], st["v"], self._fc)
 
     def _lost_table(self, horizon: int) -> np.ndarray:
         """The pending forecast at k+1..k+horizon (and the beyond-horizon rule past H), one lookup each."""
+        self.prepare()
         st = self._state
         if st["p"] is None:
             return np.repeat(self.mean_position_[None], horizon, axis=0)
-        self.prepare()
         p, v, fc = st["p"], st["v"], self._fc
         H = len(fc)
         k = st["k"] + np.arange(1, horizon + 1)
@@ -368,10 +384,10 @@ class NeuralEstimator(Estimator):
         return net.feature_config.horizon if net is not None and net.error_head else 0
 
     def _error_scales(self) -> np.ndarray | None:
-        if not self.network_.error_head or self._state["p"] is None:
+        if not self.network_.error_head:
             return None
         self.prepare()
-        return self._s.copy()
+        return None if self._state["p"] is None else self._s.copy()
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         received = stream.received
