@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import hypot
 from typing import Any
 
 import numpy as np
@@ -112,12 +113,8 @@ def count_violations(command: np.ndarray, limits: Limits) -> int:
     return int(bad.sum())
 
 
-def _norm(x: Sequence[float]) -> float:
-    return math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
-
-
 class _Arm:
-    """One arm's command state and admissibility test (plain floats)."""
+    """One arm's command state and admissibility test (plain floats; ``math.hypot`` for the norms)."""
 
     def __init__(self, s: float, A: float, lo: Sequence[float], hi: Sequence[float]) -> None:
         self.s, self.A = s * (1 - _SHRINK), A * (1 - _SHRINK)
@@ -136,10 +133,12 @@ class _Arm:
         if not finite:
             self.x_prev, self.motion = None, [0.0, 0.0, 0.0]
         else:
-            if self.x_prev is not None and not (received and not self.received_prev):
-                m = [x[i] - self.x_prev[i] for i in range(3)]
-                nm = _norm(m)
-                self.motion = m if nm <= self.s else [v * (self.s / nm) for v in m]
+            prev = self.x_prev
+            if prev is not None and not (received and not self.received_prev):
+                m0, m1, m2 = x[0] - prev[0], x[1] - prev[1], x[2] - prev[2]
+                nm = hypot(m0, m1, m2)
+                f = 1.0 if nm <= self.s else self.s / nm
+                self.motion = [m0, m1, m2] if f == 1.0 else [m0 * f, m1 * f, m2 * f]
             self.x_prev = x
         self.received_prev = received
 
@@ -150,23 +149,31 @@ class _Arm:
 
     def admissible(self, d: Sequence[float]) -> bool:
         c, u = self.c, self.u
-        nd = _norm(d)
-        if nd > self.s or _norm([d[0] - u[0], d[1] - u[1], d[2] - u[2]]) > self.A:
+        d0, d1, d2 = d
+        nd = hypot(d0, d1, d2)
+        if nd > self.s or hypot(d0 - u[0], d1 - u[1], d2 - u[2]) > self.A:
             return False
         f = 1.0 + (self.stop_distance(nd) / nd if nd > 0 else 0.0)
-        for i in range(3):
-            end, nxt = c[i] + d[i] * f, c[i] + d[i]
-            if not (self.lo[i] <= end <= self.hi[i] and self.lo[i] <= nxt <= self.hi[i]):
+        lo, hi = self.lo, self.hi
+        for i, di in enumerate(d):
+            end, nxt = c[i] + di * f, c[i] + di
+            if not (lo[i] <= end <= hi[i] and lo[i] <= nxt <= hi[i]):
                 return False
         return True
 
     def brake(self) -> list[float]:
-        nu = _norm(self.u)
+        u = self.u
+        nu = hypot(u[0], u[1], u[2])
         f = 0.0 if nu <= self.A else 1.0 - self.A / nu
-        return [x * f for x in self.u]
+        return [u[0] * f, u[1] * f, u[2] * f]
 
-    def desired(self, target: Sequence[float], motion: Sequence[float]) -> list[float]:
-        """The step towards ``target`` (clipped into the box) moving by ``motion`` per tick.
+    def clip(self, x: Sequence[float]) -> list[float]:
+        """``x`` clipped into the box."""
+        lo, hi = self.lo, self.hi
+        return [min(max(x[0], lo[0]), hi[0]), min(max(x[1], lo[1]), hi[1]), min(max(x[2], lo[2]), hi[2])]
+
+    def desired(self, tgt: Sequence[float], motion: Sequence[float]) -> list[float]:
+        """The step towards ``tgt`` (already clipped into the box) moving by ``motion`` per tick.
 
         The gap g = target − c − motion is what is left once the command moves with the target; it is
         closed at a relative speed that can still stop at it (v/2 + v²/2A = |g|), on top of the target's
@@ -174,24 +181,29 @@ class _Arm:
         if the target stood still makes the command brake onto a point that has already moved on, and it
         lags for ticks after every packet that returns (the excess lost-step error measured on user C).
         """
-        tgt = [min(max(x, lo), hi) for x, lo, hi in zip(target, self.lo, self.hi, strict=True)]
-        g = [tgt[i] - self.c[i] - motion[i] for i in range(3)]
-        ng = _norm(g)
+        c, u, A = self.c, self.u, self.A
+        g0, g1, g2 = tgt[0] - c[0] - motion[0], tgt[1] - c[1] - motion[1], tgt[2] - c[2] - motion[2]
+        ng = hypot(g0, g1, g2)
         f = 1.0
-        if ng > self.A:
-            v_cap = self.A * (math.sqrt(0.25 + 2.0 * ng / self.A) - 0.5)
+        if ng > A:
+            v_cap = A * (math.sqrt(0.25 + 2.0 * ng / A) - 0.5)
             f = min(1.0, v_cap / ng)
-        d = [motion[i] + g[i] * f for i in range(3)]
+        d0, d1, d2 = motion[0] + g0 * f, motion[1] + g1 * f, motion[2] + g2 * f
         # the nearest step within the acceleration limit (the bisection in ``move`` handles the rest)
-        w = [d[i] - self.u[i] for i in range(3)]
-        nw = _norm(w)
-        if nw > self.A:
-            d = [self.u[i] + w[i] * (self.A / nw) for i in range(3)]
-        return d
+        w0, w1, w2 = d0 - u[0], d1 - u[1], d2 - u[2]
+        nw = hypot(w0, w1, w2)
+        if nw > A:
+            r = A / nw
+            return [u[0] + w0 * r, u[1] + w1 * r, u[2] + w2 * r]
+        return [d0, d1, d2]
 
-    def move(self, d_star: list[float]) -> None:
-        d0 = self.brake()
-        if d_star is not d0 and not self.admissible(d_star):
+    def move(self, d_star: list[float] | None) -> None:
+        """Take ``d_star`` if admissible, else the admissible point nearest it on the segment from the
+        braking step; ``None``: brake."""
+        if d_star is None:
+            d_star = self.brake()
+        elif not self.admissible(d_star):
+            d0 = self.brake()
             lo, hi = 0.0, 1.0
             for _ in range(_BISECT):
                 mid = 0.5 * (lo + hi)
@@ -200,7 +212,8 @@ class _Arm:
                 else:
                     hi = mid
             d_star = [d0[i] + lo * (d_star[i] - d0[i]) for i in range(3)]
-        self.c = [self.c[i] + d_star[i] for i in range(3)]
+        c = self.c
+        self.c = [c[0] + d_star[0], c[1] + d_star[1], c[2] + d_star[2]]
         self.u = d_star
 
 
@@ -229,21 +242,22 @@ class Governor:
         cmd, states = [0.0] * 6, [WAITING, WAITING]
         for a, arm in enumerate(self._arms):
             x = est[3 * a:3 * a + 3]
-            finite = all(math.isfinite(v) for v in x)
+            finite = math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
             arm.observe(x, finite, received)
             if arm.c is None:
                 if received and finite:  # the first packet: start at rest there (clipped into the box)
-                    arm.c = [min(max(v, lo), hi) for v, lo, hi in zip(x, arm.lo, arm.hi, strict=True)]
+                    arm.c = arm.clip(x)
                     states[a] = TRACKING
                 cmd[3 * a:3 * a + 3] = arm.c if arm.c is not None else x
                 continue
             if not finite or (not received and not rad[a] <= self.r_max):  # NaN radius holds too
-                arm.move(arm.brake())
+                arm.move(None)
                 states[a] = HOLDING
             else:
-                d_star = arm.desired(x, arm.motion)
-                arm.move(d_star)
-                off = _norm([arm.c[i] - min(max(x[i], arm.lo[i]), arm.hi[i]) for i in range(3)])
+                tgt = arm.clip(x)
+                arm.move(arm.desired(tgt, arm.motion))
+                c = arm.c
+                off = hypot(c[0] - tgt[0], c[1] - tgt[1], c[2] - tgt[2])
                 states[a] = (PREDICTING if not received else TRACKING if off <= 1e-9 else REJOINING)
             cmd[3 * a:3 * a + 3] = arm.c
         return np.array(cmd), np.array(states, dtype=np.int8)
