@@ -86,6 +86,7 @@ def test_fit_learns_it_and_it_round_trips_as_a_plain_dict() -> None:
 # -- what it refuses ----------------------------------------------------------------------------------------
 def _codes(frame: np.ndarray) -> str | None:
     code = int(GATE.reasons(frame)[0])
+    assert GATE.frame_code(frame) == code  # the live path's one-frame check (fast path included) agrees
     return REASONS[code - 1] if code else None
 
 

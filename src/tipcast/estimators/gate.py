@@ -92,6 +92,12 @@ class PlausibilityGate:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_speed_limit_sq", self.speed_limit * self.speed_limit)
+        # ``frame_code``'s fast path: the physical and the box check as one interval per column (a frame
+        # inside passes both; one outside, or NaN, takes the slow path, which names the check it fails)
+        lo, hi = -_BOUNDS.astype(float), _BOUNDS.astype(float)
+        lo[_POS], hi[_POS] = np.maximum(lo[_POS], self.low), np.minimum(hi[_POS], self.high)
+        object.__setattr__(self, "_fast_lo", lo)
+        object.__setattr__(self, "_fast_hi", hi)
 
     # -- the checks ---------------------------------------------------------------------------------------
     # A NaN compares False everywhere, so "not within" (rather than "beyond") also refuses it.
@@ -109,6 +115,8 @@ class PlausibilityGate:
 
     def frame_code(self, frame: np.ndarray) -> int:
         """``reasons`` of one (76,) frame, short-circuiting (the live path runs it per packet)."""
+        if ((frame >= self._fast_lo) & (frame <= self._fast_hi)).all():  # the usual packet
+            return 0 if (_speed_sq(frame) <= self._speed_limit_sq).all() else 3
         if not (np.abs(frame) <= _BOUNDS).all():
             return 1
         pos = frame[_POS]
