@@ -222,8 +222,8 @@ class Estimator(ABC):
     def lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
         """(T, horizon, 6): ``lost_table(horizon)`` after every tick whose packet reached the estimator (the
         gate's refusals excluded), NaN at the other ticks: the estimator's own shadow forecasts of a whole
-        stream. By default one ``step`` per tick; an estimator may vectorise it (``_lost_tables``, same
-        numbers: tested)."""
+        stream. By default one ``step`` per tick; an estimator may vectorise it (``_lost_tables``, or
+        ``_lost_tables_scales`` with its error scales; same numbers: tested)."""
         return self.lost_tables_and_scales(stream, horizon, scales=False)[0]
 
     def lost_tables_and_scales(self, stream: ReceivedStream, horizon: int, scales: bool = True
@@ -231,7 +231,9 @@ class Estimator(ABC):
         """(``lost_tables``, ``error_scale_tables`` or None), from one pass where the estimator can share
         it (a neural model's forecasts give both)."""
         self._check_fitted("lost_tables")
-        if type(self)._lost_tables is Estimator._lost_tables:
+        cls = type(self)
+        if (cls._lost_tables is Estimator._lost_tables
+                and cls._lost_tables_scales is Estimator._lost_tables_scales):  # not vectorised
             return self._lost_tables(stream, horizon), (self.error_scale_tables(stream) if scales else None)
         gated, _ = self._gated(stream)
         out, sc = self._lost_tables_scales(gated, horizon, scales)

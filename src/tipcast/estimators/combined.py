@@ -67,9 +67,9 @@ from tipcast.estimators.hedge import softmax as _softmax
 from tipcast.estimators.kalman import _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.registry import make_estimator
-from tipcast.estimators.shadow_laws import kalman_run, neural_forecasts, shadow_law, shadow_tables
+from tipcast.estimators.shadow_laws import shadow_law, shadow_tables, stream_pieces
 from tipcast.kinematics.schema import SCHEMA
-from tipcast.network.stream import ReceivedStream, last_received_index
+from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import GAP_BINS
 
 CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
@@ -198,49 +198,9 @@ class CombinedEstimator(Estimator):
 
     # -- the whole stream, batched ------------------------------------------------------------------------
     def _pieces(self, f: dict[str, Any], stream: ReceivedStream) -> dict[str, np.ndarray]:
-        """What the weights do not change: each candidate's estimate at the lost ticks, and every shadow
-        error sample (tick, bin, squared error per candidate)."""
-        frames, rec = stream.trial.frames, stream.received
-        T, K, m = len(stream), self.k_max, self.shadow_every
-        P, V = frames[:, SCHEMA.psm_position], frames[:, SCHEMA.psm_velocity]
-        last = last_received_index(rec)
-        lost = np.flatnonzero((~rec) & (last >= 0))
-        S = np.flatnonzero(rec & (np.arange(T) % m == 0))  # shadow anchors
-        outs = np.empty((len(lost), len(f["candidates_"]), N_TARGETS))
-        kx: list = []
-        fc = None
-        for j, c in enumerate(f["candidates_"]):
-            if isinstance(c, _KalmanFilter):
-                est, states = kalman_run(c, stream, S)
-                kx.append(states)
-            else:
-                est = c.estimate(stream)
-                kx.append(None)
-            if isinstance(c, NeuralEstimator):
-                fc = neural_forecasts(c, stream, S)
-            outs[:, j] = est[lost]
-        rx = np.flatnonzero(rec)
-        prev_of = np.full(T, -1)
-        prev_of[rx[1:]] = rx[:-1]
-        prev = prev_of[S]
-        slope = np.zeros((len(S), N_TARGETS))
-        has = prev >= 0
-        slope[has] = (P[S[has]] - P[prev[has]]) / (S[has] - prev[has])[:, None]
-        tab = shadow_tables(f["laws_"], K, P[S], V[S], slope, kx, fc, self._far_weight(f["candidates_"]))
-        # shadow samples: anchor i scored at every received t = S[i] + k, k = 1..K
-        i, k = np.nonzero(np.ones((len(S), K), bool))
-        t, k = S[i] + k + 1, k + 1
-        ok = t < T
-        i, k, t = i[ok], k[ok], t[ok]
-        ok = rec[t]
-        i, k, t = i[ok], k[ok], t[ok]
-        tab = tab[i, :, k - 1]  # (n, J, 6): the shadow forecasts scored at t
-        e2 = ((tab - P[t][:, None]) ** 2).sum(axis=-1)  # (n, J)
-        bin_of = _bin_of(f["bins_"], K)
-        k_lost = lost - last[lost]
-        return {"lost": lost, "bin_lost": bin_of[np.minimum(k_lost, K)], "far": k_lost > K, "outs": outs,
-                "truth": P[lost], "t": t,
-                "k": k, "bin": bin_of[k], "e2": e2, "tab": tab, "T": np.array(T), "P": P, "rec": rec}
+        """What the weights do not change (``shadow_laws.stream_pieces``) for fitted attributes ``f``."""
+        return stream_pieces(f["candidates_"], f["laws_"], f["bins_"], self.k_max, self.shadow_every,
+                             self._far_weight(f["candidates_"]), stream)
 
     def _far_weight(self, cands: list[Estimator]) -> np.ndarray | None:
         """The neural candidate's beyond-horizon weights at k = H+1..k_max (None: no neural candidate, or
@@ -256,9 +216,6 @@ class CombinedEstimator(Estimator):
         out[p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_,
                                   self.bounded_)
         return out
-
-    def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
-        return self._lost_tables_scales(stream, horizon, scales=False)[0]
 
     def _lost_tables_scales(self, stream: ReceivedStream, horizon: int, scales: bool
                             ) -> tuple[np.ndarray, np.ndarray | None]:

@@ -330,9 +330,6 @@ class NeuralEstimator(Estimator):
         fc, _ = predict_source(self.model, src, self.prior, self.stats, self.batch_size, proj=self._proj)
         return src.anchors - (self.feature_config.seq_len - 1), fc
 
-    def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
-        return self._lost_tables_scales(stream, horizon, scales=False)[0]
-
     def _all_forecasts(self, stream: ReceivedStream) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(received ticks s, forecasts (n, H, 6), the error head's s (n, H, 2) or None) at every received
         tick, batched (one window per received tick, as the step path runs one forward per packet)."""

@@ -5,7 +5,8 @@ A classical candidate's output k ticks after its last packet is a formula on its
 posterior state); the neural candidate's is its forecast from that anchor, and beyond its horizon its own
 beyond-horizon rule. ``shadow_law`` gives the formula once per candidate, ``shadow_tables`` evaluates it for
 many anchors at once, and ``kalman_run`` / ``neural_forecasts`` give the states and forecasts a whole stream
-needs (batched, so ``CombinedEstimator.estimate`` equals stepping it tick by tick)."""
+needs (batched, so ``CombinedEstimator.estimate`` equals stepping it tick by tick); ``stream_pieces``
+assembles them into a stream's shadow samples."""
 
 from __future__ import annotations
 
@@ -16,10 +17,11 @@ import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.estimators.hedge import bin_of as hedge_bin_of
 from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.kinematics.schema import DT, SCHEMA
-from tipcast.network.stream import ReceivedStream
+from tipcast.network.stream import ReceivedStream, last_received_index
 from tipcast.neural.forecast import predict_source
 from tipcast.neural.windows import build_source
 
@@ -98,3 +100,51 @@ def neural_forecasts(est: NeuralEstimator, stream: ReceivedStream, at: np.ndarra
                               group_of=src.group_of[keep])
     fc, _ = predict_source(est.model, src, est.prior, est.stats, est.batch_size, proj=est._proj)
     return fc
+
+
+def stream_pieces(cands: list[Estimator], laws: list, bins: list[tuple[int, int]], K: int, m: int,
+                  far_weight: np.ndarray | None, stream: ReceivedStream) -> dict[str, np.ndarray]:
+    """What ``combined``'s weights do not change, for a whole stream: each candidate's estimate at the lost
+    ticks, and every shadow error sample (tick, bin, squared error per candidate) from the anchors at every
+    m-th received tick, k = 1..K."""
+    frames, rec = stream.trial.frames, stream.received
+    T = len(stream)
+    P, V = frames[:, SCHEMA.psm_position], frames[:, SCHEMA.psm_velocity]
+    last = last_received_index(rec)
+    lost = np.flatnonzero((~rec) & (last >= 0))
+    S = np.flatnonzero(rec & (np.arange(T) % m == 0))  # shadow anchors
+    outs = np.empty((len(lost), len(cands), N_TARGETS))
+    kx: list = []
+    fc = None
+    for j, c in enumerate(cands):
+        if isinstance(c, _KalmanFilter):
+            est, states = kalman_run(c, stream, S)
+            kx.append(states)
+        else:
+            est = c.estimate(stream)
+            kx.append(None)
+        if isinstance(c, NeuralEstimator):
+            fc = neural_forecasts(c, stream, S)
+        outs[:, j] = est[lost]
+    rx = np.flatnonzero(rec)
+    prev_of = np.full(T, -1)
+    prev_of[rx[1:]] = rx[:-1]
+    prev = prev_of[S]
+    slope = np.zeros((len(S), N_TARGETS))
+    has = prev >= 0
+    slope[has] = (P[S[has]] - P[prev[has]]) / (S[has] - prev[has])[:, None]
+    tab = shadow_tables(laws, K, P[S], V[S], slope, kx, fc, far_weight)
+    # shadow samples: anchor i scored at every received t = S[i] + k, k = 1..K
+    i, k = np.nonzero(np.ones((len(S), K), bool))
+    t, k = S[i] + k + 1, k + 1
+    ok = t < T
+    i, k, t = i[ok], k[ok], t[ok]
+    ok = rec[t]
+    i, k, t = i[ok], k[ok], t[ok]
+    tab = tab[i, :, k - 1]  # (n, J, 6): the shadow forecasts scored at t
+    e2 = ((tab - P[t][:, None]) ** 2).sum(axis=-1)  # (n, J)
+    bin_of = hedge_bin_of(bins, K)
+    k_lost = lost - last[lost]
+    return {"lost": lost, "bin_lost": bin_of[np.minimum(k_lost, K)], "far": k_lost > K, "outs": outs,
+            "truth": P[lost], "t": t,
+            "k": k, "bin": bin_of[k], "e2": e2, "tab": tab, "T": np.array(T), "P": P, "rec": rec}
