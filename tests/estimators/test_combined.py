@@ -67,6 +67,45 @@ def test_step_equals_estimate(fitted) -> None:
         np.testing.assert_allclose(_step_loop(ce, s), ce.estimate(s), rtol=0, atol=1e-9)  # float32 model
 
 
+def test_a_received_tick_leaves_the_candidates_work_to_prepare(fitted) -> None:
+    """The critical path of a received tick is its packet: the candidates step on it (and the neural one
+    writes its feature row) in ``prepare``, or first thing at the next tick. A caller that reuses one
+    features buffer for every tick still gets the stream's numbers (the deferred step keeps a copy)."""
+    ce, streams = fitted
+    s = streams[0]
+    calls = []
+
+    def counted(c):
+        step = c.step
+
+        def spy(*a, **k):
+            calls.append(c.name)
+            return step(*a, **k)
+        return spy
+
+    for c in ce.candidates_:
+        c.step = counted(c)
+    try:
+        ce.reset()
+        t = int(np.flatnonzero(s.received)[0])
+        for i in range(t + 1):
+            ce.step(s.observed_frame(i), s.features[i])
+        n = len(calls)
+        assert n == t * len(ce.candidates_)  # tick t's packet: no candidate stepped yet
+        ce.prepare()
+        assert len(calls) == n + len(ce.candidates_)
+    finally:
+        for c in ce.candidates_:
+            del c.step
+    ce.reset()
+    buf = np.empty(s.features.shape[1])
+    out = []
+    for i in range(len(s)):
+        buf[:] = s.features[i]
+        out.append(ce.step(s.observed_frame(i), buf))
+    np.testing.assert_allclose(np.stack(out), ce.estimate(s), rtol=0, atol=1e-9)
+
+
 def test_causal_packets_after_t_never_change_estimates_up_to_t(fitted) -> None:
     ce, streams = fitted
     s = streams[0]

@@ -92,6 +92,33 @@ def test_prepare_changes_no_number_only_when_the_forward_runs(name: str) -> None
     assert 0 < runs < r.sum()
 
 
+def test_a_received_tick_writes_its_feature_row_in_prepare() -> None:
+    """A received tick's estimate is its packet; its feature row and window wait for ``prepare`` (or the
+    next tick), and a reused features buffer does not leak the next tick's values into them."""
+    est, trials = _estimator("informer")
+    rng = np.random.default_rng(5)
+    stream = random_stream(trials[0], rng, p_loss=0.4)
+    est.fit([stream])
+    f, r = stream.trial.frames, stream.received
+    est.reset()
+    t = int(np.flatnonzero(r)[0])
+    for i in range(t):
+        est.step(None, stream.features[i])
+    ring = est._ring.copy()
+    est.step(f[t], stream.features[t])
+    np.testing.assert_array_equal(est._ring, ring)  # nothing written on the critical path
+    est.prepare()
+    assert not np.array_equal(est._ring, ring) and est.forwards == 1
+    est.reset()
+    buf = np.empty(stream.features.shape[1])
+    out = []
+    for i in range(len(stream)):
+        buf[:] = stream.features[i]
+        out.append(est.step(f[i] if r[i] else None, buf))
+        buf[:] = 1e3  # the caller's buffer moves on before the deferred row is written
+    np.testing.assert_allclose(np.stack(out), est.estimate(stream), atol=1e-6, rtol=0)
+
+
 def _long_outage_stream(trials) -> ReceivedStream:
     stream = random_stream(trials[0], np.random.default_rng(4), p_loss=0.3)
     stream.received[40] = True
