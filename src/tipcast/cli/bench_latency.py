@@ -23,6 +23,7 @@ from tipcast.runtime.export import BACKENDS, load_neural_estimator, with_backend
 from tipcast.runtime.latency import bench, default_informer, format_rows
 from tipcast.runtime.session import calibrate_live
 from tipcast.runtime.streaming import LiveSafety
+from tipcast.safety.calibration import calibration_path
 
 CLASSICAL = "hold-last,linear,velocity,damped-velocity,kalman-cv,kalman-ca"
 
@@ -68,18 +69,24 @@ def bench_latency_command(
             comb = make_estimator("combined", neural=base).fit(train_streams,  # type: ignore[call-arg]
                                                                weight_streams=fit_streams(split.val))
             named += [("combined", b, functools.partial(with_backend, comb, b, threads)) for b in wanted]
-    make_safety = None
+    make_safety = neural_safety = None
     if safety:
-        # One calibration (damped velocity's, on user C) times every estimator's safe path: the bound's and
-        # the governor's per-tick work is the same arithmetic whatever the calibrated numbers are, and
-        # calibrating each neural backend on user C's 225 streams would take minutes, not change a µs.
+        # One calibration (damped velocity's, on user C) times every classical estimator's safe path: the
+        # bound's and the governor's per-tick work is the same arithmetic whatever the calibrated numbers
+        # are. The neural rows take the checkpoint's own calibration where it has one (with an error head,
+        # its scales are then looked up per lost tick, as live); calibrating each neural backend on user C's
+        # 225 streams would take minutes, not change a µs.
         ref = make_estimator("damped-velocity").fit(train_streams)
         bound, limits, _ = calibrate_live(ref, split)
-        make_safety = functools.partial(LiveSafety, bound, limits)
+        make_safety = neural_safety = functools.partial(LiveSafety, bound, limits)
+        if loaded is not None and calibration_path(checkpoint).is_file():
+            ck_bound, ck_limits, _ = calibrate_live(ref, split, str(checkpoint))
+            neural_safety = functools.partial(LiveSafety, ck_bound, ck_limits)
     rows = []
     for item in (bar := tqdm(named, desc="bench-latency", unit="estimator")):
         bar.set_postfix_str(f"{item[0]} [{item[1]}]")
-        rows += bench([item], split.test, ticks=ticks, condition=condition, safety=make_safety)
+        rows += bench([item], split.test, ticks=ticks, condition=condition,
+                      safety=make_safety if item[1] == "numpy" else neural_safety)
     typer.echo(format_rows(rows))
     if json_path is not None:
         write_json({"command": "tipcast " + " ".join(sys.argv[1:]), "threads": threads,
