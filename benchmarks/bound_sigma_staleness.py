@@ -27,18 +27,10 @@ from tipcast.protocol.streams import fit_streams, make_streams
 from tipcast.safety.bounds import ConformalBound, k_bin
 from tipcast.safety.conformal import calibrate
 from tipcast.safety.offline import own_shadow_errors
-from tipcast.safety.shadow import arm_norms
+from tipcast.safety.shadow import arm_norms, sigma_age
 
 EDGES = (0, 1, 3, 10, 30)  # staleness classes (ticks since σ's last update, at the anchor): 0, 1-2, 3-9, ...
 NAMES = ("0", "1-2", "3-9", "10-29", "30+")
-
-
-def staleness(received: np.ndarray) -> np.ndarray:
-    """(T,) ticks since σ was last updated (a tick received right after a received one); huge before."""
-    upd = np.zeros(len(received), bool)
-    upd[1:] = received[1:] & received[:-1]
-    last = last_received_index(upd)
-    return np.where(last >= 0, np.arange(len(received)) - last, 10**9)
 
 
 def above_by_class(b: ConformalBound, est: DampedVelocity, s: ReceivedStream
@@ -51,7 +43,7 @@ def above_by_class(b: ConformalBound, est: DampedVelocity, s: ReceivedStream
     last = last_received_index(rec)
     _, ok, sig = b.reference.offline(s.trial.frames, rec)
     sig = np.where(np.isnan(sig), b.sigma_default, sig)
-    cls = np.searchsorted(EDGES, staleness(rec), side="right") - 1
+    cls = np.searchsorted(EDGES, sigma_age(rec), side="right") - 1
     real, shadow = np.zeros((len(EDGES), 2)), np.zeros((len(EDGES), 2))
     m = (k >= 1) & (last >= 0)
     kb = k_bin(np.maximum(k, 1))

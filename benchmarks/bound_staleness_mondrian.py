@@ -26,14 +26,7 @@ from tipcast.protocol.metrics import GAP_BINS
 from tipcast.protocol.streams import fit_streams, make_streams
 from tipcast.safety.bounds import ConformalBound, conformal_quantile, k_bin
 from tipcast.safety.conformal import calibrate, calibration_scores
-
-
-def staleness(received: np.ndarray) -> np.ndarray:
-    """(T,) ticks since σ was last updated (a tick received right after a received one); huge before."""
-    upd = np.zeros(len(received), bool)
-    upd[1:] = received[1:] & received[:-1]
-    last = last_received_index(upd)
-    return np.where(last >= 0, np.arange(len(received)) - last, 10**9)
+from tipcast.safety.shadow import sigma_age
 
 
 def scores(b: ConformalBound, est: DampedVelocity, streams: list[ReceivedStream], edges: np.ndarray
@@ -49,7 +42,7 @@ def scores(b: ConformalBound, est: DampedVelocity, streams: list[ReceivedStream]
         rec = est.admitted(s)
         last = last_received_index(rec)
         lost = np.flatnonzero((np.arange(len(s)) > last) & (last >= 0)) if len(s) else np.zeros(0, int)
-        age.append(np.repeat(staleness(rec)[last[lost]], 2))
+        age.append(np.repeat(sigma_age(rec)[last[lost]], 2))
     cls = np.searchsorted(edges, np.concatenate(age), side="right") - 1
     return err / scale, scale, bins, cls
 

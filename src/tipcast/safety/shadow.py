@@ -7,6 +7,7 @@ task and the network, which is what a calibrated bound needs to know at run time
 
 - ``ShadowReference``: the damped-velocity law (``tipcast.network.stream.damped_basis``) forecast from each
   of the last H received anchors: an estimator-agnostic difficulty score at O(H) per tick (H numpy rows).
+- ``sigma_age``: how many ticks ago the reference's 1-step σ was last updated (its staleness).
 - ``peek_lost``: the estimator's *own* lost-tick estimate without consuming the tick: the estimator's
   ``peek_lost`` method (classical: a formula on the state; neural: its pending forecast); anything else
   falls back to stepping a deep copy.
@@ -21,7 +22,7 @@ import numpy as np
 
 from tipcast.estimators.base import Estimator
 from tipcast.kinematics.schema import DT, SCHEMA
-from tipcast.network.stream import damped_basis
+from tipcast.network.stream import damped_basis, last_received_index
 
 
 def peek_lost(est: Estimator) -> np.ndarray:
@@ -40,6 +41,17 @@ def peek_lost(est: Estimator) -> np.ndarray:
 def arm_norms(x: np.ndarray) -> np.ndarray:
     """Per-arm 3-D norms of (..., 6) values: (..., 2)."""
     return np.sqrt((x.reshape(*x.shape[:-1], 2, 3) ** 2).sum(axis=-1))
+
+
+def sigma_age(received: np.ndarray) -> np.ndarray:
+    """(T,) ticks since σ (``ShadowReference``'s 1-step EWMA) was last updated: 0 at a tick received right
+    after a received one (the 1-step shadow is scored there), counting up after it; 10⁹ before the first
+    update. How stale the bound's difficulty score is (``benchmarks/bound_sigma_staleness.py``)."""
+    received = np.asarray(received, bool)
+    upd = np.zeros(len(received), bool)
+    upd[1:] = received[1:] & received[:-1]
+    last = last_received_index(upd)
+    return np.where(last >= 0, np.arange(len(received)) - last, 10**9)
 
 
 class ShadowReference:
