@@ -21,16 +21,18 @@ import torch
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.kinematics import load_task, split_by_user
 from tipcast.kinematics.schema import SCHEMA
-from tipcast.network import CONDITIONS
 from tipcast.network.stream import ReceivedStream, frames_since_received, last_received_index
 from tipcast.protocol.streams import fit_streams, make_streams
 from tipcast.safety.bounds import ConformalBound, k_bin
-from tipcast.safety.conformal import calibrate
+from tipcast.safety.calibration import calibrate_bound
 from tipcast.safety.offline import own_shadow_errors
 from tipcast.safety.shadow import arm_norms, sigma_age
 
 EDGES = (0, 1, 3, 10, 30)  # staleness classes (ticks since σ's last update, at the anchor): 0, 1-2, 3-9, ...
 NAMES = ("0", "1-2", "3-9", "10-29", "30+")
+
+
+CAL_TRACES = (100, 101, 102)  # user C's calibration traces (scored: 103-112)
 
 
 def above_by_class(b: ConformalBound, est: DampedVelocity, s: ReceivedStream
@@ -71,8 +73,7 @@ def main() -> None:
     torch.set_num_threads(1)
     split = split_by_user(load_task(a.data, a.task))
     est = DampedVelocity().fit(fit_streams(split.train))
-    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, [100, 101, 102])]
-    b = calibrate(ConformalBound(est.gain_, est.tau_), cal, est)
+    b = calibrate_bound(est, split, seeds=CAL_TRACES)
     print(f"{a.task} user C, traces 103-112, damped velocity, static bound: % of scores above the bin's "
           "quantile (nominal 5 %) by σ's staleness at the anchor (ticks); in brackets the scores (arms)")
     print("\n| condition | kind | " + " | ".join(NAMES) + " |\n|---|---|" + "---|" * len(NAMES))

@@ -25,8 +25,11 @@ from tipcast.network.stream import ReceivedStream, last_received_index
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.protocol.streams import fit_streams, make_streams
 from tipcast.safety.bounds import ConformalBound, conformal_quantile, k_bin
-from tipcast.safety.conformal import calibrate, calibration_scores
+from tipcast.safety.calibration import calibrate_bound
+from tipcast.safety.conformal import calibration_scores
 from tipcast.safety.shadow import sigma_age
+
+CAL_TRACES = (100, 101, 102)  # user C's calibration traces (scored: 103-112)
 
 
 def scores(b: ConformalBound, est: DampedVelocity, streams: list[ReceivedStream], edges: np.ndarray
@@ -58,8 +61,8 @@ def main() -> None:
     edges = np.array([int(x) for x in a.edges.split(",")])
     split = split_by_user(load_task(a.data, a.task))
     est = DampedVelocity().fit(fit_streams(split.train))
-    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, [100, 101, 102])]
-    b = calibrate(ConformalBound(est.gain_, est.tau_), cal, est)
+    cal = [s for c in CONDITIONS for s in make_streams(split.val, c, CAL_TRACES)]
+    b = calibrate_bound(est, split, seeds=CAL_TRACES)
     sc, _, bins, cls = scores(b, est, cal, edges)
     nb, nc = len(GAP_BINS), len(edges)
     q = np.repeat(b.quantiles[:, None], nc, axis=1)  # (bins, classes), pooled where a cell is thin
