@@ -21,7 +21,7 @@ import torch
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.kinematics import load_task, split_by_user
 from tipcast.network import CONDITIONS
-from tipcast.network.stream import ReceivedStream, last_received_index
+from tipcast.network.stream import ReceivedStream, frames_since_received, last_received_index
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.protocol.streams import fit_streams, make_streams
 from tipcast.safety.bounds import ConformalBound, conformal_quantile, k_bin
@@ -43,9 +43,8 @@ def scores(b: ConformalBound, est: DampedVelocity, streams: list[ReceivedStream]
     age = []
     for s in streams:  # calibration_scores' order: each stream's lost ticks, both arms
         rec = est.admitted(s)
-        last = last_received_index(rec)
-        lost = np.flatnonzero((np.arange(len(s)) > last) & (last >= 0)) if len(s) else np.zeros(0, int)
-        age.append(np.repeat(sigma_age(rec)[last[lost]], 2))
+        lost = frames_since_received(rec) >= 1  # calibration_scores' own definition of its lost ticks
+        age.append(np.repeat(sigma_age(rec)[last_received_index(rec)[lost]], 2))
     cls = np.searchsorted(edges, np.concatenate(age), side="right") - 1
     return err / scale, scale, bins, cls
 
