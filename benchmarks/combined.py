@@ -37,10 +37,10 @@ from tipcast.estimators.combined import (
     DEFAULT_CLASSICAL,
     LEVELING,
     CombinedEstimator,
-    _combine,
-    _losses,
     combined_from_checkpoint,
 )
+from tipcast.estimators.hedge import combine_lost as _combine
+from tipcast.estimators.hedge import discounted_losses as _losses
 from tipcast.io import write_json
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.network.stream import runs as run_lengths
@@ -202,10 +202,10 @@ def grid(a: argparse.Namespace, run: Path) -> dict:
                     sse[key] = sse.get(key, 0.0) + float(((pc["outs"][:, 0] - pc["truth"]) ** 2).sum())
                     for g in GRID_DISCOUNT:
                         gv = ce.discount_ if g is None else np.full(nb, g)
-                        L = _losses(pc, ce.scale2_, ce.init_loss_, gv)
+                        L = _losses(pc, ce.scale2_, ce.init_state_, gv)
                         for e in GRID_ETA:
                             ev = ce.eta_ if e is None else np.full(nb, e)
-                            est = _combine(pc, ce.scale2_, ce.init_loss_, ev, gv, ce.bounded_, L=L)
+                            est = _combine(pc, ce.scale2_, ce.init_state_, ev, gv, ce.bounded_, L=L)
                             key = (c, f"{name} η={e or 'fit'} γ={g or 'fit'}")
                             sse[key] = sse.get(key, 0.0) + float(((est - pc["truth"]) ** 2).sum())
             rows = sorted({k[1] for k in sse} - {"bare"})

@@ -46,8 +46,9 @@ candidates' own O(1) steps; a lost tick is one weighted sum. The shadow scoring 
 deferred to ``prepare`` (after the tick's estimate is out), so a received tick's critical path is the
 candidates' steps alone. ``step`` is the reference; ``estimate`` gives the
 same numbers with the neural forecasts batched. Fitted attributes: ``candidates_`` (fitted estimators, the
-neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``init_loss_``, ``eta_``, ``discount_``,
-``bounded_``, ``tuning_`` and ``mean_position_``.
+neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``eta_``, ``discount_``,
+``bounded_``, ``ref_``, ``tuning_`` and ``mean_position_`` (``init_state_``: the starting losses, or with
+``rule="stack"`` the starting least-squares sums, ``tipcast.estimators.stacking``).
 """
 
 from __future__ import annotations
@@ -61,13 +62,12 @@ import numpy as np
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation
 from tipcast.estimators.hedge import bin_of as _bin_of
-from tipcast.estimators.hedge import combine_lost as _combine
-from tipcast.estimators.hedge import discounted_losses as _losses
-from tipcast.estimators.hedge import softmax as _softmax
+from tipcast.estimators.hedge import clipped_losses, discounted_means, fit_hedge, hedge_weights
 from tipcast.estimators.kalman import _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.registry import make_estimator
 from tipcast.estimators.shadow_laws import shadow_law, shadow_tables, stream_pieces
+from tipcast.estimators.stacking import fit_stack, reference_index, stack_values, stack_weights
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import GAP_BINS
@@ -85,6 +85,9 @@ DEFAULT_CLASSICAL = ("damped-velocity",)
 DEFAULT_DISCOUNT = 0.999
 ETA_GRID = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 DISCOUNT_GRID = (0.9, 0.97, 0.99, 0.997, 0.999)
+#: how the shadow errors become weights: "hedge" (exponentially weighted losses, convex weights) or "stack"
+#: (per-bin least squares, ``tipcast.estimators.stacking``)
+RULES = ("hedge", "stack")
 
 
 def combination_bins(horizon: int, k_max: int) -> list[tuple[int, int]]:
@@ -102,17 +105,19 @@ class CombinedEstimator(Estimator):
 
     def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = DEFAULT_CLASSICAL,
                  eta: float | None = None, discount: float | None = DEFAULT_DISCOUNT, k_max: int = 60,
-                 shadow_every: int = 8, loss_scale: float = 2.0) -> None:
+                 shadow_every: int = 8, loss_scale: float = 2.0, rule: str = "hedge") -> None:
         if k_max < 1 or shadow_every < 1 or loss_scale <= 0:
             raise ValueError(f"combined: need k_max >= 1, shadow_every >= 1, loss_scale > 0; got {k_max}, "
                              f"{shadow_every}, {loss_scale}")
         if eta is not None and eta <= 0 or discount is not None and not 0 < discount < 1:
             raise ValueError(f"combined: need eta > 0 and 0 < discount < 1, got {eta}, {discount}")
+        if rule not in RULES:
+            raise ValueError(f"combined: rule must be one of {RULES}, got {rule!r}")
         if neural is None and not classical:
             raise ValueError("combined: no candidate (give a neural estimator or classical names)")
         self.neural, self.classical = neural, tuple(classical)
         self.eta, self.discount, self.k_max = eta, discount, k_max
-        self.shadow_every, self.loss_scale = shadow_every, loss_scale
+        self.shadow_every, self.loss_scale, self.rule = shadow_every, loss_scale, rule
 
     # -- fitting --------------------------------------------------------------------------------------------
     def fit(self, streams: Sequence[ReceivedStream],
@@ -153,31 +158,18 @@ class CombinedEstimator(Estimator):
         # c_b: loss_scale × the RMS shadow error of the median candidate in the bin
         scale2 = np.array([self.loss_scale**2 * np.median(x.mean(axis=0)) if len(x) else 1.0 for x in e2])
         scale2 = np.maximum(scale2, 1e-12)
-        init = np.array([np.minimum(1.0, x / scale2[b]).mean(axis=0) if len(x) else np.zeros(J)
-                         for b, x in enumerate(e2)])
-        etas = np.array(ETA_GRID if self.eta is None else (self.eta,))
+        fitted.update(scale2_=scale2, ref_=reference_index(fitted["bounded_"]))
         gammas = DISCOUNT_GRID if self.discount is None else (self.discount,)
-        # per bin: the (η, γ) whose combination has the smallest squared error on the weight streams'
-        # shadow samples (what it would have output at t had the packets since the anchor been lost) —
-        # every bin gets thousands of samples, even the ones past the horizon that c1..c6 rarely reach
-        sse = np.zeros((len(gammas), len(etas), nb))
-        for gi, g in enumerate(gammas):
-            gv = np.full(nb, g)
-            for p in pieces:
-                L = _losses(p, scale2, init, gv)
-                before = L[p["t"] - 1, p["bin"]]  # (n, J): the state at tick t, before its own shadows
-                for ei, eta in enumerate(etas):
-                    mix = np.einsum("nj,njd->nd", _softmax(-eta * before), p["tab"])
-                    np.add.at(sse[gi, ei], p["bin"], ((mix - p["P"][p["t"]]) ** 2).sum(axis=1))
-        flat = sse.reshape(-1, nb).argmin(axis=0)
-        gi, ei = np.unravel_index(flat, sse.shape[:2])
-        return {**fitted, "scale2_": scale2, "init_loss_": init, "eta_": etas[ei],
-                "discount_": np.array(gammas)[gi], "tuning_": {"eta": etas.tolist(), "discount": list(gammas),
-                                                              "shadow_sse": sse.tolist()}}
+        if self.rule == "stack":
+            return {**fitted, **fit_stack(pieces, nb, J, fitted["ref_"], fitted["bounded_"], gammas)}
+        etas = ETA_GRID if self.eta is None else (self.eta,)
+        return {**fitted, **fit_hedge(pieces, e2, scale2, etas, gammas)}
 
     def fitted_params(self) -> dict[str, float]:
         self._check_fitted("fitted_params")
-        return {**{f"eta_{lo}-{hi}": float(e) for (lo, hi), e in zip(self.bins_, self.eta_, strict=True)},
+        etas = {} if self.rule == "stack" else {f"eta_{lo}-{hi}": float(e)
+                                                 for (lo, hi), e in zip(self.bins_, self.eta_, strict=True)}
+        return {**etas,
                 **{f"discount_{lo}-{hi}": float(g) for (lo, hi), g in zip(self.bins_, self.discount_,
                                                                            strict=True)}}
 
@@ -210,11 +202,35 @@ class CombinedEstimator(Estimator):
         H = cands[0].feature_config.horizon
         return cands[0].beyond_weight(np.arange(H + 1, max(self.k_max, H) + 1))
 
+    def _values(self, p: dict) -> np.ndarray:
+        """(n, D) what each shadow sample adds to its bin's state: Hedge's losses, the stacking sums."""
+        if self.rule == "stack":
+            return stack_values(p["tab"], p["P"][p["t"]], self.ref_)
+        return clipped_losses(p, self.scale2_)
+
+    def _states(self, p: dict) -> np.ndarray:
+        """(T, bins, D) the state after each tick of a stream's pieces."""
+        return discounted_means(p, self._values(p), self.init_state_, self.discount_)
+
+    def _weights_from(self, S: np.ndarray, b: np.ndarray, far: np.ndarray) -> np.ndarray:
+        """(n, J) the weights of (n, D) states of bins ``b``; rows ``far`` (k > k_max): saturating ones."""
+        if self.rule == "stack":
+            return stack_weights(S, len(self.candidates_), self.ref_, self.bounded_, far)
+        return hedge_weights(S, self.eta_[b], self.bounded_, far)
+
+    def _combine_lost(self, p: dict) -> np.ndarray:
+        """The combination at the lost ticks of a stream's pieces (a lost tick adds no shadow: the state is
+        the last received tick's)."""
+        if not len(p["lost"]):
+            return np.zeros((0, N_TARGETS))
+        b = p["bin_lost"]
+        w = self._weights_from(self._states(p)[p["lost"], b], b, p["far"])
+        return np.einsum("nj,njd->nd", w, p["outs"])
+
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         p = self._pieces(self.__dict__, stream)
         out = np.where(stream.received[:, None], p["P"], self.mean_position_)
-        out[p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_,
-                                  self.bounded_)
+        out[p["lost"]] = self._combine_lost(p)
         return out
 
     def _lost_tables_scales(self, stream: ReceivedStream, horizon: int, scales: bool
@@ -224,7 +240,7 @@ class CombinedEstimator(Estimator):
         candidate's error scales (the combination's difficulty score: its head reads the surgeon's motion,
         whichever candidate the weights favour)."""
         p = self._pieces(self.__dict__, stream)
-        L = _losses(p, self.scale2_, self.init_loss_, self.discount_)  # (T, bins, J) after each tick
+        S = self._states(p)  # (T, bins, D) after each tick
         rx = np.flatnonzero(stream.received)
         out = np.full((len(stream), horizon, N_TARGETS), np.nan)
         pairs = [c.lost_tables_and_scales(stream, horizon, scales=scales and j == 0)
@@ -236,11 +252,9 @@ class CombinedEstimator(Estimator):
         tabs = np.stack([t[rx] for t, _ in pairs], axis=2)
         k = np.arange(1, horizon + 1)
         b = _bin_of(self.bins_, self.k_max)[np.minimum(k, self.k_max)]
-        z = -self.eta_[b][None, :, None] * L[rx][:, b]  # (n, K, J), as ``_weights_at`` per k
-        w = np.exp(z - z.max(axis=-1, keepdims=True))
-        far = k > self.k_max
-        w[:, far] = np.where(self.bounded_, w[:, far], 0.0) + 1e-300 * self.bounded_
-        w /= w.sum(axis=-1, keepdims=True)
+        n = len(rx)  # (n, K, J): as ``_weights_at`` per k
+        w = self._weights_from(S[rx][:, b].reshape(n * horizon, -1), np.tile(b, n),
+                               np.tile(k > self.k_max, n)).reshape(n, horizon, -1)
         out[rx] = np.einsum("nkj,nkjd->nkd", w, tabs)
         return out, sc
 
@@ -267,17 +281,17 @@ class CombinedEstimator(Estimator):
             out[name] = base.copy()
             out[name][p["lost"]] = p["outs"][:, j]
         out[self.name] = base.copy()
-        out[self.name][p["lost"]] = _combine(p, self.scale2_, self.init_loss_, self.eta_, self.discount_,
-                                  self.bounded_)
+        out[self.name][p["lost"]] = self._combine_lost(p)
         return out
 
     def weights(self, stream: ReceivedStream) -> np.ndarray:
         """(T, n_bins, J) the weights in force at every tick of ``stream`` (for figures); past k_max the
         estimate renormalises the last bin's over the saturating candidates (``bounded_``)."""
         self._check_fitted("weights")
-        p = self._pieces(self.__dict__, stream)
-        L = _losses(p, self.scale2_, self.init_loss_, self.discount_)
-        return _softmax(-self.eta_[:, None] * L)
+        S = self._states(self._pieces(self.__dict__, stream))
+        T, nb = S.shape[:2]
+        return self._weights_from(S.reshape(T * nb, -1), np.tile(np.arange(nb), T),
+                                  np.zeros(T * nb, bool)).reshape(T, nb, -1)
 
     # -- reference: one tick at a time ----------------------------------------------------------------------
     def _reset(self) -> None:
@@ -289,7 +303,7 @@ class CombinedEstimator(Estimator):
         self._anchor = np.full(R, -(10**9))
         self._bin = _bin_of(self.bins_, K)
         self._eye = np.eye(len(self.bins_))
-        self._L = self.init_loss_ / (1.0 - self.discount_)[:, None]
+        self._state = self.init_state_ / (1.0 - self.discount_)[:, None]
         self._t, self._k = 0, -1
         self._pending = -1  # ring slot whose table waits for ``_fill`` (states in ``_pending_state``)
         self._pending_shadow: tuple[int, np.ndarray] | None = None  # a received tick not yet scored
@@ -365,11 +379,7 @@ class CombinedEstimator(Estimator):
     def _weights_at(self, k: int) -> np.ndarray:
         """(J,) the weights a lost tick k frames after the last packet uses (past k_max: the bounded ones)."""
         b = self._bin[min(k, self.k_max)]
-        z = -self.eta_[b] * self._L[b]
-        w = np.exp(z - z.max())
-        if k > self.k_max:
-            w = np.where(self.bounded_, w, 0.0) + 1e-300 * self.bounded_
-        return w / w.sum()
+        return self._weights_from(self._state[b][None], np.array([b]), np.array([k > self.k_max]))[0]
 
     def peek_lost(self) -> np.ndarray:
         """The estimate ``step(None)`` would return now, without consuming the tick: the next k's weights on
@@ -399,13 +409,17 @@ class CombinedEstimator(Estimator):
         if not len(slots):
             return
         k = age[slots]
-        e2 = ((self._tab[slots, :, k - 1] - p) ** 2).sum(axis=-1)
+        tab = self._tab[slots, :, k - 1]  # (n, J, 6): the shadow forecasts scored now
         b = self._bin[k]
-        loss = np.minimum(1.0, e2 / self.scale2_[b][:, None])
+        if self.rule == "stack":
+            vals = stack_values(tab, np.broadcast_to(p, (len(k), N_TARGETS)), self.ref_)
+        else:
+            vals = np.minimum(1.0, ((tab - p) ** 2).sum(axis=-1) / self.scale2_[b][:, None])
         onehot = self._eye[b]  # (n, n_bins): a matrix product sums the samples per bin (no np.add.at)
         cnt = onehot.sum(axis=0)
         has = cnt > 0
-        self._L[has] = self.discount_[has, None] * self._L[has] + (onehot.T @ loss)[has] / cnt[has, None]
+        S = self._state
+        S[has] = self.discount_[has, None] * S[has] + (onehot.T @ vals)[has] / cnt[has, None]
 
     def _store(self, t: int, frame: np.ndarray) -> None:
         """Tick t is a shadow anchor: keep the candidates' states now (they move on at the next tick); the

@@ -26,16 +26,17 @@ def softmax(z: np.ndarray) -> np.ndarray:
     return w / w.sum(axis=-1, keepdims=True)
 
 
-def discounted_losses(p: dict, scale2: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """(T, n_bins, J): the discounted losses L after each tick (the step loop's recursion, batched by
-    tick: the per-tick means are vectorised, the recursion is a loop over the scored ticks)."""
-    T, nb, J = int(p["T"]), *init.shape
-    loss = np.minimum(1.0, p["e2"] / scale2[p["bin"]][:, None])
-    sums = np.zeros((T, nb, J))
-    np.add.at(sums, (p["t"], p["bin"]), loss)
+def discounted_means(p: dict, values: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """(T, n_bins, D): the state after each tick, S_b ← γ_b · S_b + (the mean of ``values`` (n, D) over the
+    tick's shadow samples in bin b) at every tick that scores bin b, from ``init`` / (1 − γ) (the step loop's
+    recursion, batched by tick: the per-tick means are vectorised, the recursion is a loop over the scored
+    ticks). Hedge's state is the candidates' losses; the stacking rule's its least-squares sums."""
+    T, nb, D = int(p["T"]), *init.shape
+    sums = np.zeros((T, nb, D))
+    np.add.at(sums, (p["t"], p["bin"]), values)
     cnt = np.zeros((T, nb))
     np.add.at(cnt, (p["t"], p["bin"]), 1.0)
-    L = np.empty((T, nb, J))
+    S = np.empty((T, nb, D))
     cur = init / (1.0 - g)[:, None]
     scored = cnt.any(axis=1)
     for t in range(T):
@@ -43,8 +44,27 @@ def discounted_losses(p: dict, scale2: np.ndarray, init: np.ndarray, g: np.ndarr
             has = cnt[t] > 0
             cur = cur.copy()
             cur[has] = g[has, None] * cur[has] + sums[t, has] / cnt[t, has, None]
-        L[t] = cur
-    return L
+        S[t] = cur
+    return S
+
+
+def clipped_losses(p: dict, scale2: np.ndarray) -> np.ndarray:
+    """(n, J) Hedge's loss of each shadow sample: min(1, squared error / c_b²)."""
+    return np.minimum(1.0, p["e2"] / scale2[p["bin"]][:, None])
+
+
+def discounted_losses(p: dict, scale2: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """(T, n_bins, J): Hedge's discounted losses L after each tick (``discounted_means`` of its losses)."""
+    return discounted_means(p, clipped_losses(p, scale2), init, g)
+
+
+def hedge_weights(L: np.ndarray, eta: np.ndarray, bounded: np.ndarray, far: np.ndarray) -> np.ndarray:
+    """(n, J) Hedge's weights from the (n, J) losses with (n,) η; rows ``far`` (k > k_max): the bounded
+    candidates only."""
+    z = -eta[:, None] * L
+    w = np.exp(z - z.max(axis=1, keepdims=True))
+    w[far] = np.where(bounded, w[far], 0.0) + 1e-300 * bounded
+    return w / w.sum(axis=1, keepdims=True)
 
 
 def combine_lost(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray, g: np.ndarray,
@@ -57,9 +77,29 @@ def combine_lost(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray,
     if L is None:
         L = discounted_losses(p, scale2, init, g)
     b = p["bin_lost"]
-    z = -eta[b, None] * L[p["lost"], b]  # lost ticks add no shadow: L is the last received's
-    w = np.exp(z - z.max(axis=1, keepdims=True))
-    far = p["far"]
-    w[far] = np.where(bounded, w[far], 0.0) + 1e-300 * bounded
-    w /= w.sum(axis=1, keepdims=True)
-    return np.einsum("nj,njd->nd", w, p["outs"])
+    w = hedge_weights(L[p["lost"], b], eta[b], bounded, p["far"])  # lost ticks add no shadow: L is the last
+    return np.einsum("nj,njd->nd", w, p["outs"])  # received tick's
+
+
+def fit_hedge(pieces: list[dict], e2: list[np.ndarray], scale2: np.ndarray, etas: tuple, gammas: tuple
+              ) -> dict:
+    """Hedge's starting losses (the weight streams' mean clipped loss per bin, ``e2`` the bins' squared
+    shadow errors) and, per bin, the (η, γ) whose combination has the smallest squared error on the weight
+    streams' shadow samples (what it would have output at t had the packets since the anchor been lost) —
+    every bin gets thousands of samples, even the ones past the horizon that c1..c6 rarely reach."""
+    nb, J = len(scale2), pieces[0]["e2"].shape[1]
+    init = np.array([np.minimum(1.0, x / scale2[b]).mean(axis=0) if len(x) else np.zeros(J)
+                     for b, x in enumerate(e2)])
+    etas_a = np.array(etas)
+    sse = np.zeros((len(gammas), len(etas_a), nb))
+    for gi, g in enumerate(gammas):
+        gv = np.full(nb, g)
+        for p in pieces:
+            L = discounted_losses(p, scale2, init, gv)
+            before = L[p["t"] - 1, p["bin"]]  # (n, J): the state at tick t, before its own shadows
+            for ei, eta in enumerate(etas_a):
+                mix = np.einsum("nj,njd->nd", softmax(-eta * before), p["tab"])
+                np.add.at(sse[gi, ei], p["bin"], ((mix - p["P"][p["t"]]) ** 2).sum(axis=1))
+    gi, ei = np.unravel_index(sse.reshape(-1, nb).argmin(axis=0), sse.shape[:2])
+    return {"init_state_": init, "eta_": etas_a[ei], "discount_": np.array(gammas)[gi],
+            "tuning_": {"eta": etas_a.tolist(), "discount": list(gammas), "shadow_sse": sse.tolist()}}

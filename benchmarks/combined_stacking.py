@@ -1,0 +1,92 @@
+"""``combined``'s weighting rule: Hedge or per-bin least squares ("stack"), on validation user C only.
+
+Two questions, both tasks' user C (the combination fitted as ``tipcast evaluate`` fits it: candidates on the
+training users, its starting state and γ on C's weight streams, c1..c6 seed 0; scored on C's trace seeds
+1..K, every condition, not the fitting seed):
+
+1. Per k-bin, the least-squares weight on the network's correction over damped velocity,
+   w = ⟨p − dv, nn − dv⟩ / ‖nn − dv‖², on C's real lost ticks and on its shadow samples: do the shadows
+   see what the outages see? (1 = the network as it is, 0 = damped velocity.)
+2. The lost-step RMSE of each rule over the bare network's, paired on the same streams.
+
+    PYTHONPATH=src python benchmarks/combined_stacking.py --data ../shared/data/jigsaws --runs runs/kt_s0
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tipcast.estimators.combined import combined_from_checkpoint
+from tipcast.kinematics import load_or_synthesize, split_by_user
+from tipcast.protocol.streams import fit_streams, make_streams
+
+CONDS = ("c1", "c2", "c3", "c4", "c5", "c6", "b1", "b2", "b3")
+RULES = {"hedge (default)": {}, "stack γ=0.999": {"rule": "stack"},
+         "stack γ fit": {"rule": "stack", "discount": None}}
+
+
+def ls_weight(nn: np.ndarray, dv: np.ndarray, truth: np.ndarray) -> float:
+    u, r = (nn - dv).ravel(), (truth - dv).ravel()
+    return float(u @ r / (u @ u)) if len(u) and u @ u > 0 else float("nan")
+
+
+def run(task: str, a: argparse.Namespace, run_dir: Path) -> None:
+    split = split_by_user(load_or_synthesize(a.data, task))
+    train, val = fit_streams(split.train), fit_streams(split.val)
+    ces = {name: combined_from_checkpoint(str(run_dir), **kw).fit(train, weight_streams=val)
+           for name, kw in RULES.items()}
+    first = next(iter(ces.values()))
+    labels = [f"{lo}-{hi}" if hi > lo else str(lo) for lo, hi in first.bins_]
+    print(f"\n## {task}, user C, {run_dir.name}; γ per bin (stack γ fit): "
+          f"{ces['stack γ fit'].discount_.tolist()}\n", flush=True)
+    weights: dict[str, list[str]] = {}
+    ratio: dict[str, list[str]] = {name: [] for name in ces}
+    ratio["damped velocity"] = []
+    for c in CONDS:
+        got: dict[str, list] = {"real": [], "shadow": []}
+        sse = dict.fromkeys([*ces, "bare", "damped velocity"], 0.0)
+        for s in make_streams(split.val, c, range(1, a.traces + 1)):
+            p = first._pieces(first.__dict__, s)
+            got["real"].append((p["bin_lost"], p["outs"][:, 0], p["outs"][:, 1], p["truth"]))
+            got["shadow"].append((p["bin"], p["tab"][:, 0], p["tab"][:, 1], p["P"][p["t"]]))
+            sse["bare"] += float(((p["outs"][:, 0] - p["truth"]) ** 2).sum())
+            sse["damped velocity"] += float(((p["outs"][:, 1] - p["truth"]) ** 2).sum())
+            for name, ce in ces.items():
+                sse[name] += float(((ce._combine_lost(p) - p["truth"]) ** 2).sum())
+        for name in ratio:
+            ratio[name].append(f"{np.sqrt(sse[name] / sse['bare']):.3f}")
+        for kind, parts in got.items():
+            b, nn, dv, y = (np.concatenate(x) for x in zip(*parts, strict=True))
+            weights[f"{c} {kind}"] = [f"{ls_weight(nn[b == i], dv[b == i], y[b == i]):.2f}"
+                                      if (b == i).sum() >= 20 else "-" for i in range(len(labels))]
+        print(f"  {c} done", flush=True)
+    print("Least-squares weight on the network's correction, per k-bin (real lost ticks / shadows):\n")
+    print("| condition | " + " | ".join(labels) + " |\n|---" * 1 + "|---" * len(labels) + "|")
+    for k, v in weights.items():
+        print(f"| {k} | " + " | ".join(v) + " |")
+    print("\nLost-step RMSE over the bare network's (user C, seeds 1.."f"{a.traces}):\n")
+    print("| rule | " + " | ".join(CONDS) + " |\n" + "|---" * (len(CONDS) + 1) + "|")
+    for name, v in ratio.items():
+        print(f"| {name} | " + " | ".join(v) + " |")
+    print(flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--tasks", default="Knot_Tying,Needle_Passing")
+    ap.add_argument("--runs", default="runs/kt_s0", help="comma-separated run directories")
+    ap.add_argument("--traces", type=int, default=3)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    for r in [Path(x) for x in a.runs.split(",") if x]:
+        for task in [t for t in a.tasks.split(",") if t]:
+            run(task, a, r)
+
+
+if __name__ == "__main__":
+    main()
