@@ -13,16 +13,19 @@ from tipcast.estimators.stacking import W_CLIP, reference_index, stack_values, s
 from tipcast.safety.shadow import peek_lost
 
 
-@pytest.fixture(scope="module", params=[("damped-velocity",), ("hold-last", "linear", "damped-velocity")],
-                ids=["default-pair", "four"])
+@pytest.fixture(scope="module", params=[(("damped-velocity",), None),
+                                        (("hold-last", "linear", "damped-velocity"), 50.0)],
+                ids=["default-pair", "four-weak-prior"])
 def fitted(request) -> tuple[CombinedEstimator, list]:
-    """The default pair (one weight: a division) and four candidates (a 3 × 3 solve, linear unbounded)."""
+    """The default pair (one weight: a division) and four candidates (a 3 × 3 solve, linear unbounded)
+    starting from a prior of 50 scored ticks."""
+    classical, prior = request.param
     trials = short_trials(4, T=200)
     rng = np.random.default_rng(0)
     train = [random_stream(t, rng) for t in trials[:2]]
     val = [random_stream(t, rng) for t in trials[2:3]]
-    ce = CombinedEstimator(neural=_neural(), classical=request.param, rule="stack", k_max=12,
-                           shadow_every=3, discount=None).fit(train, weight_streams=val)
+    ce = CombinedEstimator(neural=_neural(), classical=classical, rule="stack", k_max=12,
+                           shadow_every=3, discount=None, prior_ticks=prior).fit(train, weight_streams=val)
     return ce, [random_stream(trials[3], rng, condition="t") for _ in range(2)]
 
 
@@ -72,25 +75,28 @@ def test_weights_are_the_least_squares_ones() -> None:
                                   [[0.0, 1.0]])  # no evidence (G = 0): the reference alone
 
 
-def test_converges_to_the_right_candidate() -> None:
+@pytest.mark.parametrize("prior", [None, 3.0])
+def test_converges_to_the_right_candidate(prior) -> None:
     """Starting sums from a stream where hold-last (the reference: it levels off) is right and velocity
     wrong; on a constant-velocity stream velocity is exact. With γ = 0.9 the weight of bin k = 1 after n of
-    its updates is exactly 1 − γⁿ (the same ‖u‖² every tick: the old sums fade as γⁿ), so it passes 0.9
-    after 22 updates (~90 ticks with an anchor every 4), and every bin's passes 0.9 within 160 ticks."""
+    its updates is exactly (1 − γⁿ) / (1 − γⁿ + γⁿ·n₀·(1 − γ)) (the same ‖u‖² every tick; the prior counts
+    as n₀ = 1/(1 − γ) ticks by default, or ``prior_ticks``): with the default 1 − γⁿ, past 0.9 after 22
+    updates (~90 ticks with an anchor every 4), every bin's within 160 ticks; a weaker prior sooner."""
     v = np.array([0.02, -0.01, 0.015, 0.01, 0.02, -0.02])
     T = 400
     rng = np.random.default_rng(0)
     train = [make_stream(_linear_motion(T, v, v, "T_B001"), bursty_received(rng, T))]
     still = make_stream(_linear_motion(T, 0 * v, v, "T_C001"), bursty_received(rng, T))
     ce = CombinedEstimator(classical=("hold-last", "velocity"), rule="stack", discount=0.9, k_max=10,
-                           shadow_every=4).fit(train, weight_streams=[still])
+                           shadow_every=4, prior_ticks=prior).fit(train, weight_streams=[still])
     assert ce.ref_ == 0  # velocity runs away: the reference is hold-last
     test = make_stream(_linear_motion(T, v, v, "T_E001"), np.ones(T, bool))
     w = ce.weights(test)[:, :, 1]
     assert (w[0] < 0.05).all()
     p = ce._pieces(ce.__dict__, test)
     n = np.cumsum(np.bincount(p["t"][p["bin"] == 0], minlength=T) > 0)  # bin 0's updates up to each tick
-    np.testing.assert_allclose(w[:, 0], 1 - 0.9 ** n, rtol=0, atol=1e-9)
+    fade, n0 = 0.9 ** n, 10.0 if prior is None else prior
+    np.testing.assert_allclose(w[:, 0], (1 - fade) / (1 - fade + fade * n0 * 0.1), rtol=0, atol=1e-9)
     assert w[90, 0] > 0.9 and (w[160] > 0.9).all()
     rec = np.ones(T, bool)
     rec[200:205] = False
@@ -102,3 +108,5 @@ def test_converges_to_the_right_candidate() -> None:
 def test_rule_is_checked() -> None:
     with pytest.raises(ValueError, match="rule"):
         CombinedEstimator(classical=("damped-velocity",), rule="average")
+    with pytest.raises(ValueError, match="prior_ticks"):
+        CombinedEstimator(classical=("damped-velocity",), prior_ticks=0.0)

@@ -28,13 +28,13 @@ Past k_max no shadow vouches for anything, so only the candidates whose extrapol
 (hold-last, damped velocity, the neural one) keep their weight (``bounded_``): linear, velocity and Kalman
 run away there.
 
-Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``), with γ = 0.999 in every
-bin (``DEFAULT_DISCOUNT``; ``discount=None`` picks γ per bin from the grid as η is). With all six classical
-ones (``classical=CLASSICAL``) an outage runs on the weights the shadow errors gave just before it, which sit
-partly on linear / velocity / Kalman, and those run away on a long burst (BENCHMARKS.md, issue 12: worse than
-the bare model on b1..b3); hold-last (``LEVELING``) still costs on Knot_Tying's long bursts. Chosen on user C
-(``benchmarks/combined.py --select`` / ``--grid``): on C the default is within −2.3 / +1.2 % of the bare
-model on every condition of both tasks — a safety net more than a gain.
+Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``), γ = 0.999 in every bin
+(``DEFAULT_DISCOUNT``; ``discount=None``: γ per bin from the grid). With all six classical ones an outage runs
+on weights that sit partly on linear / velocity / Kalman, which run away on a long burst; hold-last
+(``LEVELING``) costs on Knot_Tying's long bursts. Chosen on user C (``benchmarks/combined.py --select`` /
+``--grid``): within −2.3 / +1.2 % of the bare model on every condition of both tasks — a safety net more than
+a gain. ``rule="stack"`` (per-bin least-squares weights, ``tipcast.estimators.stacking``) and ``prior_ticks``
+(a weaker start) were measured and not chosen (``benchmarks/combined_stacking.py``, ``combined_prior.py``).
 
 Wiring: registry name ``combined`` (``make_estimator("combined", neural=...)``); ``tipcast evaluate
 --checkpoint`` scores it beside the bare model; the live path (``tipcast demo --checkpoint``) runs it by
@@ -105,12 +105,15 @@ class CombinedEstimator(Estimator):
 
     def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = DEFAULT_CLASSICAL,
                  eta: float | None = None, discount: float | None = DEFAULT_DISCOUNT, k_max: int = 60,
-                 shadow_every: int = 8, loss_scale: float = 2.0, rule: str = "hedge") -> None:
+                 shadow_every: int = 8, loss_scale: float = 2.0, rule: str = "hedge",
+                 prior_ticks: float | None = None) -> None:
         if k_max < 1 or shadow_every < 1 or loss_scale <= 0:
             raise ValueError(f"combined: need k_max >= 1, shadow_every >= 1, loss_scale > 0; got {k_max}, "
                              f"{shadow_every}, {loss_scale}")
         if eta is not None and eta <= 0 or discount is not None and not 0 < discount < 1:
             raise ValueError(f"combined: need eta > 0 and 0 < discount < 1, got {eta}, {discount}")
+        if prior_ticks is not None and prior_ticks <= 0:
+            raise ValueError(f"combined: prior_ticks must be > 0 (None: the steady state), got {prior_ticks}")
         if rule not in RULES:
             raise ValueError(f"combined: rule must be one of {RULES}, got {rule!r}")
         if neural is None and not classical:
@@ -118,6 +121,7 @@ class CombinedEstimator(Estimator):
         self.neural, self.classical = neural, tuple(classical)
         self.eta, self.discount, self.k_max = eta, discount, k_max
         self.shadow_every, self.loss_scale, self.rule = shadow_every, loss_scale, rule
+        self.prior_ticks = prior_ticks  # the start counts as this many scored ticks (None: 1/(1 − γ))
 
     # -- fitting --------------------------------------------------------------------------------------------
     def fit(self, streams: Sequence[ReceivedStream],
@@ -161,9 +165,10 @@ class CombinedEstimator(Estimator):
         fitted.update(scale2_=scale2, ref_=reference_index(fitted["bounded_"]))
         gammas = DISCOUNT_GRID if self.discount is None else (self.discount,)
         if self.rule == "stack":
-            return {**fitted, **fit_stack(pieces, nb, J, fitted["ref_"], fitted["bounded_"], gammas)}
+            return {**fitted, **fit_stack(pieces, nb, J, fitted["ref_"], fitted["bounded_"], gammas,
+                                          self.prior_ticks)}
         etas = ETA_GRID if self.eta is None else (self.eta,)
-        return {**fitted, **fit_hedge(pieces, e2, scale2, etas, gammas)}
+        return {**fitted, **fit_hedge(pieces, e2, scale2, etas, gammas, self.prior_ticks)}
 
     def fitted_params(self) -> dict[str, float]:
         self._check_fitted("fitted_params")
@@ -210,7 +215,12 @@ class CombinedEstimator(Estimator):
 
     def _states(self, p: dict) -> np.ndarray:
         """(T, bins, D) the state after each tick of a stream's pieces."""
-        return discounted_means(p, self._values(p), self.init_state_, self.discount_)
+        return discounted_means(p, self._values(p), self._start(), self.discount_)
+
+    def _start(self) -> np.ndarray:
+        """The state's start × (1 − γ): the weight streams' mean per bin, counted as ``prior_ticks``."""
+        n0 = 1.0 if self.prior_ticks is None else self.prior_ticks * (1.0 - self.discount_)[:, None]
+        return self.init_state_ * n0
 
     def _weights_from(self, S: np.ndarray, b: np.ndarray, far: np.ndarray) -> np.ndarray:
         """(n, J) the weights of (n, D) states of bins ``b``; rows ``far`` (k > k_max): saturating ones."""
@@ -219,8 +229,7 @@ class CombinedEstimator(Estimator):
         return hedge_weights(S, self.eta_[b], self.bounded_, far)
 
     def _combine_lost(self, p: dict) -> np.ndarray:
-        """The combination at the lost ticks of a stream's pieces (a lost tick adds no shadow: the state is
-        the last received tick's)."""
+        """The combination at the lost ticks of a stream's pieces (the state: the last received tick's)."""
         if not len(p["lost"]):
             return np.zeros((0, N_TARGETS))
         b = p["bin_lost"]
@@ -303,7 +312,7 @@ class CombinedEstimator(Estimator):
         self._anchor = np.full(R, -(10**9))
         self._bin = _bin_of(self.bins_, K)
         self._eye = np.eye(len(self.bins_))
-        self._state = self.init_state_ / (1.0 - self.discount_)[:, None]
+        self._state = self._start() / (1.0 - self.discount_)[:, None]
         self._t, self._k = 0, -1
         self._pending = -1  # ring slot whose table waits for ``_fill`` (states in ``_pending_state``)
         self._pending_shadow: tuple[int, np.ndarray] | None = None  # a received tick not yet scored

@@ -81,12 +81,13 @@ def combine_lost(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray,
     return np.einsum("nj,njd->nd", w, p["outs"])  # received tick's
 
 
-def fit_hedge(pieces: list[dict], e2: list[np.ndarray], scale2: np.ndarray, etas: tuple, gammas: tuple
-              ) -> dict:
+def fit_hedge(pieces: list[dict], e2: list[np.ndarray], scale2: np.ndarray, etas: tuple, gammas: tuple,
+              prior_ticks: float | None = None) -> dict:
     """Hedge's starting losses (the weight streams' mean clipped loss per bin, ``e2`` the bins' squared
     shadow errors) and, per bin, the (η, γ) whose combination has the smallest squared error on the weight
     streams' shadow samples (what it would have output at t had the packets since the anchor been lost) —
-    every bin gets thousands of samples, even the ones past the horizon that c1..c6 rarely reach."""
+    every bin gets thousands of samples, even the ones past the horizon that c1..c6 rarely reach.
+    ``prior_ticks``: the starting losses count for that many scored ticks (None: the steady state)."""
     nb, J = len(scale2), pieces[0]["e2"].shape[1]
     init = np.array([np.minimum(1.0, x / scale2[b]).mean(axis=0) if len(x) else np.zeros(J)
                      for b, x in enumerate(e2)])
@@ -94,8 +95,9 @@ def fit_hedge(pieces: list[dict], e2: list[np.ndarray], scale2: np.ndarray, etas
     sse = np.zeros((len(gammas), len(etas_a), nb))
     for gi, g in enumerate(gammas):
         gv = np.full(nb, g)
+        start = init if prior_ticks is None else init * prior_ticks * (1.0 - g)
         for p in pieces:
-            L = discounted_losses(p, scale2, init, gv)
+            L = discounted_losses(p, scale2, start, gv)
             before = L[p["t"] - 1, p["bin"]]  # (n, J): the state at tick t, before its own shadows
             for ei, eta in enumerate(etas_a):
                 mix = np.einsum("nj,njd->nd", softmax(-eta * before), p["tab"])

@@ -72,9 +72,11 @@ def stack_weights(S: np.ndarray, J: int, ref: int, bounded: np.ndarray, far: np.
     return w
 
 
-def fit_stack(pieces: list[dict], nb: int, J: int, ref: int, bounded: np.ndarray, gammas: tuple) -> dict:
+def fit_stack(pieces: list[dict], nb: int, J: int, ref: int, bounded: np.ndarray, gammas: tuple,
+              prior_ticks: float | None = None) -> dict:
     """The starting sums (the weight streams' mean per bin) and γ per bin: the grid's pick by the squared
-    error the rule would have had on the weight streams' shadow samples (one γ: that one)."""
+    error the rule would have had on the weight streams' shadow samples (one γ: that one), the sums
+    counting for ``prior_ticks`` scored ticks (None: the steady state)."""
     vals = [stack_values(p["tab"], p["P"][p["t"]], ref) for p in pieces]
     bins = np.concatenate([p["bin"] for p in pieces])
     init = np.zeros((nb, state_size(J)))
@@ -84,7 +86,8 @@ def fit_stack(pieces: list[dict], nb: int, J: int, ref: int, bounded: np.ndarray
     sse = np.zeros((len(gammas), nb))
     for gi, g in enumerate(gammas):
         for p, v in zip(pieces, vals, strict=True):
-            before = discounted_means(p, v, init, np.full(nb, g))[p["t"] - 1, p["bin"]]
+            start = init if prior_ticks is None else init * prior_ticks * (1.0 - g)
+            before = discounted_means(p, v, start, np.full(nb, g))[p["t"] - 1, p["bin"]]
             w = stack_weights(before, J, ref, bounded, np.zeros(len(before), bool))
             mix = np.einsum("nj,njd->nd", w, p["tab"])
             np.add.at(sse[gi], p["bin"], ((mix - p["P"][p["t"]]) ** 2).sum(axis=1))
