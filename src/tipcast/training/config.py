@@ -59,6 +59,8 @@ class TrainConfig(Params):
     projection: bool = False
     #: sets of training traces (all training conditions each) the closed-form linear stage is fitted on
     linear_traces: int = Field(3, ge=1)
+    #: replay speeds of extra copies of every training trial (``tipcast.kinematics.augment``; empty: none)
+    speed_augment: tuple[float, ...] = ()
     num_threads: int = Field(2, ge=1)
 
     @field_validator("model")
@@ -74,6 +76,13 @@ class TrainConfig(Params):
         bad = [c for c in v if c not in CONDITIONS]
         if bad:
             raise ValueError(f"unknown condition(s) {bad}; expected some of {', '.join(CONDITIONS)}")
+        return v
+
+    @field_validator("speed_augment")
+    @classmethod
+    def _speeds(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not 0.25 <= x <= 4.0 for x in v):
+            raise ValueError(f"speed_augment: every factor must be in [0.25, 4], got {list(v)}")
         return v
 
     @model_validator(mode="after")

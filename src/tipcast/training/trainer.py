@@ -53,6 +53,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from tipcast.kinematics.augment import speed_augmented
 from tipcast.kinematics.trial import Trial
 from tipcast.neural.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
 from tipcast.neural.features import FeatureStats
@@ -418,7 +419,8 @@ class _Run:
 def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[Trial], out_dir: Path | str,
           resume: bool = True, progress: bool = True, prior: DampedPrior | None = None,
           on_checkpoint: Callable[[int, float], None] | None = None) -> TrainResult:
-    """Train ``cfg.model`` on ``train_trials``, choose on ``val_trials``; checkpoints in ``out_dir``.
+    """Train ``cfg.model`` on ``train_trials`` (and their replays at ``cfg.speed_augment``), choose on
+    ``val_trials``; checkpoints in ``out_dir``.
 
     ``on_checkpoint(step, score)`` runs after each evaluation's ``last.pt`` is written, with that
     evaluation's validation score: tests stop a run there to resume it, ``tipcast tune`` prunes a trial
@@ -426,6 +428,7 @@ def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    train_trials = speed_augmented(train_trials, cfg.speed_augment)  # the trials themselves when empty
     torch.set_num_threads(cfg.num_threads)
     seed_everything(cfg.seed)
     ck = load_checkpoint(out_dir / LAST) if resume and (out_dir / LAST).is_file() else None
