@@ -49,8 +49,8 @@ def main() -> None:
             for name, r in got.items():
                 mean = r[e].mean(axis=0)
                 print(f"| {task} {e}, {name} | " + " | ".join(f"{x:.3f}" for x in mean) + " |")
-                print(f"| {task} {e}, {name}, per seed | "
-                      + " | ".join("/".join(f"{x:.3f}" for x in r[e][:, i]) for i in range(len(CONDS))) + " |")
+                seeds = ["/".join(f"{x:.3f}" for x in r[e][:, i]) for i in range(len(CONDS))]
+                print(f"| {task} {e}, {name}, per seed | " + " | ".join(seeds) + " |")
 
 
 if __name__ == "__main__":
