@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tipcast.benchmark.tables import markdown
 from tipcast.estimators.combined import combined_from_checkpoint
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.protocol.streams import fit_streams, make_streams
@@ -65,10 +66,7 @@ def main() -> None:
             print(f"  {c} done", flush=True)
         print(f"\n{a.task}, weights from user C, scored on users {users} (seeds 1..{a.traces}), {run}: "
               "lost-step RMSE over the bare network's\n")
-        print("| rule | " + " | ".join(CONDS) + " |\n" + "|---" * (len(CONDS) + 1) + "|")
-        for n, v in rows.items():
-            print(f"| {n} | " + " | ".join(v) + " |")
-        print(flush=True)
+        print(markdown(["rule", *CONDS], ([n, *v] for n, v in rows.items())) + "\n", flush=True)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tipcast.benchmark.tables import markdown
 from tipcast.estimators.combined import combined_from_checkpoint
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.protocol.streams import fit_streams, make_streams
@@ -65,14 +66,9 @@ def run(task: str, a: argparse.Namespace, run_dir: Path) -> None:
                                       if (b == i).sum() >= 20 else "-" for i in range(len(labels))]
         print(f"  {c} done", flush=True)
     print("Least-squares weight on the network's correction, per k-bin (real lost ticks / shadows):\n")
-    print("| condition | " + " | ".join(labels) + " |\n|---" * 1 + "|---" * len(labels) + "|")
-    for k, v in weights.items():
-        print(f"| {k} | " + " | ".join(v) + " |")
+    print(markdown(["condition", *labels], ([k, *v] for k, v in weights.items())))
     print("\nLost-step RMSE over the bare network's (user C, seeds 1.."f"{a.traces}):\n")
-    print("| rule | " + " | ".join(CONDS) + " |\n" + "|---" * (len(CONDS) + 1) + "|")
-    for name, v in ratio.items():
-        print(f"| {name} | " + " | ".join(v) + " |")
-    print(flush=True)
+    print(markdown(["rule", *CONDS], ([n, *v] for n, v in ratio.items())) + "\n", flush=True)
 
 
 def main() -> None:

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tipcast.benchmark.tables import markdown
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.kinematics import load_or_synthesize, split_by_user
@@ -56,10 +57,7 @@ def main() -> None:
                 table[n].append(f"{np.sqrt(sse[n] / sse['dv']):.3f}")
             print(f"  {task} {c} done", flush=True)
         print(f"\n{task}, user C, trace seeds 1..{a.traces}: lost-step RMSE over damped velocity's\n")
-        print("| run | " + " | ".join(CONDS) + " |\n" + "|---" * (len(CONDS) + 1) + "|")
-        for n, v in table.items():
-            print(f"| {n} | " + " | ".join(v) + " |")
-        print(flush=True)
+        print(markdown(["run", *CONDS], ([n, *v] for n, v in table.items())) + "\n", flush=True)
 
 
 if __name__ == "__main__":
