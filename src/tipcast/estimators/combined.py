@@ -59,10 +59,10 @@ from typing import Any, Self
 
 import numpy as np
 
+from tipcast.estimators import hedge
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation
-from tipcast.estimators.hedge import bin_of as _bin_of
-from tipcast.estimators.hedge import clipped_losses, discounted_means, fit_hedge, hedge_weights
+from tipcast.estimators.hedge import combination_bins
 from tipcast.estimators.kalman import _KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.registry import make_estimator
@@ -70,7 +70,6 @@ from tipcast.estimators.shadow_laws import shadow_law, shadow_tables, stream_pie
 from tipcast.estimators.stacking import fit_stack, reference_index, stack_values, stack_weights
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream
-from tipcast.protocol.metrics import GAP_BINS
 
 CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
 #: the classical candidates whose lost-tick output levels off: during an outage the weights are the ones the
@@ -88,13 +87,6 @@ DISCOUNT_GRID = (0.9, 0.97, 0.99, 0.997, 0.999)
 #: how the shadow errors become weights: "hedge" (exponentially weighted losses, convex weights) or "stack"
 #: (per-bin least squares, ``tipcast.estimators.stacking``)
 RULES = ("hedge", "stack")
-
-
-def combination_bins(horizon: int, k_max: int) -> list[tuple[int, int]]:
-    """(lo, hi) bins of k: the protocol's gap bins up to k_max, split after ``horizon``; the last bin is
-    open-ended for estimation (its shadow errors come from k <= k_max)."""
-    los = sorted({lo for _, lo, _ in GAP_BINS if lo <= k_max} | ({horizon + 1} if horizon < k_max else set()))
-    return [(lo, (los[i + 1] - 1) if i + 1 < len(los) else k_max) for i, lo in enumerate(los)]
 
 
 class CombinedEstimator(Estimator):
@@ -168,7 +160,7 @@ class CombinedEstimator(Estimator):
             return {**fitted, **fit_stack(pieces, nb, J, fitted["ref_"], fitted["bounded_"], gammas,
                                           self.prior_ticks)}
         etas = ETA_GRID if self.eta is None else (self.eta,)
-        return {**fitted, **fit_hedge(pieces, e2, scale2, etas, gammas, self.prior_ticks)}
+        return {**fitted, **hedge.fit_hedge(pieces, e2, scale2, etas, gammas, self.prior_ticks)}
 
     def fitted_params(self) -> dict[str, float]:
         self._check_fitted("fitted_params")
@@ -211,11 +203,11 @@ class CombinedEstimator(Estimator):
         """(n, D) what each shadow sample adds to its bin's state: Hedge's losses, the stacking sums."""
         if self.rule == "stack":
             return stack_values(p["tab"], p["P"][p["t"]], self.ref_)
-        return clipped_losses(p, self.scale2_)
+        return hedge.clipped_losses(p, self.scale2_)
 
     def _states(self, p: dict) -> np.ndarray:
         """(T, bins, D) the state after each tick of a stream's pieces."""
-        return discounted_means(p, self._values(p), self._start(), self.discount_)
+        return hedge.discounted_means(p, self._values(p), self._start(), self.discount_)
 
     def _start(self) -> np.ndarray:
         """The state's start × (1 − γ): the weight streams' mean per bin, counted as ``prior_ticks``."""
@@ -226,7 +218,7 @@ class CombinedEstimator(Estimator):
         """(n, J) the weights of (n, D) states of bins ``b``; rows ``far`` (k > k_max): saturating ones."""
         if self.rule == "stack":
             return stack_weights(S, len(self.candidates_), self.ref_, self.bounded_, far)
-        return hedge_weights(S, self.eta_[b], self.bounded_, far)
+        return hedge.hedge_weights(S, self.eta_[b], self.bounded_, far)
 
     def _combine_lost(self, p: dict) -> np.ndarray:
         """The combination at the lost ticks of a stream's pieces (the state: the last received tick's)."""
@@ -260,7 +252,7 @@ class CombinedEstimator(Estimator):
         # (n, K, J, 6): every candidate's table after each received tick
         tabs = np.stack([t[rx] for t, _ in pairs], axis=2)
         k = np.arange(1, horizon + 1)
-        b = _bin_of(self.bins_, self.k_max)[np.minimum(k, self.k_max)]
+        b = hedge.bin_of(self.bins_, self.k_max)[np.minimum(k, self.k_max)]
         n = len(rx)  # (n, K, J): as ``_weights_at`` per k
         w = self._weights_from(S[rx][:, b].reshape(n * horizon, -1), np.tile(b, n),
                                np.tile(k > self.k_max, n)).reshape(n, horizon, -1)
@@ -310,7 +302,7 @@ class CombinedEstimator(Estimator):
         R = -(-K // m) + 1
         self._tab = np.zeros((R, len(self.candidates_), K, N_TARGETS))
         self._anchor = np.full(R, -(10**9))
-        self._bin = _bin_of(self.bins_, K)
+        self._bin = hedge.bin_of(self.bins_, K)
         self._eye = np.eye(len(self.bins_))
         self._state = self._start() / (1.0 - self.discount_)[:, None]
         self._t, self._k = 0, -1
@@ -388,7 +380,14 @@ class CombinedEstimator(Estimator):
     def _weights_at(self, k: int) -> np.ndarray:
         """(J,) the weights a lost tick k frames after the last packet uses (past k_max: the bounded ones)."""
         b = self._bin[min(k, self.k_max)]
-        return self._weights_from(self._state[b][None], np.array([b]), np.array([k > self.k_max]))[0]
+        if self.rule == "stack":
+            return stack_weights(self._state[b][None], len(self.bounded_), self.ref_, self.bounded_,
+                                 np.array([k > self.k_max]))[0]
+        z = -self.eta_[b] * self._state[b]  # Hedge, the per-tick path: ``hedge_weights`` on one row
+        w = np.exp(z - z.max())
+        if k > self.k_max:
+            w = np.where(self.bounded_, w, 0.0) + 1e-300 * self.bounded_
+        return w / w.sum()
 
     def peek_lost(self) -> np.ndarray:
         """The estimate ``step(None)`` would return now, without consuming the tick: the next k's weights on

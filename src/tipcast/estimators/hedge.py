@@ -11,6 +11,14 @@ from __future__ import annotations
 import numpy as np
 
 from tipcast.estimators.base import N_TARGETS
+from tipcast.protocol.metrics import GAP_BINS
+
+
+def combination_bins(horizon: int, k_max: int) -> list[tuple[int, int]]:
+    """(lo, hi) bins of k: the protocol's gap bins up to k_max, split after ``horizon``; the last bin is
+    open-ended for estimation (its shadow errors come from k <= k_max)."""
+    los = sorted({lo for _, lo, _ in GAP_BINS if lo <= k_max} | ({horizon + 1} if horizon < k_max else set()))
+    return [(lo, (los[i + 1] - 1) if i + 1 < len(los) else k_max) for i, lo in enumerate(los)]
 
 
 def bin_of(bins: list[tuple[int, int]], K: int) -> np.ndarray:
