@@ -50,7 +50,7 @@ from tipcast.neural.forecast import predict_source
 from tipcast.neural.models import build_model
 from tipcast.neural.prior import DampedPrior
 from tipcast.neural.projection import make_projection, project_forecast_np
-from tipcast.neural.windows import build_source
+from tipcast.neural.windows import INFERENCE_BATCH, build_source
 
 #: the linear stage's parameters as a checkpoint written before each existed was trained with
 STAGE_OFF = {"linear_ticks": 0, "linear_far": [], "linear_gate": 0}
@@ -80,7 +80,7 @@ class NeuralEstimator(Estimator):
     name = "neural"
 
     def __init__(self, beyond_horizon: str = "hold", beyond_tau: float = 16.0, num_threads: int = 1,
-                 batch_size: int = 1024, name: str | None = None) -> None:
+                 batch_size: int = INFERENCE_BATCH, name: str | None = None) -> None:
         if beyond_horizon not in BEYOND_RULES:
             raise ValueError(f"beyond_horizon must be one of {', '.join(map(repr, BEYOND_RULES))}, got "
                              f"{beyond_horizon!r}")

@@ -27,7 +27,7 @@ from torch import nn
 from tipcast.neural.features import N_OUT, FeatureStats
 from tipcast.neural.linear_stage import WithLinearStage
 from tipcast.neural.prior import DampedPrior
-from tipcast.neural.windows import WindowSource, build_source
+from tipcast.neural.windows import INFERENCE_BATCH, WindowSource, build_source
 
 #: extra output channels of a model with an error head: log s per arm
 N_SCALE = 2
@@ -115,7 +115,8 @@ def output_scales(head_output: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def hidden_and_errors(model: nn.Module, source: WindowSource, prior: DampedPrior, stats: FeatureStats,
-                      batch_size: int = 1024, proj: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      batch_size: int = INFERENCE_BATCH, proj: Any = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For every window of ``source``: the hidden state (N, H, d) float32, the forecast's 3-D error per arm
     (N, H, 2) metres, and which steps are inside the stream (N, H)."""
     from tipcast.neural.forecast import predict_source  # forecast imports this module (split_output)

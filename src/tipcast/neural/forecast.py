@@ -16,7 +16,7 @@ from tipcast.neural.error_head import split_output
 from tipcast.neural.features import FeatureStats
 from tipcast.neural.prior import DampedPrior
 from tipcast.neural.projection import project_forecast_np
-from tipcast.neural.windows import WindowSource
+from tipcast.neural.windows import INFERENCE_BATCH, WindowSource
 
 
 def to_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -30,7 +30,7 @@ def forward(model: nn.Module, t: dict[str, torch.Tensor]) -> torch.Tensor:
 
 @torch.inference_mode()
 def predict_source(model: nn.Module, source: WindowSource, prior: DampedPrior, stats: FeatureStats,
-                   batch_size: int = 512, proj=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+                   batch_size: int = INFERENCE_BATCH, proj=None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Forecasts (N, H, 6) in metres for every window of ``source`` plus the concatenated batch fields; a
     model with an error head (``tipcast.neural.error_head``) adds its log s (N, H, 2) as ``log_scale``."""
     was_training = model.training
