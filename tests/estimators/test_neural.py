@@ -173,6 +173,25 @@ def test_beyond_tau_must_be_a_positive_number_of_frames(tau) -> None:
         NeuralEstimator(beyond_horizon="fade")
 
 
+@pytest.mark.parametrize("name", ["informer", "gru", "tcn"])
+def test_batched_numbers_do_not_depend_on_the_batch_size(name: str) -> None:
+    # every window is forecast on its own: a batch of 256 (INFERENCE_BATCH), of 7 or of one window give the
+    # same estimates and lost tables to float32 rounding (0.1 µm; a layer that mixed the rows of a batch
+    # would not); at the sizes measured on the real checkpoints (32-1024) they are bit-identical
+    est, trials = _estimator(name)
+    stream = random_stream(trials[0], np.random.default_rng(3), p_loss=0.3)
+    est.fit([stream])
+    runs = []
+    for bs in (256, 7, 1):
+        est.batch_size = bs
+        runs.append((est.estimate(stream), est.lost_tables_and_scales(stream, 10, scales=False)[0]))
+    (estimate, tables), rest = runs[0], runs[1:]
+    for other_estimate, other_tables in rest:
+        np.testing.assert_allclose(other_estimate, estimate, atol=1e-7, rtol=0)
+        np.testing.assert_allclose(other_tables, tables, atol=1e-7, rtol=0)
+    assert np.isfinite(tables[stream.received]).all()
+
+
 def test_causality() -> None:
     est, trials = _estimator("gru")
     rng = np.random.default_rng(2)
