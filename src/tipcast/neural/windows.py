@@ -17,9 +17,10 @@ from tipcast.neural.features import ROW, FeatureConfig, FeatureStats, assemble, 
 from tipcast.neural.prior import DampedPrior
 
 #: windows per forward pass at inference (batched estimates, lost tables, validation, the error head's fit).
-#: Measured on one CPU thread (2048 windows of user C, every network): 256 is 1.1-1.6x faster per window
-#: than 1024 (the Informer 0.43 against 0.71 ms; a 1024-window batch's attention scores are 38 MB a tensor,
-#: out of cache and mapped afresh by every call) and gives bit-identical forecasts
+#: Measured on one CPU thread (``benchmarks/inference_batch.py``): against 1024, the attention models'
+#: lost tables take 0.56-0.67x the time (a 1024-window batch's attention scores are 38 MB a tensor, out of
+#: cache and mapped afresh by every call), the recurrent and convolutional ones' 0.9-0.95x; the forecasts are
+#: bit-identical
 INFERENCE_BATCH = 256
 
 
