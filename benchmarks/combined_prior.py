@@ -18,18 +18,14 @@ the bare network's on users the weights were not fitted on and the network was n
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
-import numpy as np
 import torch
+from combined_scoring import CONDS, paired_sse, parser, ratio
 
 from tipcast.benchmark.tables import markdown
 from tipcast.estimators.combined import combined_from_checkpoint
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.protocol.streams import fit_streams, make_streams
 
-CONDS = ("c1", "c2", "c3", "c4", "c5", "c6", "b1", "b2", "b3")
 VARIANTS = {"hedge (default)": {}, "hedge, prior 100": {"prior_ticks": 100.0},
             "stack": {"rule": "stack"}, "stack, prior 300": {"rule": "stack", "prior_ticks": 300.0},
             "stack, prior 100": {"rule": "stack", "prior_ticks": 100.0},
@@ -37,11 +33,8 @@ VARIANTS = {"hedge (default)": {}, "hedge, prior 100": {"prior_ticks": 100.0},
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, default=None)
+    ap = parser(__doc__)
     ap.add_argument("--task", default="Needle_Passing")
-    ap.add_argument("--runs", default="runs/kt_s0", help="comma-separated run directories")
-    ap.add_argument("--traces", type=int, default=3)
     a = ap.parse_args()
     torch.set_num_threads(1)
     split = split_by_user(load_or_synthesize(a.data, a.task))
@@ -51,18 +44,11 @@ def main() -> None:
     for run in [r for r in a.runs.split(",") if r]:
         ces = {n: combined_from_checkpoint(run, **kw).fit(train, weight_streams=val)
                for n, kw in VARIANTS.items()}
-        first = next(iter(ces.values()))
         rows: dict[str, list[str]] = {n: [] for n in [*ces, "damped velocity"]}
         for c in CONDS:
-            sse = dict.fromkeys([*rows, "bare"], 0.0)
-            for s in make_streams(scored, c, range(1, a.traces + 1)):
-                p = first._pieces(first.__dict__, s)
-                sse["bare"] += float(((p["outs"][:, 0] - p["truth"]) ** 2).sum())
-                sse["damped velocity"] += float(((p["outs"][:, 1] - p["truth"]) ** 2).sum())
-                for n, ce in ces.items():
-                    sse[n] += float(((ce._combine_lost(p) - p["truth"]) ** 2).sum())
+            sse = paired_sse(ces, make_streams(scored, c, range(1, a.traces + 1)))
             for n in rows:
-                rows[n].append(f"{np.sqrt(sse[n] / sse['bare']):.3f}")
+                rows[n].append(ratio(sse, n))
             print(f"  {c} done", flush=True)
         print(f"\n{a.task}, weights from user C, scored on users {users} (seeds 1..{a.traces}), {run}: "
               "lost-step RMSE over the bare network's\n")

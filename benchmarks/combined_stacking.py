@@ -15,17 +15,18 @@ training users, its starting state and γ on C's weight streams, c1..c6 seed 0; 
 from __future__ import annotations
 
 import argparse
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
+from combined_scoring import CONDS, paired_sse, parser, ratio
 
 from tipcast.benchmark.tables import markdown
 from tipcast.estimators.combined import combined_from_checkpoint
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.protocol.streams import fit_streams, make_streams
 
-CONDS = ("c1", "c2", "c3", "c4", "c5", "c6", "b1", "b2", "b3")
 RULES = {"hedge (default)": {}, "stack γ=0.999": {"rule": "stack"},
          "stack γ fit": {"rule": "stack", "discount": None}}
 
@@ -33,6 +34,12 @@ RULES = {"hedge (default)": {}, "stack γ=0.999": {"rule": "stack"},
 def ls_weight(nn: np.ndarray, dv: np.ndarray, truth: np.ndarray) -> float:
     u, r = (nn - dv).ravel(), (truth - dv).ravel()
     return float(u @ r / (u @ u)) if len(u) and u @ u > 0 else float("nan")
+
+
+def collect(got: dict[str, list], p: dict) -> None:
+    """A stream's (bin, network, damped velocity, truth) at its real lost ticks and at its shadow samples."""
+    got["real"].append((p["bin_lost"], p["outs"][:, 0], p["outs"][:, 1], p["truth"]))
+    got["shadow"].append((p["bin"], p["tab"][:, 0], p["tab"][:, 1], p["P"][p["t"]]))
 
 
 def run(task: str, a: argparse.Namespace, run_dir: Path) -> None:
@@ -45,21 +52,12 @@ def run(task: str, a: argparse.Namespace, run_dir: Path) -> None:
     print(f"\n## {task}, user C, {run_dir.name}; γ per bin (stack γ fit): "
           f"{ces['stack γ fit'].discount_.tolist()}\n", flush=True)
     weights: dict[str, list[str]] = {}
-    ratio: dict[str, list[str]] = {name: [] for name in ces}
-    ratio["damped velocity"] = []
+    ratios: dict[str, list[str]] = {name: [] for name in [*ces, "damped velocity"]}
     for c in CONDS:
         got: dict[str, list] = {"real": [], "shadow": []}
-        sse = dict.fromkeys([*ces, "bare", "damped velocity"], 0.0)
-        for s in make_streams(split.val, c, range(1, a.traces + 1)):
-            p = first._pieces(first.__dict__, s)
-            got["real"].append((p["bin_lost"], p["outs"][:, 0], p["outs"][:, 1], p["truth"]))
-            got["shadow"].append((p["bin"], p["tab"][:, 0], p["tab"][:, 1], p["P"][p["t"]]))
-            sse["bare"] += float(((p["outs"][:, 0] - p["truth"]) ** 2).sum())
-            sse["damped velocity"] += float(((p["outs"][:, 1] - p["truth"]) ** 2).sum())
-            for name, ce in ces.items():
-                sse[name] += float(((ce._combine_lost(p) - p["truth"]) ** 2).sum())
-        for name in ratio:
-            ratio[name].append(f"{np.sqrt(sse[name] / sse['bare']):.3f}")
+        sse = paired_sse(ces, make_streams(split.val, c, range(1, a.traces + 1)), partial(collect, got))
+        for name in ratios:
+            ratios[name].append(ratio(sse, name))
         for kind, parts in got.items():
             b, nn, dv, y = (np.concatenate(x) for x in zip(*parts, strict=True))
             weights[f"{c} {kind}"] = [f"{ls_weight(nn[b == i], dv[b == i], y[b == i]):.2f}"
@@ -68,15 +66,12 @@ def run(task: str, a: argparse.Namespace, run_dir: Path) -> None:
     print("Least-squares weight on the network's correction, per k-bin (real lost ticks / shadows):\n")
     print(markdown(["condition", *labels], ([k, *v] for k, v in weights.items())))
     print("\nLost-step RMSE over the bare network's (user C, seeds 1.."f"{a.traces}):\n")
-    print(markdown(["rule", *CONDS], ([n, *v] for n, v in ratio.items())) + "\n", flush=True)
+    print(markdown(["rule", *CONDS], ([n, *v] for n, v in ratios.items())) + "\n", flush=True)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, default=None)
+    ap = parser(__doc__)
     ap.add_argument("--tasks", default="Knot_Tying,Needle_Passing")
-    ap.add_argument("--runs", default="runs/kt_s0", help="comma-separated run directories")
-    ap.add_argument("--traces", type=int, default=3)
     a = ap.parse_args()
     torch.set_num_threads(1)
     for r in [Path(x) for x in a.runs.split(",") if x]:
