@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from tipcast.benchmark.tables import fmt, markdown
+from tipcast.benchmark.targets import target_rows
 
 BLOCK = re.compile(r"(<!-- results:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /results:(?P=name) -->)", re.S)
 
@@ -133,6 +134,17 @@ def latency_table(path: Path) -> str:
             "\n\n" + markdown(["estimator", "backend", "path", "p50 µs", "p99 µs", "CPU p99 µs"], body))
 
 
+def targets_block(results: Path) -> str:
+    """Where the open issues' targets stand (``tipcast.benchmark.targets``), read off ``results``
+    (``docs/results``): the full run, the cross-task run and the latency file."""
+    runs = [_source(results / run / "tables" / "ratio_to_best_classical.json")
+            for run in ("full", "cross-task")]
+    lat = json.loads((results / "safety" / "latency_own_calibration_kt_s0.json").read_text())["command"]
+    return (f"{runs[0]} and the other tables beside it; {runs[1].removeprefix('From ')} and beside it; "
+            f"`docs/results/safety/latency_own_calibration_kt_s0.json` (`{lat}`):\n\n"
+            + markdown(["issue", "target", "measured", ""], target_rows(results)))
+
+
 #: block name -> (renderer, file under docs/results/)
 BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "baselines": (evaluate_table, "baselines/results.json"),
@@ -149,6 +161,7 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "louo-rmse": (benchmark_table, "louo/tables/rmse_lost_by_condition.json"),
     "louo-ratios": (benchmark_table, "louo/tables/ratio_to_best_classical.json"),
     "louo-folds": (benchmark_table, "louo/tables/ratio_by_fold.json"),
+    "targets": (targets_block, "."),
 }
 
 
