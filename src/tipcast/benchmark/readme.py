@@ -14,7 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from tipcast.benchmark.tables import fmt, markdown
-from tipcast.benchmark.targets import target_rows
+from tipcast.benchmark.targets import LATENCY, target_rows
 
 BLOCK = re.compile(r"(<!-- results:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /results:(?P=name) -->)", re.S)
 
@@ -139,9 +139,9 @@ def targets_block(results: Path) -> str:
     (``docs/results``): the full run, the cross-task run and the latency file."""
     runs = [_source(results / run / "tables" / "ratio_to_best_classical.json")
             for run in ("full", "cross-task")]
-    lat = json.loads((results / "safety" / "latency_own_calibration_kt_s0.json").read_text())["command"]
+    lat = json.loads((results / LATENCY).read_text())["command"]
     return (f"{runs[0]} and the other tables beside it; {runs[1].removeprefix('From ')} and beside it; "
-            f"`docs/results/safety/latency_own_calibration_kt_s0.json` (`{lat}`):\n\n"
+            f"`docs/results/{LATENCY}` (`{lat}`):\n\n"
             + markdown(["issue", "target", "measured", ""], target_rows(results)))
 
 
@@ -154,7 +154,7 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "full-coverage": (coverage_table, "full/tables/safety_coverage.json"),
     "full-safety-every": (every_estimator_table, "full/tables/safety_every_estimator.json"),
     "latency": (latency_table, "combined/latency_kt_s0_deferred.json"),
-    "latency-own": (latency_table, "safety/latency_own_calibration_kt_s0.json"),
+    "latency-own": (latency_table, LATENCY),
     "safety-own": (evaluate_safety_table, "safety/kt_eval_head_kt_s0.json"),
     "safety-own-classical": (evaluate_safety_table, "safety/kt_eval_own_classical.json"),
     "cross-task-ratios": (benchmark_table, "cross-task/tables/ratio_to_best_classical.json"),

@@ -21,10 +21,12 @@ ISSUE12_KT_INFORMER = dict(zip(CONDITIONS, (0.85, 0.85, 0.88, 0.92, 0.93, 0.97, 
                                strict=True))
 #: the estimator rows the bound's targets name ("the default neural checkpoint" is the Informer)
 BOUNDED = ("damped-velocity", "informer")
+#: the latency file the table reads (the README's latest latency block), under ``docs/results``
+LATENCY = "safety/latency_own_calibration_kt_s0.json"
 #: the result files the table reads, under ``docs/results``
 SOURCES = ("full/tables/safety_coverage.json", "full/tables/safety_governor.json",
            "full/tables/ratio_to_best_classical.json", "cross-task/tables/safety_coverage.json",
-           "cross-task/tables/ratio_to_best_classical.json", "safety/latency_own_calibration_kt_s0.json")
+           "cross-task/tables/ratio_to_best_classical.json", LATENCY)
 
 
 def _rows(path: Path) -> list[dict]:
@@ -131,5 +133,5 @@ def target_rows(results: Path) -> list[list[str]]:
     rows += _governor_rows(_cells(f["full/tables/safety_governor.json"]))
     rows += _accuracy_rows(_ratios(f["full/tables/ratio_to_best_classical.json"]),
                            _ratios(f["cross-task/tables/ratio_to_best_classical.json"]))
-    rows.append(_latency_row(f["safety/latency_own_calibration_kt_s0.json"]))
+    rows.append(_latency_row(f[LATENCY]))
     return rows
