@@ -97,3 +97,36 @@ def test_every_estimator_safety_table_only_when_all_are_scored() -> None:
     assert gru["limit_violations"] == 4  # 2 conditions x 2 seeds
     few = {k: v for k, v in cells.items() if k.estimator in ("damped-velocity", "informer")}
     assert table_every_estimator(Results(BenchmarkConfig(prof), few, list(few))) is None
+
+
+def test_safety_by_fold_keeps_each_test_users_coverage_and_step_apart() -> None:
+    """Per fold: coverage per condition from that fold's cells only, the largest step over its conditions,
+    violations summed; one fold gives no table."""
+    from tipcast.benchmark.grid import BASE, BenchmarkConfig, CellKey
+    from tipcast.benchmark.profiles import Profile
+    from tipcast.benchmark.report_safety import table_safety_by_fold
+    from tipcast.benchmark.results import Results
+
+    prof = Profile(name="t", classical=("damped-velocity",), neural=(), conditions=("c1", "b2"), seeds=1,
+                   ablations=(), combined=False, safety=None)
+
+    def cell(cov: float, step: float, viol: int) -> dict:
+        m = {"coverage_lost": cov, "cmd_max_step_mm": step, "truth_step_p999_mm": 4.0,
+             "limit_violations": viol, "radius_mean_mm": 1.0, "oracle_radius_mm": 1.0}
+        gaps = {label: {"rmse_mm": 1.0, "steps": 1} for label, _, _ in GAP_BINS}
+        acc = {"rmse_lost_mm": 1.0, "rmse_all_mm": 1.0, "lost_steps": 10, "scored_steps": 20, "z_mse": 1.0,
+               "z_mae": 1.0, "rmse_by_gap": gaps}  # what ``safety_rows`` pools to rank the baselines
+        return {"metrics": acc, "safety": {"metrics": m}}
+
+    cells = {CellKey("damped-velocity", BASE, None, "c1", "louo-B"): cell(0.95, 3.0, 0),
+             CellKey("damped-velocity", BASE, None, "b2", "louo-B"): cell(0.93, 3.5, 2),
+             CellKey("damped-velocity", BASE, None, "c1", "louo-C"): cell(0.96, 3.9, 0),
+             CellKey("damped-velocity", BASE, None, "b2", "louo-C"): cell(0.97, 2.0, 0)}
+    t = table_safety_by_fold(Results(BenchmarkConfig(prof, louo=True), cells, list(cells)))
+    b, c = t.raw
+    assert (b["test user"], c["test user"]) == ("B", "C")
+    assert b["coverage_b2_pct"] == pytest.approx(93.0) and c["coverage_b2_pct"] == pytest.approx(97.0)
+    assert (b["cmd_max_step_mm"], c["cmd_max_step_mm"]) == (3.5, 3.9)
+    assert (b["limit_violations"], c["limit_violations"]) == (2, 0)
+    one = {k: v for k, v in cells.items() if k.fold == "louo-B"}
+    assert table_safety_by_fold(Results(BenchmarkConfig(prof), one, list(one))) is None

@@ -161,6 +161,7 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "louo-rmse": (benchmark_table, "louo/tables/rmse_lost_by_condition.json"),
     "louo-ratios": (benchmark_table, "louo/tables/ratio_to_best_classical.json"),
     "louo-folds": (benchmark_table, "louo/tables/ratio_by_fold.json"),
+    "louo-coverage": (coverage_table, "louo/tables/safety_coverage.json"),
     "targets": (targets_block, "."),
 }
 

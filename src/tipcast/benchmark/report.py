@@ -186,8 +186,8 @@ def section_figures(
 
 
 def section_safety(cfg: BenchmarkConfig, tables: ReportTables, paths: FigurePaths) -> list[str]:
-    """The error bound's coverage and the governor's command (issue 11): four tables and two figures, and
-    a fifth table of every estimator's bound where the profile scores them all."""
+    """The error bound's coverage and the governor's command (issue 11): four tables and two figures, a
+    table of every estimator's bound where the profile scores them all, and one per test user with folds."""
     if not any(t.rows for t in tables.safety):
         return []
     p = cfg.profile
@@ -226,7 +226,8 @@ def section_safety(cfg: BenchmarkConfig, tables: ReportTables, paths: FigurePath
         f"r_max trade-off under {p.figure_condition}: holding more of the outage (smaller r_max) against the "
         "command's lost-step error and its share of lost steps more than 5 mm off.",
     )
-    for t in tables.safety[4:]:  # every estimator's bound (the full profile scores them all)
+    # every estimator's bound (the full profile scores them all), and per test user on the LOUO folds
+    for t in tables.safety[4:]:
         L += _table(t, "###")
     return L
 

@@ -197,8 +197,48 @@ def table_every_estimator(res: Results) -> Table | None:
     return t
 
 
+def table_safety_by_fold(res: Results) -> Table | None:
+    """Leave one user out: per test user, the bound's coverage per condition, the governor's largest
+    step against that user's own p99.9 step, and its violations (mean over seeds; max and sum over the
+    conditions). Each fold is calibrated on its own validation user and limited by its own training
+    users, so the pooled table hides which surgeon a bound or a step limit fits worst; this shows it.
+    ``None`` with one fold."""
+    folds = sorted({k.fold for k in res.planned})
+    if len(folds) < 2:
+        return None
+    conds = list(res.p.conditions)
+    t = Table(
+        "safety_by_fold",
+        "Per test user (leave one user out): coverage (%) of the 95 % bound per condition; the governor's "
+        "largest command step over the conditions against the test user's own p99.9 step, and its limit "
+        "violations",
+        ["test user", "estimator", *conds, "cmd max step mm", "truth step p99.9 mm", "violations"],
+    )
+    for fold in folds:
+        user = fold.removeprefix("louo-")
+        for row in safety_rows(res):
+            want = (row.estimator, row.variant, fold)
+            mine = [(k.condition, cell["safety"]["metrics"]) for k, cell in res.cells.items()
+                    if (k.estimator, k.variant, k.fold) == want and "safety" in cell]
+            blocks = {c: [m for cond, m in mine if cond == c] for c in conds}
+            if not any(blocks.values()):
+                continue
+            cov = {c: 100.0 * float(np.mean([m["coverage_lost"] for m in b])) if b else math.nan
+                   for c, b in blocks.items()}
+            every = [m for b in blocks.values() for m in b]
+            step = max(m["cmd_max_step_mm"] for m in every)
+            truth = float(np.mean([m["truth_step_p999_mm"] for m in every]))
+            viol = float(sum(m["limit_violations"] for m in every))
+            t.rows.append([user, row.label, *[fmt(cov[c], 1) for c in conds], fmt(step, 2), fmt(truth, 2),
+                           fmt(viol, 0)])
+            t.raw.append({"test user": user, "estimator": row.label,
+                          **{f"coverage_{c}_pct": cov[c] for c in conds}, "cmd_max_step_mm": step,
+                          "truth_step_p999_mm": truth, "limit_violations": viol})
+    return t
+
+
 def safety_tables(res: Results) -> list[Table]:
     """The safe-output tables of a report, in the order it shows them."""
-    every = table_every_estimator(res)
+    optional = [table_every_estimator(res), table_safety_by_fold(res)]
     return [table_coverage(res), table_coverage_by_gap(res), table_governor(res), table_r_max(res),
-            *([every] if every is not None else [])]
+            *[t for t in optional if t is not None]]
