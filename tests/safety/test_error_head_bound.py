@@ -41,13 +41,15 @@ def setup():
     return dv, bound, streams(rng, 3, T=260)
 
 
-def test_vectorised_equals_steps(setup):
+@pytest.mark.parametrize("at_anchor", [False, True])
+def test_vectorised_equals_steps(setup, at_anchor):
     dv, bound, ss = setup
     H = bound.reference.horizon
+    d = {**bound.to_dict(), "theta_at_anchor": at_anchor}
     for i, s in enumerate(ss):
         e, sc, tab = dv.estimate(s), _scales(s, i), dv.lost_tables(s, H)
-        fast = bound_stream(ConformalBound.from_dict(bound.to_dict()), s, e, tab, sc)
-        slow = bound_stream_steps(ConformalBound.from_dict(bound.to_dict()), s, e, tab, sc)
+        fast = bound_stream(ConformalBound.from_dict(d), s, e, tab, sc)
+        slow = bound_stream_steps(ConformalBound.from_dict(d), s, e, tab, sc)
         np.testing.assert_array_equal(fast, slow)
         assert np.isfinite(fast[~s.received & (last_received_index(s.received) >= 0)]).all()
 

@@ -102,6 +102,32 @@ def test_offline_equals_stepping_and_differs_from_the_reference(calibrated):
         assert not np.array_equal(own[lost], bound_stream(bound, s, est)[lost])
 
 
+def test_theta_at_anchor_offline_equals_stepping_is_causal_and_checks_older_theta(calibrated):
+    """With ``theta_at_anchor`` a shadow is checked against θ as it was after its anchor: the vectorised
+    and the stepped path agree, a later packet does not move an earlier radius, and θ moves otherwise
+    than when each shadow is checked against θ now."""
+    lin, _, bound, test = calibrated
+    H = bound.reference.horizon
+    anchored = ConformalBound.from_dict({**_own(bound).to_dict(), "theta_at_anchor": True})
+    assert ConformalBound.from_dict(anchored.to_dict()).theta_at_anchor
+    s = test[0]
+    est, tabs = lin.estimate(s), lin.lost_tables(s, H)
+    fast = bound_stream(ConformalBound.from_dict(anchored.to_dict()), s, est, tabs)
+    np.testing.assert_array_equal(fast, bound_stream_steps(ConformalBound.from_dict(anchored.to_dict()),
+                                                           s, est, tabs))
+    now, at = _own(bound), ConformalBound.from_dict(anchored.to_dict())
+    for x in test:
+        e, t = lin.estimate(x), lin.lost_tables(x, H)
+        bound_stream(now, x, e, t)
+        bound_stream(at, x, e, t)
+    assert not np.array_equal(now.theta, at.theta)
+    cut = len(s) // 2
+    s2 = changed_after(s, cut)
+    r2 = bound_stream(ConformalBound.from_dict(anchored.to_dict()), s2, lin.estimate(s2),
+                      lin.lost_tables(s2, H))
+    np.testing.assert_array_equal(fast[:cut + 1], r2[:cut + 1])
+
+
 def test_damped_velocity_own_shadows_are_the_reference(calibrated):
     _, dv, bound, test = calibrated
     dv = copy.deepcopy(dv).set_gate(None)  # the gate's box clamp is the estimator's, not the reference's

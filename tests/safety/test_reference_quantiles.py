@@ -184,13 +184,14 @@ def test_refused_frame_is_a_lost_tick_for_bound_and_governor(data, dv):
 
 # --- the vectorised offline path ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("gamma, carry", [(0.0, True), (0.05, False), (0.05, True)])
-def test_bound_stream_equals_stepping(data, dv, gamma, carry):
+@pytest.mark.parametrize("gamma, carry, at_anchor", [
+    (0.0, True, False), (0.05, False, False), (0.05, True, False), (0.05, False, True), (0.05, True, True)])
+def test_bound_stream_equals_stepping(data, dv, gamma, carry, at_anchor):
     """``bound_stream`` (vectorised) gives the radii of ``reset`` + ``step`` per tick, and leaves the same θ
     for the next stream; the calibration's σ (offline) is the stepped one."""
     _, cal, test = data
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", gamma=gamma, carry=carry),
-                      cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback="reference", gamma=gamma, carry=carry,
+                                     theta_at_anchor=at_anchor), cal, dv)
     fast, slow = ConformalBound.from_dict(bound.to_dict()), ConformalBound.from_dict(bound.to_dict())
     for s in test[:6]:
         e = dv.estimate(s)

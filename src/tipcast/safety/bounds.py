@@ -35,6 +35,12 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   on KT C and 93-96 % on NP C): γ = 0.02 and ``carry`` (θ survives ``reset``: a live receiver runs on
   from one trial to the next). Without the update (γ = 0) NP C over-covers (97-98.5 %).
   H_fb = 60 so the open bin 31+ is checked on outages longer than its lower edge.
+  Each check uses θ *now*. Checking each shadow at θ as it was after its anchor (``theta_at_anchor``:
+  what a real outage from there used; θ now has since seen feedback about the very motion the shadow
+  scores) is the stricter reading; measured on validation user C (``benchmarks/bound_anchor_theta.py``)
+  it leaves c1..c6 within 0.05 point and widens the bursts' radii 5–18 %, lifting their coverage
+  0.2–0.8 point: b2 into the band, b1 and b3 above it (the Informer 96.2 / 96.4 % on Knot_Tying C).
+  Not the default; BENCHMARKS.md "The online update's checks at the anchor's θ".
   The checks are the *reference's* shadow errors, so they are checked against the *reference's* own
   calibrated radii: ``ref_quantiles``, the same conformal quantiles fitted on the damped-velocity
   reference's errors at the calibration streams' lost ticks (``reference_errors``). θ then measures how
@@ -136,7 +142,7 @@ class ConformalBound:
                  sigma_default: np.ndarray | Sequence | None = None, carry: bool = True,
                  ref_quantiles: Sequence[float] | None = None, k_power: float = DEFAULT_K_POWER,
                  feedback: str = DEFAULT_FEEDBACK, scale_power: float | Sequence[float] = 0.0,
-                 scale_horizon: int = 0) -> None:
+                 scale_horizon: int = 0, theta_at_anchor: bool = False) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
         if gamma < 0 or feedback_horizon < 1:
@@ -162,6 +168,10 @@ class ConformalBound:
         self.scale_power, self.scale_horizon = sp, int(scale_horizon)
         self._scaled = bool(np.any(sp > 0))  # read per tick (``_radius``, ``owes_table``): computed once
         self._theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
+        # whether the online update checks a shadow from the anchor h ticks back against the radius with θ
+        # as it was after that anchor (what a real outage from there used) instead of θ now (the default;
+        # see the module docstring)
+        self.theta_at_anchor = bool(theta_at_anchor)
         # a tick whose shadow work waits (``prepare``): its frame and, with feedback "own", its lost table
         self._pending: list | None = None
         self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
@@ -224,6 +234,9 @@ class ConformalBound:
         self._steps = np.arange(H)  # column h−1 of the anchor h ticks back: its forecast for now
         if not self.carry:
             self._theta = np.zeros((len(GAP_BINS), 2))
+        # θ after each of the last H ticks (slot ``_theta_head`` the newest), for ``theta_at_anchor``
+        self._theta_ring = np.repeat(self._theta[None], H, axis=0)
+        self._theta_head = 0
         self._k = -1  # frames since the last packet; -1 before the first one
 
     def difficulty(self) -> np.ndarray:
@@ -298,6 +311,7 @@ class ConformalBound:
             if own or self.scaled:  # the tick takes a slot (no anchor: the reference's mask excludes it)
                 self._head = (self._head + 1) % len(self._tables)
             self.reference.step(None)
+            self._push_theta()
             return
         table, scales = self._checked(table, scales)  # before any state moves
         # the anchor h ticks back sits h−1 slots before the newest: its step-h forecast, for h = 1..H
@@ -317,7 +331,15 @@ class ConformalBound:
             self._scales[self._head] = scales
             self._s_anchor = scales
         if adapt and self.reference.shadow_ok.any():
-            self._adapt(sigma, own_err if own else self.reference.shadow_errors, anchor_scales)
+            theta = self._theta_ring[(self._theta_head - self._steps) % len(self._theta_ring)]
+            self._adapt(sigma, own_err if own else self.reference.shadow_errors, anchor_scales,
+                        theta if self.theta_at_anchor else None)
+        self._push_theta()
+
+    def _push_theta(self) -> None:
+        if self.theta_at_anchor:
+            self._theta_head = (self._theta_head + 1) % len(self._theta_ring)
+            self._theta_ring[self._theta_head] = self._theta
 
     def _checked(self, table: np.ndarray | None, scales: np.ndarray | None
                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -347,9 +369,11 @@ class ConformalBound:
         assert q is not None
         return q
 
-    def _adapt(self, sigma: np.ndarray, errors: np.ndarray, scales: np.ndarray | None = None) -> None:
+    def _adapt(self, sigma: np.ndarray, errors: np.ndarray, scales: np.ndarray | None = None,
+               anchor_theta: np.ndarray | None = None) -> None:
         """ACI per bin: each shadow forecast from h = 1..H_fb ticks back is a lost tick at k = h that the
-        bound would have covered or missed; θ_bin ← θ_bin + γ · (miss rate of the bin's shadows − α)."""
+        bound would have covered or missed; θ_bin ← θ_bin + γ · (miss rate of the bin's shadows − α).
+        ``anchor_theta`` (H, bins, 2): θ after each anchor (``theta_at_anchor``); None: θ now."""
         ref = self.reference
         ok = ref.shadow_ok
         H = len(ok)
@@ -360,7 +384,8 @@ class ConformalBound:
         r = q[hb, None] * sig ** self.power[hb, None] * self.k_factor(h)[:, None]
         if scales is not None:  # (H, H_s, 2): the anchor h ticks back's scales, at its step h
             r = r * self.scale_factor(scales, h)
-        r = r * np.exp(self._theta[hb])  # the products in ``bound_stream``'s order: the same floats
+        th = self._theta[hb] if anchor_theta is None else anchor_theta[np.arange(H), hb]
+        r = r * np.exp(th)  # the products in ``bound_stream``'s order: the same floats
         miss = (errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
@@ -375,7 +400,7 @@ class ConformalBound:
                 "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
                 "feedback_horizon": ref.horizon, "feedback": self.feedback,
                 "scale_power": self.scale_power.tolist(), "scale_horizon": self.scale_horizon,
-                "bins": [label for label, _, _ in GAP_BINS],
+                "theta_at_anchor": self.theta_at_anchor, "bins": [label for label, _, _ in GAP_BINS],
                 "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
                 "ref_quantiles": (None if self.ref_quantiles is None
                                   else [float(q) for q in self.ref_quantiles]),
@@ -393,4 +418,5 @@ class ConformalBound:
                    k_power=d.get("k_power", 0.0),  # absent in older files: a radius flat in each bin
                    feedback=d.get("feedback", "reference"),  # older files: the reference's shadows
                    scale_power=d.get("scale_power", 0.0),  # older files: no error head
-                   scale_horizon=d.get("scale_horizon", 0))
+                   scale_horizon=d.get("scale_horizon", 0),
+                   theta_at_anchor=d.get("theta_at_anchor", False))  # older files: θ now

@@ -118,9 +118,12 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
     theta = bound.theta
     gamma, alpha = bound.gamma, bound.alpha
     prev = 0
+    at_anchor = bound.theta_at_anchor
     for j, t in enumerate(ticks):
         theta_at[prev:t] = theta
-        r = base[j] * np.exp(theta[hb])
+        # θ after the anchor h ticks back (``theta_at_anchor``; rows before the stream are masked by ok)
+        th = theta_at[np.maximum(t - h, 0), hb] if at_anchor else theta[hb]
+        r = base[j] * np.exp(th)
         miss = (err[t] > r) & ok[t][:, None]
         misses = bound._bin_of_h @ miss.astype(float)
         seen = counts[j] > 0
