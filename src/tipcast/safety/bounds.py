@@ -39,7 +39,7 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   what a real outage from there used; θ now has since seen feedback about the very motion the shadow
   scores) is the stricter reading; measured on validation user C (``benchmarks/bound_anchor_theta.py``)
   it leaves c1..c6 within 0.05 point and widens the bursts' radii 5–18 %, lifting their coverage
-  0.2–0.8 point: b2 into the band, b1 and b3 above it (the Informer 96.2 / 96.4 % on Knot_Tying C).
+  0.2–0.85 point: b2 into the band, b1 and b3 above it (the Informer 96.2 / 96.4 % on Knot_Tying C).
   Not the default; BENCHMARKS.md "The online update's checks at the anchor's θ".
   The checks are the *reference's* shadow errors, so they are checked against the *reference's* own
   calibrated radii: ``ref_quantiles``, the same conformal quantiles fitted on the damped-velocity
