@@ -331,9 +331,9 @@ class ConformalBound:
             self._scales[self._head] = scales
             self._s_anchor = scales
         if adapt and self.reference.shadow_ok.any():
-            theta = self._theta_ring[(self._theta_head - self._steps) % len(self._theta_ring)]
-            self._adapt(sigma, own_err if own else self.reference.shadow_errors, anchor_scales,
-                        theta if self.theta_at_anchor else None)
+            theta = (self._theta_ring[(self._theta_head - self._steps) % len(self._theta_ring)]
+                     if self.theta_at_anchor else None)  # θ after each anchor; None: θ now
+            self._adapt(sigma, own_err if own else self.reference.shadow_errors, anchor_scales, theta)
         self._push_theta()
 
     def _push_theta(self) -> None:
