@@ -10,6 +10,16 @@ lost-step error over the raw estimate's is split by what the arm was doing:
   (a rejoin after the previous outage not finished when the next began);
 - *other*.
 
+Then a counterfactual that splits the excess by mechanism: the same governor on the same estimates and radii,
+but allowed to snap to the packet at the first received tick after each outage ("free rejoin": it restarts
+there, at rest). What it removes is the lag of closing the jump that the estimate's own error makes when a
+packet returns; what is left is the lag of following the estimate's fast steps (predicted or received).
+
+Beside it, a floor: the same governor fed the *truth* at every tick (a perfect estimator, every packet
+in) lags only where the surgeon steps farther than ε_sync; its error on the condition's lost steps, added in
+quadrature to the raw estimate's, gives √(1 + lag²/raw²), about what any command held to steps ≤ ε_sync costs
+on those ticks even when it follows perfectly (the pursuit is greedy, so this is an estimate, not a proof).
+
 Usage: ``python benchmarks/governor_excess.py --data ../shared/data/jigsaws [--conditions c3,c6]
 [--seeds 0,1]``
 """
@@ -51,6 +61,25 @@ def categories(truth: np.ndarray, command: np.ndarray, estimate: np.ndarray, k: 
     return np.where(recent, 0, np.where(lagging, 1, 2))
 
 
+def truth_lag(truth: np.ndarray, limits: Limits) -> np.ndarray:
+    """(T, 2) distance of the governor's command from the truth when it is fed the truth at every tick."""
+    gov = Governor(limits)
+    cmd = np.stack([gov.step(x, np.zeros(2), True)[0] for x in truth])
+    return arm_norms(cmd - truth)
+
+
+def free_rejoin(estimate: np.ndarray, radius: np.ndarray, k: np.ndarray, limits: Limits) -> np.ndarray:
+    """(T, 6) the governor's command when it may snap to the packet at the first received tick after an
+    outage (it restarts there); the same limits everywhere else."""
+    gov = Governor(limits)
+    out = np.empty_like(estimate)
+    for t in range(len(k)):
+        if k[t] == 0 and t > 0 and k[t - 1] >= 1:
+            gov.reset()
+        out[t] = gov.step(estimate[t], radius[t], bool(k[t] == 0))[0]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
@@ -66,10 +95,12 @@ def main() -> None:
     seeds = [int(s) for s in a.seeds.split(",")]
     eps = np.round(step * 1e3, 2)
     print(f"{a.task}, damped velocity, test users, seeds {seeds}; ε_sync per arm {eps} mm\n")
-    print("| cond | cmd/raw lost RMSE | " + " | ".join(f"excess share: {c}" for c in CATEGORIES) + " |")
-    print("|---|---|" + "---|" * len(CATEGORIES))
+    print("| cond | cmd/raw lost RMSE | " + " | ".join(f"excess share: {c}" for c in CATEGORIES)
+          + " | cmd/raw, free rejoin | excess share: closing the jump at rejoin"
+          + " | truth follower's lag RMS, lost steps (mm) | floor √(1 + lag²/raw²) |")
+    print("|---|---|" + "---|" * len(CATEGORIES) + "---|---|---|---|")
     for cond in a.conditions.split(","):
-        raw2 = cmd2 = 0.0
+        raw2 = cmd2 = lag2 = free2 = 0.0
         excess = np.zeros(len(CATEGORIES))
         for s in make_streams(split.test, cond, seeds):
             tr = run_safety(s, est, bound, Governor(limits))
@@ -81,9 +112,16 @@ def main() -> None:
             for i in range(len(CATEGORIES)):
                 excess[i] += d[lost & (cat == i)].sum()
             raw2 += (re[lost] ** 2).sum()
+            lag2 += (truth_lag(s.truth, limits)[lost] ** 2).sum()
+            free = free_rejoin(tr.estimate, tr.radius, k, limits)
+            free2 += (arm_norms(free - s.truth)[lost] ** 2).sum()
             cmd2 += (ce[lost] ** 2).sum()
         shares = excess / max(cmd2 - raw2, 1e-30)
-        print(f"| {cond} | {np.sqrt(cmd2 / raw2):.3f} | " + " | ".join(f"{x:.2f}" for x in shares) + " |")
+        n = sum(2 * int((frames_since_received(s.received) >= 1).sum())
+                for s in make_streams(split.test, cond, seeds))
+        print(f"| {cond} | {np.sqrt(cmd2 / raw2):.3f} | " + " | ".join(f"{x:.2f}" for x in shares)
+              + f" | {np.sqrt(free2 / raw2):.3f} | {(cmd2 - free2) / max(cmd2 - raw2, 1e-30):.2f}"
+              + f" | {1e3 * np.sqrt(lag2 / n):.3f} | {np.sqrt(1 + lag2 / raw2):.3f} |")
 
 
 if __name__ == "__main__":
