@@ -28,6 +28,7 @@ from tipcast.kinematics import load_task, split_by_user
 from tipcast.network import CONDITIONS
 from tipcast.protocol.streams import fit_streams, make_streams
 from tipcast.safety import ConformalBound
+from tipcast.safety.bounds import DEFAULT_POWER
 from tipcast.safety.calibration import CAL_SEEDS, reference
 from tipcast.safety.conformal import calibrate
 
@@ -35,22 +36,32 @@ SCORE_SEEDS = list(range(105, 110))
 USERS = ("B", "C", "D", "F", "G", "H")  # every user but the protocol's test users E, I
 
 
-def variants(rhos: list[float]) -> list[tuple[str, bool, float]]:
-    """(label, theta_at_anchor, ρ); the first is the shipped bound."""
-    out = [("now ρ=0.75", False, 0.75), ("anchor ρ=0.75", True, 0.75)]
-    out += [(f"anchor ρ={r:g}", True, r) for r in rhos if r != 0.75]
+Variant = tuple[str, bool, float, tuple[float, ...]]
+
+
+def variants(rhos: list[float], betas: list[tuple[float, ...]]) -> list[Variant]:
+    """(label, theta_at_anchor, ρ, β per bin); the first is the shipped bound. ``betas``: β of the last
+    bins (16-20, 21-30, 31+ for three numbers), each tried with θ now and at the anchor."""
+    out: list[Variant] = [("now ρ=0.75", False, 0.75, DEFAULT_POWER),
+                          ("anchor ρ=0.75", True, 0.75, DEFAULT_POWER)]
+    out += [(f"anchor ρ={r:g}", True, r, DEFAULT_POWER) for r in rhos if r != 0.75]
+    for b in betas:
+        power = DEFAULT_POWER[: len(DEFAULT_POWER) - len(b)] + b
+        tag = "/".join(f"{x:g}" for x in b)
+        out += [(f"now β={tag}", False, 0.75, power), (f"anchor β={tag}", True, 0.75, power)]
     return out
 
 
-def score_user(job: tuple[str, str, str, list[float], list[str]]) -> list[tuple]:
-    data, task, user, rhos, conditions = job
+def score_user(job: tuple[str, str, str, list[Variant], list[str]]) -> list[tuple]:
+    data, task, user, specs, conditions = job
     torch.set_num_threads(1)
     kt = split_by_user(load_task(data, "Knot_Tying"))
     est = make_estimator("damped-velocity").fit(fit_streams(kt.train))
     ref = reference(kt)
     cal = [s for c in CONDITIONS for s in make_streams(kt.val, c, CAL_SEEDS)]
-    bounds = {label: calibrate(ConformalBound(ref.gain_, ref.tau_, k_power=rho, theta_at_anchor=at), cal, est)
-              for label, at, rho in variants(rhos)}
+    bounds = {label: calibrate(ConformalBound(ref.gain_, ref.tau_, k_power=rho, theta_at_anchor=at,
+                                              power=power), cal, est)
+              for label, at, rho, power in specs}
     trials = [t for t in load_task(data, task) if t.user == user]
     rows = []
     if not trials:
@@ -70,19 +81,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="../shared/data/jigsaws")
     ap.add_argument("--rho", default="0.75", help="ρ values to try with θ at the anchor (comma list)")
+    ap.add_argument("--betas", default="", help="β of the last bins to try, e.g. '0.2,0.2,0;0,0,0'")
     ap.add_argument("--conditions", default=",".join(CONDITIONS))
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
-    rhos = [float(r) for r in a.rho.split(",")]
+    specs = variants([float(r) for r in a.rho.split(",")],
+                     [tuple(float(x) for x in b.split(",")) for b in a.betas.split(";") if b])
     conds = a.conditions.split(",")
-    jobs = [(a.data, task, u, rhos, conds) for task in ("Knot_Tying", "Needle_Passing") for u in USERS]
+    jobs = [(a.data, task, u, specs, conds) for task in ("Knot_Tying", "Needle_Passing") for u in USERS]
     rows = []
     with ProcessPoolExecutor(a.workers) as pool:
         for part in pool.map(score_user, jobs):
             rows += part
             if part:
                 print(f"done {part[0][0]} {part[0][1]}", flush=True)
-    report(rows, [v[0] for v in variants(rhos)], conds)
+    report(rows, [v[0] for v in specs], conds)
 
 
 def report(rows: list[tuple], labels: list[str], conds: list[str]) -> None:
