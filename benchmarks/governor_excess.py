@@ -101,6 +101,7 @@ def main() -> None:
     print("|---|---|" + "---|" * len(CATEGORIES) + "---|---|---|---|")
     for cond in a.conditions.split(","):
         raw2 = cmd2 = lag2 = free2 = 0.0
+        n = 0
         excess = np.zeros(len(CATEGORIES))
         for s in make_streams(split.test, cond, seeds):
             tr = run_safety(s, est, bound, Governor(limits))
@@ -116,9 +117,8 @@ def main() -> None:
             free = free_rejoin(tr.estimate, tr.radius, k, limits)
             free2 += (arm_norms(free - s.truth)[lost] ** 2).sum()
             cmd2 += (ce[lost] ** 2).sum()
+            n += int(lost.sum())
         shares = excess / max(cmd2 - raw2, 1e-30)
-        n = sum(2 * int((frames_since_received(s.received) >= 1).sum())
-                for s in make_streams(split.test, cond, seeds))
         print(f"| {cond} | {np.sqrt(cmd2 / raw2):.3f} | " + " | ".join(f"{x:.2f}" for x in shares)
               + f" | {np.sqrt(free2 / raw2):.3f} | {(cmd2 - free2) / max(cmd2 - raw2, 1e-30):.2f}"
               + f" | {1e3 * np.sqrt(lag2 / n):.3f} | {np.sqrt(1 + lag2 / raw2):.3f} |")
