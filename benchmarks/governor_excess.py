@@ -27,9 +27,11 @@ Usage: ``python benchmarks/governor_excess.py --data ../shared/data/jigsaws [--c
 from __future__ import annotations
 
 import argparse
+import math
 
 import numpy as np
 
+from tipcast.benchmark.evaluate import command_traces
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.kinematics import load_task, split_by_user
 from tipcast.network.stream import frames_since_received
@@ -63,8 +65,8 @@ def categories(truth: np.ndarray, command: np.ndarray, estimate: np.ndarray, k: 
 
 def truth_lag(truth: np.ndarray, limits: Limits) -> np.ndarray:
     """(T, 2) distance of the governor's command from the truth when it is fed the truth at every tick."""
-    gov = Governor(limits)
-    cmd = np.stack([gov.step(x, np.zeros(2), True)[0] for x in truth])
+    T = len(truth)
+    cmd = command_traces([truth], [np.zeros((T, 2))], [np.ones(T, bool)], limits, math.inf)[0].command
     return arm_norms(cmd - truth)
 
 

@@ -17,6 +17,7 @@ import argparse
 
 import numpy as np
 
+from tipcast.benchmark.evaluate import command_traces
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.kinematics import load_task, split_by_user
 from tipcast.kinematics.schema import SCHEMA
@@ -24,10 +25,11 @@ from tipcast.network.stream import last_received_index
 from tipcast.protocol.streams import fit_streams, make_streams
 from tipcast.safety.calibration import calibrate_bound
 from tipcast.safety.evaluate import run_safety
-from tipcast.safety.governor import Governor, Limits
+from tipcast.safety.governor import Limits
 from tipcast.safety.shadow import arm_norms
 
 SEEDS = list(range(105, 110))
+R_MAX = 0.025  # the governor's default r_max (m), as shipped
 
 
 def shrunk(estimate: np.ndarray, frames: np.ndarray, received: np.ndarray, lam: float) -> np.ndarray:
@@ -38,12 +40,6 @@ def shrunk(estimate: np.ndarray, frames: np.ndarray, received: np.ndarray, lam: 
     anchor = frames[last[lost]][:, SCHEMA.psm_position]
     out[lost] = anchor + lam * (estimate[lost] - anchor)
     return out
-
-
-def command(limits: Limits, target: np.ndarray, radius: np.ndarray, received: np.ndarray) -> np.ndarray:
-    """(T, 6) the governor's command on one stream."""
-    gov = Governor(limits)
-    return np.stack([gov.step(target[t], radius[t], bool(received[t]))[0] for t in range(len(target))])
 
 
 def main() -> None:
@@ -69,7 +65,7 @@ def main() -> None:
             raw2 += (arm_norms(tr.estimate - s.truth)[lost] ** 2).sum()
             for i, lam in enumerate(lams):
                 target = shrunk(tr.estimate, s.trial.frames, rec, lam)
-                cmd = command(limits, target, tr.radius, rec)
+                cmd = command_traces([target], [tr.radius], [rec], limits, R_MAX)[0].command
                 cmd2[i] += (arm_norms(cmd - s.truth)[lost] ** 2).sum()
         print(f"| {cond} | " + " | ".join(f"{np.sqrt(c / raw2):.3f}" for c in cmd2) + " |", flush=True)
 
