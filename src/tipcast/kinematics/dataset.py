@@ -1,4 +1,5 @@
-"""One entry point for "the data": a JIGSAWS folder when given, else the built-in synthetic set."""
+"""One entry point for "the data": an imported dataset (a folder with ``manifest.json``, written by
+``tipcast import``), a JIGSAWS folder, or the built-in synthetic set when no path is given."""
 
 from __future__ import annotations
 
@@ -11,12 +12,17 @@ from tipcast.kinematics.trial import Trial
 
 def load_or_synthesize(root: Path | str | None, task: str = "Knot_Tying", min_length: int = 1,
                        seed: int = 0) -> list[Trial]:
-    """``load_task(root, task, min_length)``, or ``synthetic_task(seed)`` when ``root`` is None
-    (then ``task`` is ignored: synthetic trials have task "Synthetic")."""
+    """``read_dataset(root, task)`` for an imported dataset, else ``load_task(root, task, min_length)``, or
+    ``synthetic_task(seed)`` when ``root`` is None (then ``task`` is ignored: synthetic trials have task
+    "Synthetic"). A dataset of one task serves any ``task``."""
     if root is None:
         trials = synthetic_task(seed=seed)
         short = [t.name for t in trials if len(t) < min_length]
         if short:
             raise KinematicsError(f"synthetic trials {short} are shorter than min_length {min_length}")
         return trials
+    from tipcast.data.dataset import is_dataset, read_dataset  # here: tipcast.data builds on kinematics
+
+    if is_dataset(root):
+        return read_dataset(root, task, min_length=min_length)
     return load_task(root, task, min_length=min_length)

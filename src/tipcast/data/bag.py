@@ -1,0 +1,166 @@
+"""ROS bags (via ``rosbags``, no ROS install): ROS 2 (mcap or sqlite3) and ROS 1 ``.bag``, one bag per trial.
+
+Per arm: a ``geometry_msgs/PoseStamped`` or ``TransformStamped`` topic (position and orientation), and
+optionally a ``geometry_msgs/TwistStamped`` (linear velocity, angular velocity). The arm is the topic's
+first namespace (``/PSM1/measured_cp`` -> ``PSM1``); within a namespace ``measured_cp`` / ``measured_cv``
+are preferred (dVRK's names), else the first topic in sorted order. Time is the header stamp; a message
+whose stamp is unset (0) gets its log time, and ``notes`` says how many did.
+
+The messages of a ROS 2 bag are decoded in bulk with numpy when every message of a topic has the same
+size (one frame id): the CDR layout of these three fixed messages is simple, and rosbags' per-message
+deserialisation (~20 µs) would make an hour at 1 kHz take minutes. The first and last message of each
+topic are checked against rosbags' own decoder; any other case takes that decoder message by message.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tipcast.data.recording import RecordingError, Track
+
+POSE = "geometry_msgs/msg/PoseStamped"
+TRANSFORM = "geometry_msgs/msg/TransformStamped"
+TWIST = "geometry_msgs/msg/TwistStamped"
+PREFERRED = {"pose": "measured_cp", "twist": "measured_cv"}
+
+
+def is_bag(path: Path) -> bool:
+    return (path.is_dir() and (path / "metadata.yaml").is_file()) or path.suffix.lower() in (".bag", ".mcap",
+                                                                                             ".db3")
+
+
+def _arm_of(topic: str) -> str:
+    parts = [p for p in topic.split("/") if p]
+    return parts[0] if len(parts) > 1 else parts[0] if parts else topic
+
+
+def _pick(conns: list, kind: str) -> dict[str, object]:
+    """arm -> the connection to read (preferred name first, then sorted by topic)."""
+    by_arm: dict[str, list] = {}
+    for c in sorted(conns, key=lambda c: c.topic):
+        by_arm.setdefault(_arm_of(c.topic), []).append(c)
+    return {arm: next((c for c in cs if c.topic.rstrip("/").endswith(PREFERRED[kind])), cs[0])
+            for arm, cs in by_arm.items()}
+
+
+def _cdr_offset(raw: bytes, strings: int) -> int:
+    """Offset of the first float64 after the header (and ``strings`` strings) of a little-endian CDR msg."""
+    pos = 4 + 8  # encapsulation header, stamp (int32 sec, uint32 nanosec)
+    for _ in range(strings):
+        pos += (-(pos - 4)) % 4
+        pos += 4 + int.from_bytes(raw[pos:pos + 4], "little")
+    return pos + (-(pos - 4)) % 8
+
+
+def _fast(raws: list[bytes], msgtype: str, n_doubles: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(stamps ns, doubles) decoded in bulk, or None when the bulk layout does not apply."""
+    size = len(raws[0])
+    if raws[0][:2] != b"\x00\x01" or any(len(r) != size for r in raws):  # CDR little-endian, one size
+        return None
+    off = _cdr_offset(raws[0], 2 if msgtype == TRANSFORM else 1)
+    if off + 8 * n_doubles > size:
+        return None
+    buf = np.frombuffer(b"".join(raws), np.uint8).reshape(len(raws), size)
+    sec = buf[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nsec = buf[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    values = buf[:, off:off + 8 * n_doubles].copy().view("<f8")
+    return sec * 1_000_000_000 + nsec, values
+
+
+def _values(msg: object, msgtype: str) -> list[float]:
+    if msgtype == POSE:
+        p, q = msg.pose.position, msg.pose.orientation
+        return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+    if msgtype == TRANSFORM:
+        p, q = msg.transform.translation, msg.transform.rotation
+        return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+    lin, ang = msg.twist.linear, msg.twist.angular
+    return [lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]
+
+
+def _decode(reader, conn, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(header stamps ns, log times ns, values) of one topic."""
+    raws, logs = [], []
+    for _c, log_ns, raw in reader.messages(connections=[conn]):
+        raws.append(raw)
+        logs.append(log_ns)
+    if not raws:
+        raise RecordingError(f"{where}, topic {conn.topic}: no messages (empty)")
+    n_doubles = 6 if conn.msgtype == TWIST else 7
+    fast = _fast(raws, conn.msgtype, n_doubles) if conn.msgtype != "" else None
+    if fast is not None:
+        for i in (0, len(raws) - 1):  # the bulk layout must agree with rosbags' decoder
+            msg = reader.deserialize(raws[i], conn.msgtype)
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if stamp != fast[0][i] or not np.array_equal(np.array(_values(msg, conn.msgtype)), fast[1][i]):
+                fast = None
+                break
+    if fast is None:
+        stamps, rows = [], []
+        for i, raw in enumerate(raws):
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except Exception as e:  # rosbags raises several types for a malformed message
+                raise RecordingError(f"{where}, topic {conn.topic}, message {i + 1}: cannot be decoded "
+                                     f"({type(e).__name__}: {e})") from None
+            stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+            rows.append(_values(msg, conn.msgtype))
+        fast = (np.array(stamps, np.int64), np.array(rows, float))
+    return fast[0], np.array(logs, np.int64), fast[1]
+
+
+def _times(stamps: np.ndarray, logs: np.ndarray, notes: list[str], topic: str) -> np.ndarray:
+    unset = stamps == 0
+    if unset.any():
+        notes.append(f"{topic}: {int(unset.sum())} messages without a header stamp use their log time")
+    ns = np.where(unset, logs, stamps)
+    return (ns // 1_000_000_000).astype(float) + (ns % 1_000_000_000) * 1e-9
+
+
+def read_bag(path: Path) -> tuple[dict[str, Track], list[str]]:
+    """The arm tracks of one bag, and notes (which time source, what was ignored)."""
+    from rosbags.highlevel import AnyReader  # imported here: only bag users pay for it
+    from rosbags.typesys import Stores, get_typestore
+
+    where, notes = str(path), []
+    try:
+        with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+            conns = reader.connections
+            poses = _pick([c for c in conns if c.msgtype in (POSE, TRANSFORM)], "pose")
+            if not poses:
+                topics = ", ".join(sorted(f"{c.topic} ({c.msgtype})" for c in conns)) or "none"
+                raise RecordingError(f"{where}: no PoseStamped or TransformStamped topic (topics: {topics})")
+            twists = _pick([c for c in conns if c.msgtype == TWIST], "twist")
+            tracks = {}
+            for arm, conn in poses.items():
+                stamps, logs, v = _decode(reader, conn, where)
+                fields = {"position": v[:, :3], "rotation": _rotations(v[:, 3:7])}
+                track_t = _times(stamps, logs, notes, conn.topic)
+                if arm in twists:
+                    ts, tl, tv = _decode(reader, twists[arm], where)
+                    tt = _times(ts, tl, notes, twists[arm].topic)
+                    if len(tt) != len(track_t) or not np.array_equal(tt, track_t):
+                        notes.append(f"{twists[arm].topic}: stamps differ from {conn.topic}; "
+                                     "velocity ignored")
+                    else:
+                        fields["linear_velocity"] = tv[:, :3]
+                        fields["angular_velocity"] = tv[:, 3:6]
+                tracks[arm] = Track(t=track_t, fields=fields, source=f"{where}, topic {conn.topic}",
+                                    row_word="message")
+    except RecordingError:
+        raise
+    except Exception as e:  # rosbags' ReaderError, struct errors, ... for a corrupt or unknown bag
+        raise RecordingError(f"{where}: not a readable ROS bag ({type(e).__name__}: {e})") from None
+    notes.append("time: header stamps")
+    return tracks, notes
+
+
+def _rotations(quat: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    ok = np.isfinite(quat).all(axis=1) & (np.linalg.norm(quat, axis=1) > 0)
+    out = np.full((len(quat), 9), np.nan)
+    out[ok] = Rotation.from_quat(quat[ok]).as_matrix().reshape(-1, 9)
+    return out

@@ -1,0 +1,122 @@
+"""The imported dataset on disk: one Parquet file per trial segment plus ``manifest.json``.
+
+Layout of ``DIR`` (written by ``tipcast import``, read by every ``--data DIR``)::
+
+    DIR/manifest.json
+    DIR/trials/<name>.parquet    column ``t`` (s) and the present ones of tipcast's 76 column names
+                                 (``psm_left.position.x`` ... in metres, m/s, rad, as ``kinematics.schema``)
+
+The manifest (``format: "tipcast-dataset"``, ``version: 1``) holds ``rate_hz``, ``units``, ``pause_s``,
+``users``, ``tasks``, ``arms`` (source name -> block), ``trials`` (name, trial, segment, user, task,
+source, ticks, t0_s, file), ``pauses`` (trial, start_s, end_s), ``problems`` (reordered, duplicates,
+dropped segments, notes), ``derived`` (columns computed, e.g. a causal velocity), ``source`` (path, sha256
+of its files) and ``mapping`` (the mapping used). Absent columns read back as 0 (a missing PSM copies the
+other, as ``grid.segment_trial``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from tipcast.data.grid import Segment, segment_trial
+from tipcast.data.recording import RecordingError
+from tipcast.kinematics.schema import ARMS, FIELDS, column_names
+from tipcast.kinematics.schema import field as column_slice
+from tipcast.kinematics.trial import Trial
+
+MANIFEST = "manifest.json"
+FORMAT, VERSION = "tipcast-dataset", 1
+UNITS = {"t": "s", "position": "m", "linear_velocity": "m/s", "rotation": "", "angular_velocity": "rad/s",
+         "gripper": "rad"}
+_NAMES = column_names()
+
+
+def block_columns(block: str, name: str) -> list[str]:
+    return _NAMES[column_slice(block, name)]
+
+
+def is_dataset(path: Path | str) -> bool:
+    return (Path(path) / MANIFEST).is_file()
+
+
+def write_segment(out: Path, seg: Segment) -> dict[str, Any]:
+    arrays, names = [pa.array(seg.t)], ["t"]
+    for (block, name), values in sorted(seg.columns.items()):
+        for j, col in enumerate(block_columns(block, name)):
+            arrays.append(pa.array(np.ascontiguousarray(values[:, j])))
+            names.append(col)
+    rel = f"trials/{seg.name}.parquet"
+    (out / "trials").mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.Table.from_arrays(arrays, names=names), out / rel)
+    return {"name": seg.name, "trial": seg.trial, "segment": seg.index + 1, "user": seg.user,
+            "task": seg.task, "skill": seg.skill, "grs": seg.grs, "source": seg.source, "ticks": len(seg.t),
+            "t0_s": float(seg.t[0]), "file": rel}
+
+
+def write_manifest(out: Path, manifest: dict[str, Any]) -> None:
+    doc = {"format": FORMAT, "version": VERSION, "units": UNITS, **manifest}
+    (out / MANIFEST).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+
+
+def read_manifest(root: Path) -> dict[str, Any]:
+    path = root / MANIFEST
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RecordingError(f"{path}: not a readable manifest ({e})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT or not isinstance(doc.get("trials"), list):
+        raise RecordingError(f"{path}: not a {FORMAT} manifest (written by `tipcast import`)")
+    if doc.get("version") != VERSION:
+        raise RecordingError(f"{path}: dataset version {doc.get('version')!r}; this tipcast reads {VERSION}")
+    return doc
+
+
+def _columns(table: pa.Table, path: Path) -> dict[tuple[str, str], np.ndarray]:
+    present = set(table.column_names)
+    cols = {}
+    for block in ARMS:
+        for name in FIELDS:
+            names = block_columns(block, name)
+            if all(n in present for n in names):
+                cols[(block, name)] = np.column_stack([table.column(n).to_numpy() for n in names])
+            elif any(n in present for n in names):
+                raise RecordingError(f"{path}: only some of the columns {names}")
+    if ("psm_left", "position") not in cols and ("psm_right", "position") not in cols:
+        raise RecordingError(f"{path}: no PSM position columns (psm_left.position.x ...)")
+    return cols
+
+
+def _pick_task(doc: dict[str, Any], task: str | None, root: Path) -> list[dict[str, Any]]:
+    """The trials of ``task``; a dataset of one task serves any ``--task`` (its default names JIGSAWS')."""
+    tasks = sorted({e["task"] for e in doc["trials"]})
+    if task is None or task in tasks or len(tasks) == 1:
+        return [e for e in doc["trials"] if task is None or len(tasks) == 1 or e["task"] == task]
+    raise RecordingError(f"{root}: no trials of task {task!r} in this dataset (tasks: {', '.join(tasks)})")
+
+
+def read_dataset(root: Path | str, task: str | None = None, min_length: int = 1) -> list[Trial]:
+    """The ``Trial`` s of an imported dataset (of ``task``), sorted by name, at the manifest's rate."""
+    root = Path(root)
+    doc = read_manifest(root)
+    trials = []
+    for entry in _pick_task(doc, task, root):
+        path = root / entry["file"]
+        try:
+            table = pq.read_table(path)
+        except (OSError, pa.ArrowInvalid) as e:
+            raise RecordingError(f"{path}: cannot read the trial ({e})") from None
+        if table.num_rows != entry["ticks"]:
+            raise RecordingError(f"{path}: {table.num_rows} rows, the manifest says {entry['ticks']}")
+        if table.num_rows < min_length:
+            raise RecordingError(f"{path}: trial has {table.num_rows} ticks, fewer than the minimum "
+                                 f"length {min_length}")
+        trials.append(segment_trial(entry["name"], entry["user"], entry["task"], float(doc["rate_hz"]),
+                                    table.num_rows, _columns(table, path), str(path), entry.get("skill", ""),
+                                    entry.get("grs")))
+    return sorted(trials, key=lambda t: t.name)

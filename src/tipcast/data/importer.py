@@ -1,0 +1,158 @@
+"""``SRC`` -> recordings -> the tick grid -> an imported dataset (``tipcast import``).
+
+``SRC`` is a file or a folder: the JIGSAWS release layout (``<SRC>/<task>/kinematics/AllGestures``), a
+ROS bag (a ROS 2 bag folder, ``.mcap``, ``.db3`` or ``.bag``), a table (``.csv``, ``.tsv``, ``.txt``,
+``.dat``, ``.parquet``), or a folder of any of these (searched recursively, sorted). One file or bag is one
+trial, unless ``mapping.files`` names a per-arm pattern (``{trial}_{arm}.csv``): then the files of one
+trial are its arms, each on its own clock. The rate is the median interval pooled over every trial (so
+all trials share it), unless given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tipcast.data.bag import is_bag, read_bag
+from tipcast.data.dataset import is_dataset, write_manifest, write_segment
+from tipcast.data.grid import GridReport, Segment, grid, median_rate
+from tipcast.data.mapping import Mapping
+from tipcast.data.names import names_from_path
+from tipcast.data.recording import Recording, RecordingError, Track, clean
+from tipcast.data.tables import PARQUET_SUFFIXES, TEXT_SUFFIXES, read_table, table_tracks
+from tipcast.kinematics.loader import load_task
+from tipcast.kinematics.schema import FIELDS
+from tipcast.kinematics.schema import field as column_slice
+
+JIGSAWS_ARMS = {"MTML": "master_left", "MTMR": "master_right", "PSM1": "psm_left", "PSM2": "psm_right"}
+
+
+@dataclass
+class ImportOptions:
+    mapping: Mapping = field(default_factory=Mapping)
+    task: str | None = None
+    user: str | None = None
+    rate_hz: float | None = None
+    pause_s: float | None = None
+
+
+def _is_jigsaws(src: Path) -> bool:
+    return src.is_dir() and any(p.is_dir() for p in src.glob("*/kinematics/AllGestures"))
+
+
+def _jigsaws(src: Path, task: str | None) -> Iterator[Recording]:
+    for trial in load_task(src, task or "Knot_Tying"):
+        t = np.arange(len(trial)) / trial.rate_hz
+        arms = {arm: Track(t=t, fields={n: trial.frames[:, column_slice(block, n)] for n in FIELDS},
+                           source=trial.source, row_word="line") for arm, block in JIGSAWS_ARMS.items()}
+        yield Recording(trial.name, trial.user, trial.task, trial.source, arms, trial.skill, trial.grs)
+
+
+def _sources(src: Path) -> list[Path]:
+    if src.is_file() or is_bag(src):
+        return [src]
+    if not src.is_dir():
+        raise RecordingError(f"{src}: source not found")
+    bags = sorted(p for p in src.rglob("*") if is_bag(p) and not any(is_bag(q) for q in p.parents))
+    inside = {q for b in bags if b.is_dir() for q in b.rglob("*")}
+    tables = sorted(p for p in src.rglob("*") if p.is_file() and p not in inside and not is_bag(p)
+                    and p.suffix.lower() in TEXT_SUFFIXES + PARQUET_SUFFIXES)
+    found = bags + tables
+    if not found:
+        raise RecordingError(f"{src}: no recordings found (tables .csv/.tsv/.txt/.dat/.parquet, ROS bags)")
+    return found
+
+
+def read_recordings(src: Path, opts: ImportOptions) -> Iterator[Recording]:
+    """Every trial of ``src`` (``opts.task``: only that task when names carry one, else its label)."""
+    if is_dataset(src):
+        raise RecordingError(f"{src}: already an imported tipcast dataset; pass it as --data")
+    if _is_jigsaws(src):
+        yield from _jigsaws(src, opts.task)
+        return
+    m = opts.mapping
+    root = src if src.is_dir() else src.parent
+    per_trial: dict[str, Recording] = {}
+    for path in _sources(src):
+        names = names_from_path(path, root, m.files or m.names, opts.user, opts.task)
+        if opts.task is not None and names.task not in (opts.task, "Recording"):
+            continue
+        task = opts.task if names.task == "Recording" and opts.task else names.task
+        if is_bag(path):
+            tracks, notes = read_bag(path)
+        else:
+            if m.files is not None and names.arm is None:
+                raise RecordingError(f"{path}: the per-arm pattern {m.files!r} has no {{arm}}")
+            tracks, notes = table_tracks(read_table(path, m), m, names.arm), []
+        rec = per_trial.setdefault(names.trial, Recording(names.trial, names.user, task, str(path), {}))
+        for arm, tr in tracks.items():
+            if arm in rec.arms:
+                raise RecordingError(f"{path}: arm {arm} of trial {names.trial} also in "
+                                     f"{rec.arms[arm].source}")
+            rec.arms[arm] = tr
+        rec.notes += notes
+        if m.files is None:
+            yield per_trial.pop(names.trial)
+    yield from per_trial.values()
+
+
+def source_hash(src: Path) -> str:
+    h = hashlib.sha256()
+    files = [src] if src.is_file() else sorted(p for p in src.rglob("*") if p.is_file())
+    for p in files:
+        h.update(str(p.relative_to(src) if p != src else p.name).encode())
+        with open(p, "rb") as f:
+            while chunk := f.read(1 << 22):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def _report_dict(r: GridReport) -> dict[str, Any]:
+    return {"trial": r.trial, "interval_median_s": r.interval_median_s, "interval_std_s": r.interval_std_s,
+            "reordered": r.reordered, "duplicates": r.duplicates, "dropped_segments": r.dropped_segments,
+            "pauses": len(r.pauses)}
+
+
+def grid_all(recordings: list[Recording], opts: ImportOptions
+             ) -> tuple[list[tuple[list[Segment], GridReport]], float]:
+    """Each recording on the grid at one shared rate (pooled median unless ``opts.rate_hz``)."""
+    if not recordings:
+        raise RecordingError("no trials to import (check --task and the names pattern)")
+    rate = opts.rate_hz
+    if rate is None:
+        rate = median_rate([clean(tr, arm) for rec in recordings for arm, tr in rec.arms.items()])
+    return [grid(rec, rate, opts.pause_s) for rec in recordings], rate
+
+
+def import_dataset(src: Path, out: Path, opts: ImportOptions) -> dict[str, Any]:
+    """Import ``src`` into the dataset folder ``out``; returns the manifest written."""
+    recordings = list(read_recordings(src, opts))
+    gridded, rate = grid_all(recordings, opts)
+    out.mkdir(parents=True, exist_ok=True)
+    entries, pauses, reports, arms, derived, notes = [], [], [], {}, set(), []
+    for rec, (segments, rep) in zip(recordings, gridded, strict=True):
+        entries += [write_segment(out, seg) for seg in segments]
+        pauses += [{"trial": rec.trial, "start_s": a, "end_s": b} for a, b in rep.pauses]
+        reports.append(_report_dict(rep))
+        arms.update(rep.arms)
+        derived.update(rep.derived)
+        notes += [f"{rec.trial}: {n}" for n in rec.notes]
+    manifest = {
+        "rate_hz": rate, "pause_s": gridded[0][1].pause_s,
+        "users": sorted({e["user"] for e in entries}), "tasks": sorted({e["task"] for e in entries}),
+        "arms": arms, "trials": entries, "pauses": pauses,
+        "problems": {"reordered": sum(r["reordered"] for r in reports),
+                     "duplicates": sum(r["duplicates"] for r in reports),
+                     "dropped_segments": sum(r["dropped_segments"] for r in reports), "notes": notes},
+        "per_trial": reports, "derived": sorted(derived),
+        "source": {"path": str(src), "sha256": source_hash(src)},
+        "mapping": opts.mapping.to_dict(), "options": {"task": opts.task, "user": opts.user,
+                                                       "rate_hz": opts.rate_hz, "pause_s": opts.pause_s},
+    }
+    write_manifest(out, manifest)
+    return manifest
