@@ -11,6 +11,7 @@ from tipcast.cli import (  # noqa: F401  (imported for their @app.command side e
     demo,
     evaluate,
     export,
+    import_data,
     readme,
     simulate,
     train,

@@ -45,18 +45,21 @@ def is_dataset(path: Path | str) -> bool:
     return (Path(path) / MANIFEST).is_file()
 
 
-def write_segment(out: Path, seg: Segment) -> dict[str, Any]:
+def segment_entry(seg: Segment) -> dict[str, Any]:
+    """The manifest's entry of one segment."""
+    return {"name": seg.name, "trial": seg.trial, "segment": seg.index + 1, "user": seg.user,
+            "task": seg.task, "skill": seg.skill, "grs": seg.grs, "source": seg.source, "ticks": len(seg.t),
+            "t0_s": float(seg.t[0]), "file": f"trials/{seg.name}.parquet"}
+
+
+def write_segment(out: Path, seg: Segment) -> None:
     arrays, names = [pa.array(seg.t)], ["t"]
     for (block, name), values in sorted(seg.columns.items()):
         for j, col in enumerate(block_columns(block, name)):
             arrays.append(pa.array(np.ascontiguousarray(values[:, j])))
             names.append(col)
-    rel = f"trials/{seg.name}.parquet"
     (out / "trials").mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_arrays(arrays, names=names), out / rel)
-    return {"name": seg.name, "trial": seg.trial, "segment": seg.index + 1, "user": seg.user,
-            "task": seg.task, "skill": seg.skill, "grs": seg.grs, "source": seg.source, "ticks": len(seg.t),
-            "t0_s": float(seg.t[0]), "file": rel}
+    pq.write_table(pa.Table.from_arrays(arrays, names=names), out / segment_entry(seg)["file"])
 
 
 def write_manifest(out: Path, manifest: dict[str, Any]) -> None:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from tipcast.data.bag import is_bag, read_bag
-from tipcast.data.dataset import is_dataset, write_manifest, write_segment
+from tipcast.data.dataset import is_dataset, segment_entry, write_manifest, write_segment
 from tipcast.data.grid import GridReport, Segment, grid, median_rate
 from tipcast.data.mapping import Mapping
 from tipcast.data.names import names_from_path
@@ -129,19 +129,19 @@ def grid_all(recordings: list[Recording], opts: ImportOptions
     return [grid(rec, rate, opts.pause_s) for rec in recordings], rate
 
 
-def import_dataset(src: Path, out: Path, opts: ImportOptions) -> dict[str, Any]:
-    """Import ``src`` into the dataset folder ``out``; returns the manifest written."""
+def prepare(src: Path, opts: ImportOptions) -> tuple[list[Segment], dict[str, Any]]:
+    """Every segment of ``src`` on the grid and the manifest describing them (nothing written)."""
     recordings = list(read_recordings(src, opts))
     gridded, rate = grid_all(recordings, opts)
-    out.mkdir(parents=True, exist_ok=True)
-    entries, pauses, reports, arms, derived, notes = [], [], [], {}, set(), []
-    for rec, (segments, rep) in zip(recordings, gridded, strict=True):
-        entries += [write_segment(out, seg) for seg in segments]
+    segments, pauses, reports, arms, derived, notes = [], [], [], {}, set(), []
+    for rec, (segs, rep) in zip(recordings, gridded, strict=True):
+        segments += segs
         pauses += [{"trial": rec.trial, "start_s": a, "end_s": b} for a, b in rep.pauses]
         reports.append(_report_dict(rep))
         arms.update(rep.arms)
         derived.update(rep.derived)
         notes += [f"{rec.trial}: {n}" for n in rec.notes]
+    entries = [segment_entry(s) for s in segments]
     manifest = {
         "rate_hz": rate, "pause_s": gridded[0][1].pause_s,
         "users": sorted({e["user"] for e in entries}), "tasks": sorted({e["task"] for e in entries}),
@@ -150,9 +150,19 @@ def import_dataset(src: Path, out: Path, opts: ImportOptions) -> dict[str, Any]:
                      "duplicates": sum(r["duplicates"] for r in reports),
                      "dropped_segments": sum(r["dropped_segments"] for r in reports), "notes": notes},
         "per_trial": reports, "derived": sorted(derived),
-        "source": {"path": str(src), "sha256": source_hash(src)},
+        "source": {"path": str(src)},
         "mapping": opts.mapping.to_dict(), "options": {"task": opts.task, "user": opts.user,
                                                        "rate_hz": opts.rate_hz, "pause_s": opts.pause_s},
     }
+    return segments, manifest
+
+
+def import_dataset(src: Path, out: Path, opts: ImportOptions) -> dict[str, Any]:
+    """Import ``src`` into the dataset folder ``out``; returns the manifest written."""
+    segments, manifest = prepare(src, opts)
+    out.mkdir(parents=True, exist_ok=True)
+    for seg in segments:
+        write_segment(out, seg)
+    manifest["source"]["sha256"] = source_hash(src)
     write_manifest(out, manifest)
     return manifest
