@@ -1,5 +1,5 @@
 """``tipcast import`` and ``tipcast inspect``: a recording of any robot into a dataset every ``--data``
-reads (the work is in ``tipcast.data``; the mapping format is in docs/RECORDINGS.md)."""
+reads (the work is in ``tipcast.kinematics.recordings``; the mapping format: docs/RECORDINGS.md)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ import typer
 
 from tipcast.cli.app import app
 from tipcast.cli.options import positive
-from tipcast.data import ImportOptions, Mapping, is_dataset, load_mapping, read_dataset
-from tipcast.data.dataset import read_manifest
-from tipcast.data.importer import import_dataset, prepare
-from tipcast.data.mapping import ONE_ARM, ArmColumns, parse_columns
-from tipcast.data.summary import plot_trial, summary_lines
+from tipcast.kinematics.recordings import ImportOptions, Mapping, is_dataset, load_mapping, read_dataset
+from tipcast.kinematics.recordings.dataset import read_manifest
+from tipcast.kinematics.recordings.importer import import_dataset, prepare
+from tipcast.kinematics.recordings.mapping import ONE_ARM, ArmColumns, parse_columns
+from tipcast.kinematics.recordings.summary import plot_trial, summary_lines
 
 Opt = typer.Option
 

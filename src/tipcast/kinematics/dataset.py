@@ -21,7 +21,8 @@ def load_or_synthesize(root: Path | str | None, task: str = "Knot_Tying", min_le
         if short:
             raise KinematicsError(f"synthetic trials {short} are shorter than min_length {min_length}")
         return trials
-    from tipcast.data.dataset import is_dataset, read_dataset  # here: tipcast.data builds on kinematics
+    # here, not at the top: the recordings package loads pyarrow, which the JIGSAWS path never needs
+    from tipcast.kinematics.recordings.dataset import is_dataset, read_dataset
 
     if is_dataset(root):
         return read_dataset(root, task, min_length=min_length)

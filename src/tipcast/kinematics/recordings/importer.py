@@ -18,14 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.data.bag import is_bag, read_bag
-from tipcast.data.dataset import is_dataset, segment_entry, write_manifest, write_segment
-from tipcast.data.grid import GridReport, Segment, grid, median_rate
-from tipcast.data.mapping import Mapping
-from tipcast.data.names import names_from_path
-from tipcast.data.recording import Recording, RecordingError, Track, clean
-from tipcast.data.tables import PARQUET_SUFFIXES, TEXT_SUFFIXES, read_table, table_tracks
 from tipcast.kinematics.loader import load_task
+from tipcast.kinematics.recordings.bag import is_bag, read_bag
+from tipcast.kinematics.recordings.dataset import is_dataset, segment_entry, write_manifest, write_segment
+from tipcast.kinematics.recordings.grid import GridReport, Segment, grid, median_rate
+from tipcast.kinematics.recordings.mapping import Mapping
+from tipcast.kinematics.recordings.names import names_from_path
+from tipcast.kinematics.recordings.recording import Recording, RecordingError, Track, clean
+from tipcast.kinematics.recordings.tables import PARQUET_SUFFIXES, TEXT_SUFFIXES, read_table, table_tracks
 from tipcast.kinematics.schema import FIELDS
 from tipcast.kinematics.schema import field as column_slice
 

@@ -5,11 +5,11 @@ Layers: ``recording`` (the model and its checks) <- ``tables`` / ``bag`` / ``nam
 See docs/RECORDINGS.md.
 """
 
-from tipcast.data.dataset import is_dataset, read_dataset
-from tipcast.data.grid import Segment, grid
-from tipcast.data.importer import ImportOptions, import_dataset, read_recordings
-from tipcast.data.mapping import Mapping, load_mapping
-from tipcast.data.recording import Recording, RecordingError, Track
+from tipcast.kinematics.recordings.dataset import is_dataset, read_dataset
+from tipcast.kinematics.recordings.grid import Segment, grid
+from tipcast.kinematics.recordings.importer import ImportOptions, import_dataset, read_recordings
+from tipcast.kinematics.recordings.mapping import Mapping, load_mapping
+from tipcast.kinematics.recordings.recording import Recording, RecordingError, Track
 
 __all__ = ["ImportOptions", "Mapping", "Recording", "RecordingError", "Segment", "Track", "grid",
            "import_dataset", "is_dataset", "load_mapping", "read_dataset", "read_recordings"]

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tipcast.data.recording import RecordingError, Track
+from tipcast.kinematics.recordings.recording import RecordingError, Track
 
 POSE = "geometry_msgs/msg/PoseStamped"
 TRANSFORM = "geometry_msgs/msg/TransformStamped"
@@ -112,10 +112,10 @@ def _decode(reader, conn, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def _times(stamps: np.ndarray, logs: np.ndarray, notes: list[str], topic: str) -> np.ndarray:
-    unset = stamps == 0
-    if unset.any():
-        notes.append(f"{topic}: {int(unset.sum())} messages without a header stamp use their log time")
-    ns = np.where(unset, logs, stamps)
+    if (stamps == 0).all():  # a zero stamp may be a genuine t = 0; all zero is an unset header
+        notes.append(f"{topic}: no header stamps (all 0); the log times are used")
+        stamps = logs
+    ns = stamps
     return (ns // 1_000_000_000).astype(float) + (ns % 1_000_000_000) * 1e-9
 
 
@@ -153,7 +153,6 @@ def read_bag(path: Path) -> tuple[dict[str, Track], list[str]]:
         raise
     except Exception as e:  # rosbags' ReaderError, struct errors, ... for a corrupt or unknown bag
         raise RecordingError(f"{where}: not a readable ROS bag ({type(e).__name__}: {e})") from None
-    notes.append("time: header stamps")
     return tracks, notes
 
 

@@ -22,7 +22,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from tipcast.data.recording import PSM_BLOCKS, Recording, RecordingError, Track, arm_blocks, clean
+from tipcast.kinematics.recordings.recording import (
+    PSM_BLOCKS,
+    Recording,
+    RecordingError,
+    Track,
+    arm_blocks,
+    clean,
+)
 from tipcast.kinematics.schema import N_COLUMNS
 from tipcast.kinematics.schema import field as column_slice
 from tipcast.kinematics.trial import Trial

@@ -24,8 +24,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from tipcast.data.grid import Segment, segment_trial
-from tipcast.data.recording import RecordingError
+from tipcast.kinematics.recordings.grid import Segment, segment_trial
+from tipcast.kinematics.recordings.recording import RecordingError
 from tipcast.kinematics.schema import ARMS, FIELDS, column_names
 from tipcast.kinematics.schema import field as column_slice
 from tipcast.kinematics.trial import Trial

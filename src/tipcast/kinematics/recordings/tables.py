@@ -17,8 +17,8 @@ import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 from scipy.spatial.transform import Rotation
 
-from tipcast.data.mapping import ONE_ARM, ArmColumns, Column, Mapping, auto_arms, auto_time
-from tipcast.data.recording import RecordingError, Track, unit_factor
+from tipcast.kinematics.recordings.mapping import ONE_ARM, ArmColumns, Column, Mapping, auto_arms, auto_time
+from tipcast.kinematics.recordings.recording import RecordingError, Track, unit_factor
 
 TEXT_SUFFIXES = (".csv", ".tsv", ".txt", ".dat")
 PARQUET_SUFFIXES = (".parquet", ".pq")
@@ -101,7 +101,7 @@ def read_text(path: Path, mapping: Mapping) -> Table:
     delim = _delimiter(mapping, line)
     tokens = _split(line, delim)
     header = mapping.header if mapping.header is not None else not all(_FLOAT.fullmatch(t) for t in tokens)
-    names = tokens if header else [str(i) for i in range(1, len(tokens) + 1)]
+    names = [t.strip('"') for t in tokens] if header else [str(i) for i in range(1, len(tokens) + 1)]
     if delim == "whitespace":  # one space between fields, none at the line ends
         data = _EDGE_BLANKS.sub(b"", _BLANKS.sub(b" ", data))
     sep = " " if delim == "whitespace" else delim

@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tipcast.data.recording import LENGTH_UNITS, TIME_UNITS, RecordingError
+from tipcast.kinematics.recordings.recording import LENGTH_UNITS, TIME_UNITS, RecordingError
 
 Column = str | int
 TIME_NAMES = ("t", "time", "time_s", "timestamp", "stamp", "seconds")

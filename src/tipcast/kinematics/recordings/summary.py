@@ -10,6 +10,8 @@ import numpy as np
 from tipcast.kinematics.schema import field as column_slice
 from tipcast.kinematics.trial import Trial
 
+MAX_NOTES = 10
+
 
 def summary_lines(trials: list[Trial], manifest: dict[str, Any]) -> list[str]:
     """A plain-text summary: trials, users, duration, rate and jitter, pauses, per-arm ranges, problems."""
@@ -44,7 +46,10 @@ def summary_lines(trials: list[Trial], manifest: dict[str, Any]) -> list[str]:
     kinds = ("reordered", "duplicates", "dropped_segments")
     found = [f"{prob.get(k, 0)} {k.replace('_', ' ')}" for k in kinds if prob.get(k)]
     lines.append("problems: " + ("; ".join(found) if found else "none"))
-    lines += [f"  note: {n}" for n in prob.get("notes", [])]
+    notes = prob.get("notes", [])
+    lines += [f"  note: {n}" for n in notes[:MAX_NOTES]]
+    if len(notes) > MAX_NOTES:
+        lines.append(f"  ... and {len(notes) - MAX_NOTES} more notes (manifest.json: problems.notes)")
     return lines
 
 

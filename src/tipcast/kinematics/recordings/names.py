@@ -13,7 +13,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from tipcast.data.recording import RecordingError
+from tipcast.kinematics.recordings.recording import RecordingError
 
 JIGSAWS = re.compile(r"^(?P<task>[A-Za-z]+(?:_[A-Za-z]+)*)_(?P<user>[A-Z])(?P<rep>\d{3})$", re.ASCII)
 _PARTS = {"trial": r".+?", "user": r"[^_./]+?", "task": r".+?", "rep": r"\d+", "arm": r"[^_./]+"}
