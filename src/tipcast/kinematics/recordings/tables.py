@@ -154,7 +154,10 @@ def table_tracks(table: Table, mapping: Mapping, arm: str | None = None) -> dict
     where = str(table.path)
     one_arm = arm is not None
     arms = {a: c for a, c in mapping.arms.items() if (a == ONE_ARM) == one_arm}
-    if not arms:
+    if not arms or (mapping.time is None and table.kind == "line" and table.first_row == 1):
+        if table.kind == "line" and table.first_row == 1:  # no header: nothing to read names from
+            raise RecordingError(f"{where}: no header line; name the columns by 1-based index, e.g. "
+                                 f"--time 1 {'--position 2,3,4' if one_arm else '--arm PSM1=2,3,4'}")
         arms = auto_arms(table.names, where, one_arm)
     time = mapping.time if mapping.time is not None else auto_time(table.names, where)
     t = table.column(time) * unit_factor(mapping.time_unit, "time", where)
