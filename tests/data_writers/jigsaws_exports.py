@@ -80,8 +80,9 @@ def write_bag(name: str, frames: np.ndarray, out: Path) -> None:
             for i, ns in enumerate(stamps.tolist()):
                 head = Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id=f"{arm}_base")
                 p, v, q = frames[i, b:b + 3], frames[i, b + 12:b + 18], quat[i]
-                pose = PoseStamped(header=head, pose=Pose(position=Point(x=p[0], y=p[1], z=p[2]),
-                                                          orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])))
+                orient = Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
+                point = Point(x=p[0], y=p[1], z=p[2])
+                pose = PoseStamped(header=head, pose=Pose(position=point, orientation=orient))
                 twist = TwistStamped(header=head, twist=Twist(linear=Vector3(x=v[0], y=v[1], z=v[2]),
                                                               angular=Vector3(x=v[3], y=v[4], z=v[5])))
                 w.write(cp, ns, ts.serialize_cdr(pose, PoseStamped.__msgtype__))

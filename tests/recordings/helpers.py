@@ -52,10 +52,10 @@ def write_bag(path: Path, t: np.ndarray, arms: dict[str, np.ndarray], storage: s
                 stamp = M["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
                 head = (M["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="base") if ros1
                         else M["std_msgs/msg/Header"](stamp=stamp, frame_id="base"))
-                pose = M["geometry_msgs/msg/Pose"](position=M["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
-                                                   orientation=M["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0,
-                                                                                                 w=1))
-                msg = pose_t(header=head, pose=pose)
-                raw = ts.serialize_ros1(msg, pose_t.__msgtype__) if ros1 else ts.serialize_cdr(msg, pose_t.__msgtype__)
+                point = M["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2])
+                quat = M["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0, w=1)
+                msg = pose_t(header=head, pose=M["geometry_msgs/msg/Pose"](position=point, orientation=quat))
+                serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+                raw = serialize(msg, pose_t.__msgtype__)
                 w.write(conn, ns, raw)
     return path

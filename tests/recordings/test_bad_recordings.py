@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tests.recordings.helpers import path_at, write_bag, write_csv
 from typer.testing import CliRunner
 
-from tests.recordings.helpers import path_at, write_bag, write_csv
 from tipcast.cli.main import app
 
 T = np.arange(50) / 100.0

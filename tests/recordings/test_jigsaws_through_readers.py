@@ -14,9 +14,9 @@ import json
 from pathlib import Path
 
 import pytest
+from tests.data_writers import jigsaws_exports
 from typer.testing import CliRunner
 
-from tests.data_writers import jigsaws_exports
 from tipcast.cli.main import app
 
 pytestmark = [pytest.mark.jigsaws, pytest.mark.slow]
@@ -51,7 +51,8 @@ def _max_diff(a, b, where: str = "") -> float:
     return 0.0
 
 
-def test_jigsaws_through_csv_parquet_and_mcap_gives_the_native_rows(jigsaws_root: Path, tmp_path: Path) -> None:
+def test_jigsaws_through_csv_parquet_and_mcap_gives_the_native_rows(jigsaws_root: Path, tmp_path: Path
+                                                                     ) -> None:
     jigsaws_exports.main([str(jigsaws_root), str(tmp_path / "exports")])
     _run([*EVALUATE, "--data", str(jigsaws_root), "--json", str(tmp_path / "native.json")])
     native = _rows(tmp_path / "native.json")

@@ -80,7 +80,7 @@ def _values(msg: object, msgtype: str) -> list[float]:
     return [lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]
 
 
-def _decode(reader, conn, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _decode(reader, conn, where: str, cdr: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(header stamps ns, log times ns, values) of one topic."""
     raws, logs = [], []
     for _c, log_ns, raw in reader.messages(connections=[conn]):
@@ -89,7 +89,7 @@ def _decode(reader, conn, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarra
     if not raws:
         raise RecordingError(f"{where}, topic {conn.topic}: no messages (empty)")
     n_doubles = 6 if conn.msgtype == TWIST else 7
-    fast = _fast(raws, conn.msgtype, n_doubles) if conn.msgtype != "" else None
+    fast = _fast(raws, conn.msgtype, n_doubles) if cdr else None  # ROS 1 is not CDR
     if fast is not None:
         for i in (0, len(raws) - 1):  # the bulk layout must agree with rosbags' decoder
             msg = reader.deserialize(raws[i], conn.msgtype)
@@ -124,7 +124,7 @@ def read_bag(path: Path) -> tuple[dict[str, Track], list[str]]:
     from rosbags.highlevel import AnyReader  # imported here: only bag users pay for it
     from rosbags.typesys import Stores, get_typestore
 
-    where, notes = str(path), []
+    where, notes, cdr = str(path), [], path.suffix.lower() != ".bag"
     try:
         with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
             conns = reader.connections
@@ -135,11 +135,11 @@ def read_bag(path: Path) -> tuple[dict[str, Track], list[str]]:
             twists = _pick([c for c in conns if c.msgtype == TWIST], "twist")
             tracks = {}
             for arm, conn in poses.items():
-                stamps, logs, v = _decode(reader, conn, where)
+                stamps, logs, v = _decode(reader, conn, where, cdr)
                 fields = {"position": v[:, :3], "rotation": _rotations(v[:, 3:7])}
                 track_t = _times(stamps, logs, notes, conn.topic)
                 if arm in twists:
-                    ts, tl, tv = _decode(reader, twists[arm], where)
+                    ts, tl, tv = _decode(reader, twists[arm], where, cdr)
                     tt = _times(ts, tl, notes, twists[arm].topic)
                     if len(tt) != len(track_t) or not np.array_equal(tt, track_t):
                         notes.append(f"{twists[arm].topic}: stamps differ from {conn.topic}; "
