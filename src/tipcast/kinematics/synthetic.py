@@ -20,7 +20,10 @@ Master / PSM coupling (fixed, documented, tested):
 with ``motion_scale = 0.5``: on the real knot-tying data the ratio of PSM to master step sizes is
 0.41-0.61 per axis and the speed percentiles differ by ~0.5 (benchmarks/data_facts.py).
 
-Velocity columns: linear velocity is the central difference of position (m/s, ``np.gradient`` at 30 Hz)
+Any rate (``SyntheticConfig.rate_hz``, default 30 Hz): durations are in seconds, so a trial at 1 kHz is the
+same motion sampled 33 times as often (``tipcast.kinematics.recordings.synthetic`` adds jitter and pauses).
+
+Velocity columns: linear velocity is the central difference of position (m/s, ``np.gradient`` at the rate)
 plus a little sensor noise while moving; angular velocity is the central difference of the rotation,
 ``log(R[t+1] R[t-1]^T) / (2 dt)`` in the base frame (rad/s). Values are rounded to 1e-6, as in the files.
 
@@ -37,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from tipcast.kinematics.schema import DT, FRAME_RATE_HZ, N_COLUMNS, field
+from tipcast.kinematics.schema import FRAME_RATE_HZ, N_COLUMNS, field
 from tipcast.kinematics.trial import Trial
 
 SIDES = ("left", "right")
@@ -48,10 +51,12 @@ TASK = "Synthetic"
 class SyntheticConfig:
     """Generator parameters; defaults put the data-facts numbers in the range of real knot tying."""
 
-    min_frames: int = 1000
+    min_frames: int = 1000  # trial length, counted at 30 Hz (scaled to rate_hz: the same seconds)
     max_frames: int = 2500
+    rate_hz: float = FRAME_RATE_HZ  # sample rate; every duration below is in seconds, so any rate works
+    decimals: int = 6  # values are rounded as in the JIGSAWS files (use more at high rates: 1 um steps)
     motion_scale: float = 0.5  # PSM displacement / master displacement
-    lag_frames: int = 1  # PSM follows the master this many frames late
+    lag_frames: int = 1  # PSM follows the master this many frames (at 30 Hz) late
     grip_scale: float = 0.6  # PSM gripper angle / master gripper angle (real std ratio ~0.6)
     # PSM workspace: way-points ~ centre + N(0, workspace_std) per axis (real PSM position std 1.1-1.4 cm)
     workspace_std_m: float = 0.013
@@ -99,7 +104,7 @@ def _tip_path(rng: np.random.Generator, n: int, centre: np.ndarray, cfg: Synthet
     while t < n:
         kind = kinds[rng.choice(3, p=probs / probs.sum())]
         lo, hi = {"reach": cfg.reach_s, "loop": cfg.loop_s, "pause": cfg.pause_s}[kind]
-        k = max(2, round(rng.uniform(lo, hi) * tempo * FRAME_RATE_HZ))
+        k = max(2, round(rng.uniform(lo, hi) * tempo * cfg.rate_hz))
         if k > n - t:  # no room to finish a movement (a cut one would end mid-flight): hold to the end
             kind, k = "pause", n - t
         s = _min_jerk(k)[:, None]
@@ -122,7 +127,7 @@ def _tip_path(rng: np.random.Generator, n: int, centre: np.ndarray, cfg: Synthet
                 seg_p = c + r * (np.cos(phi) * u + np.sin(phi) * v)
                 theta_target = theta + cfg.twist_per_turn_rad * turns * axis
             # wobble: a few slow sinusoids under a window that is 0 at both ends (pauses stay frozen)
-            tt = np.arange(k) * DT
+            tt = np.arange(k) * (1.0 / cfg.rate_hz)
             freqs = rng.uniform(1.5, 4.0, (3, 1))
             wobble = np.sin(2 * np.pi * freqs * tt + rng.uniform(0, 2 * np.pi, (3, 1))).T
             window = np.sin(np.pi * np.arange(1, k + 1) / k)[:, None] ** 2
@@ -140,8 +145,8 @@ def _gripper(rng: np.random.Generator, n: int, cfg: SyntheticConfig) -> np.ndarr
     g = np.empty(n)
     level = cfg.grip_closed
     g[:] = level
-    t = int(rng.exponential(cfg.grip_interval_s) * FRAME_RATE_HZ)
-    k = max(2, round(cfg.grip_transition_s * FRAME_RATE_HZ))
+    t = int(rng.exponential(cfg.grip_interval_s) * cfg.rate_hz)
+    k = max(2, round(cfg.grip_transition_s * cfg.rate_hz))
     closed = True
     while t < n:
         base = cfg.grip_open if closed else cfg.grip_closed
@@ -150,16 +155,16 @@ def _gripper(rng: np.random.Generator, n: int, cfg: SyntheticConfig) -> np.ndarr
         g[t:t + m] = level + _min_jerk(k)[:m] * (target - level)
         g[t + m:] = target
         level, closed = target, not closed
-        t += m + 1 + int(rng.exponential(cfg.grip_interval_s) * FRAME_RATE_HZ)
+        t += m + 1 + int(rng.exponential(cfg.grip_interval_s) * cfg.rate_hz)
     return g
 
 
-def _angular_velocity(R: Rotation) -> np.ndarray:
+def _angular_velocity(R: Rotation, dt: float) -> np.ndarray:
     """Base-frame angular velocity (rad/s) of a rotation sequence by central differences."""
     n = len(R)
     nxt = np.minimum(np.arange(n) + 1, n - 1)
     prv = np.maximum(np.arange(n) - 1, 0)
-    span = (nxt - prv) * DT
+    span = (nxt - prv) * dt
     return (R[nxt] * R[prv].inv()).as_rotvec() / span[:, None]
 
 
@@ -169,7 +174,7 @@ def _lagged(x: np.ndarray, lag: int) -> np.ndarray:
 
 def _linear_velocity(rng: np.random.Generator, pos: np.ndarray, moving: np.ndarray,
                      cfg: SyntheticConfig) -> np.ndarray:
-    vel = np.gradient(pos, DT, axis=0)
+    vel = np.gradient(pos, 1.0 / cfg.rate_hz, axis=0)
     noise = rng.normal(0, 1, vel.shape) * cfg.velocity_noise * vel.std(0)
     return vel + noise * moving[:, None]
 
@@ -177,9 +182,9 @@ def _linear_velocity(rng: np.random.Generator, pos: np.ndarray, moving: np.ndarr
 def synthetic_trial(name: str, user: str, rng: np.random.Generator, cfg: SyntheticConfig,
                     tempo: float = 1.0) -> Trial:
     """One synthetic trial (all 76 columns) drawn from ``rng``."""
-    n = int(rng.integers(cfg.min_frames, cfg.max_frames + 1))
+    n = round(int(rng.integers(cfg.min_frames, cfg.max_frames + 1)) * cfg.rate_hz / FRAME_RATE_HZ)
     frames = np.zeros((n, N_COLUMNS))
-    s, lag = cfg.motion_scale, cfg.lag_frames
+    s, lag = cfg.motion_scale, round(cfg.lag_frames * cfg.rate_hz / FRAME_RATE_HZ)
     for i, side in enumerate(SIDES):
         psm_centre, master_centre = np.array(cfg.psm_centre_m[i]), np.array(cfg.master_centre_m[i])
         q, theta, moving = _tip_path(rng, n, psm_centre, cfg, tempo)
@@ -199,10 +204,10 @@ def synthetic_trial(name: str, user: str, rng: np.random.Generator, cfg: Synthet
             frames[:, field(arm, "position")] = pos
             frames[:, field(arm, "rotation")] = R.as_matrix().reshape(n, 9)
             frames[:, field(arm, "linear_velocity")] = _linear_velocity(rng, pos, mov, cfg)
-            frames[:, field(arm, "angular_velocity")] = _angular_velocity(R)
+            frames[:, field(arm, "angular_velocity")] = _angular_velocity(R, 1.0 / cfg.rate_hz)
             frames[:, field(arm, "gripper")] = grip[:, None]
-    frames = np.round(frames, 6)  # the release's files carry 6 decimals
-    return Trial(name=name, task=TASK, user=user, frames=frames, skill="", grs=None)
+    frames = np.round(frames, cfg.decimals)  # the release's files carry 6 decimals
+    return Trial(name=name, task=TASK, user=user, frames=frames, skill="", grs=None, rate_hz=cfg.rate_hz)
 
 
 def synthetic_task(seed: int = 0, n_users: int = 8, trials_per_user: int = 4,

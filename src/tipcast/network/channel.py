@@ -106,10 +106,11 @@ class ChannelTrace:
         return self.arrival_s - self.send_s
 
 
-def _simulate(cfg: ChannelConfig, n: int, rng: np.random.Generator) -> ChannelTrace:
+def _simulate(cfg: ChannelConfig, n: int, rng: np.random.Generator,
+              interval_s: float = PACKET_INTERVAL_S) -> ChannelTrace:
     # Loss first, then delay: adding a delay to a condition leaves its loss pattern unchanged.
     lost = np.zeros(n, dtype=bool) if cfg.loss is None else np.asarray(cfg.loss.sample(n, rng), dtype=bool)
-    send = np.arange(n) * PACKET_INTERVAL_S
+    send = np.arange(n) * interval_s  # one packet per tick, at the trial's rate
     delay = np.zeros(n) if cfg.delay is None else cfg.delay.sample(n, rng)
     arrival = np.where(lost, np.nan, send + delay)
     received = ~lost
@@ -170,6 +171,6 @@ def network_features(trace: ChannelTrace) -> np.ndarray:
 def transmit(trial: Trial, condition: str | ChannelConfig, seed: int) -> ReceivedStream:
     """Send ``trial`` through one realisation of ``condition``; reproducible from (condition, trial, seed)."""
     cfg = resolve_condition(condition)
-    trace = _simulate(cfg, len(trial), trace_rng(cfg.key, trial.name, seed))
+    trace = _simulate(cfg, len(trial), trace_rng(cfg.key, trial.name, seed), 1.0 / trial.rate_hz)
     return ReceivedStream(trial=trial, received=trace.received, features=network_features(trace),
                           condition=cfg.key, seed=seed)
