@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
 from tests.recordings.helpers import path_at
+
 from tipcast.kinematics.recordings import Recording, Track, grid
 from tipcast.kinematics.recordings.grid import pause_threshold
 from tipcast.kinematics.recordings.synthetic import synthetic_recordings
