@@ -15,7 +15,12 @@ from tipcast.kinematics.recordings import ImportOptions, Mapping, is_dataset, lo
 from tipcast.kinematics.recordings.dataset import read_manifest
 from tipcast.kinematics.recordings.importer import import_dataset, prepare
 from tipcast.kinematics.recordings.mapping import ONE_ARM, ArmColumns, parse_columns
-from tipcast.kinematics.recordings.summary import plot_trial, summary_lines
+from tipcast.kinematics.recordings.summary import (
+    dataset_positions,
+    plot_trial,
+    segment_positions,
+    summary_lines,
+)
 
 Opt = typer.Option
 
@@ -119,7 +124,7 @@ def import_command(
     if is_dataset(out):
         shutil.rmtree(out / "trials", ignore_errors=True)  # re-import: no stale trial from the last one
     manifest = import_dataset(src, out, opts)
-    for line in summary_lines(read_dataset(out), manifest):
+    for line in summary_lines(manifest, *dataset_positions(out, manifest)):
         typer.echo(line)
     typer.echo(f"wrote {out / 'manifest.json'} and {len(manifest['trials'])} trial files; use --data {out}")
 
@@ -147,14 +152,16 @@ def inspect_command(
 ) -> None:
     """Summarise a recording or a dataset: trials, users, duration, rate, jitter, pauses, ranges, problems."""
     if is_dataset(src):
-        manifest, trials = read_manifest(src), read_dataset(src, task)
+        manifest = read_manifest(src)
+        positions = dataset_positions(src, manifest)
     else:
         m = build_mapping(mapping, time, time_unit, unit, arm, velocity, None, position, delimiter, header,
                           files, names)
         segments, manifest = prepare(src, _options(task, user, rate, pause, m))
-        trials = [s.to_trial() for s in segments]
-    for line in summary_lines(trials, manifest):
+        positions = segment_positions(segments)
+    for line in summary_lines(manifest, *positions):
         typer.echo(line)
     if plot is not None:
+        trials = read_dataset(src, task) if is_dataset(src) else [s.to_trial() for s in segments]
         name = plot_trial(trials, manifest, trial, plot)
         typer.echo(f"wrote {plot} (trial {name})")

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.parquet as pq
 
 from tipcast.kinematics.schema import field as column_slice
 from tipcast.kinematics.trial import Trial
@@ -13,15 +14,42 @@ from tipcast.kinematics.trial import Trial
 MAX_NOTES = 10
 
 
-def summary_lines(trials: list[Trial], manifest: dict[str, Any]) -> list[str]:
+def segment_positions(segments: list) -> tuple[dict[str, np.ndarray], int]:
+    """(block -> all PSM/master positions of the grid segments, ticks): what ``summary_lines`` needs,
+    without building 76-column frames (an hour at 1 kHz would be 2 GB of them)."""
+    blocks: dict[str, list[np.ndarray]] = {}
+    for seg in segments:
+        for (block, name), values in seg.columns.items():
+            if name == "position":
+                blocks.setdefault(block, []).append(values)
+    return {b: np.concatenate(v) for b, v in blocks.items()}, sum(len(s.t) for s in segments)
+
+
+def dataset_positions(root: Path, manifest: dict[str, Any]) -> tuple[dict[str, np.ndarray], int]:
+    """The same for an imported dataset, reading only the position columns of its trial files."""
+    blocks: dict[str, list[np.ndarray]] = {}
+    ticks = 0
+    for entry in manifest["trials"]:
+        path = root / entry["file"]
+        names = pq.read_schema(path).names
+        wanted = [n for n in names if ".position." in n]
+        table = pq.read_table(path, columns=wanted)
+        ticks += table.num_rows
+        for block in sorted({n.split(".")[0] for n in wanted}):
+            cols = [f"{block}.position.{c}" for c in "xyz"]
+            blocks.setdefault(block, []).append(np.column_stack([table.column(c).to_numpy() for c in cols]))
+    return {b: np.concatenate(v) for b, v in blocks.items()}, ticks
+
+
+def summary_lines(manifest: dict[str, Any], positions: dict[str, np.ndarray], ticks: int) -> list[str]:
     """A plain-text summary: trials, users, duration, rate and jitter, pauses, per-arm ranges, problems."""
     rate = float(manifest["rate_hz"])
-    ticks = sum(len(t) for t in trials)
     per_trial = manifest.get("per_trial", [])
     lines = [
         f"source: {manifest.get('source', {}).get('path', '?')}",
-        f"trials: {len({e['trial'] for e in manifest['trials']})} ({len(trials)} segments between pauses); "
-        f"users: {', '.join(u or '?' for u in manifest['users'])}; tasks: {', '.join(manifest['tasks'])}",
+        f"trials: {len({e['trial'] for e in manifest['trials']})} ({len(manifest['trials'])} segments "
+        f"between pauses); users: {', '.join(u or '?' for u in manifest['users'])}; "
+        f"tasks: {', '.join(manifest['tasks'])}",
         f"duration: {ticks / rate:.1f} s on the grid ({ticks} ticks)",
     ]
     if per_trial:
@@ -36,7 +64,9 @@ def summary_lines(trials: list[Trial], manifest: dict[str, Any]) -> list[str]:
     total = sum(p["end_s"] - p["start_s"] for p in pauses)
     lines.append(f"pauses: {len(pauses)} longer than {manifest.get('pause_s', 0):g} s, {total:.1f} s in all")
     for block, arm in sorted((b, a) for a, b in manifest.get("arms", {}).items()):
-        pos = np.concatenate([t.frames[:, column_slice(block, "position")] for t in trials]) * 1e3
+        if block not in positions:
+            continue
+        pos = positions[block] * 1e3
         lo, hi = pos.min(axis=0), pos.max(axis=0)
         ranges = ", ".join(f"{c} {a:.1f}..{b:.1f}" for c, a, b in zip("xyz", lo, hi, strict=True))
         lines.append(f"arm {arm} -> {block}: position (mm) {ranges}")
