@@ -8,7 +8,8 @@ whose stamp is unset (0) gets its log time, and ``notes`` says how many did.
 
 The messages of a ROS 2 bag are decoded in bulk with numpy when every message of a topic has the same
 size (one frame id): the CDR layout of these three fixed messages is simple, and rosbags' per-message
-deserialisation (~20 µs) would make an hour at 1 kHz take minutes. The first and last message of each
+deserialisation (~20 µs) would make an hour at 1 kHz take minutes; an mcap file's messages are also read
+in bulk (``mcap_fast``). The first and last message of each
 topic are checked against rosbags' own decoder; any other case takes that decoder message by message.
 """
 
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tipcast.kinematics.recordings.mcap_fast import read_mcap
 from tipcast.kinematics.recordings.recording import RecordingError, Track
 
 POSE = "geometry_msgs/msg/PoseStamped"
@@ -54,15 +56,15 @@ def _cdr_offset(raw: bytes, strings: int) -> int:
     return pos + (-(pos - 4)) % 8
 
 
-def _fast(raws: list[bytes], msgtype: str, n_doubles: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """(stamps ns, doubles) decoded in bulk, or None when the bulk layout does not apply."""
-    size = len(raws[0])
-    if raws[0][:2] != b"\x00\x01" or any(len(r) != size for r in raws):  # CDR little-endian, one size
+def _fast(buf: np.ndarray, msgtype: str, n_doubles: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(stamps ns, doubles) of ``buf`` ((n, size) uint8 CDR messages) in bulk, or None when the bulk layout
+    does not apply."""
+    first = buf[0].tobytes()
+    if first[:2] != b"\x00\x01":  # CDR little-endian
         return None
-    off = _cdr_offset(raws[0], 2 if msgtype == TRANSFORM else 1)
-    if off + 8 * n_doubles > size:
+    off = _cdr_offset(first, 2 if msgtype == TRANSFORM else 1)
+    if off + 8 * n_doubles > buf.shape[1]:
         return None
-    buf = np.frombuffer(b"".join(raws), np.uint8).reshape(len(raws), size)
     sec = buf[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
     nsec = buf[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
     values = buf[:, off:off + 8 * n_doubles].copy().view("<f8")
@@ -80,19 +82,30 @@ def _values(msg: object, msgtype: str) -> list[float]:
     return [lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]
 
 
-def _decode(reader, conn, where: str, cdr: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(header stamps ns, log times ns, values) of one topic."""
+def _messages(reader, conn, where: str, bulk: dict | None) -> tuple[np.ndarray, np.ndarray | list[bytes]]:
+    """(log times ns, messages: (n, size) uint8 when they share one size, else a list of bytes)."""
+    if bulk is not None and conn.topic in bulk:
+        return bulk[conn.topic]
     raws, logs = [], []
     for _c, log_ns, raw in reader.messages(connections=[conn]):
         raws.append(raw)
         logs.append(log_ns)
-    if not raws:
+    if raws and len({len(r) for r in raws}) == 1:
+        return np.array(logs, np.int64), np.frombuffer(b"".join(raws), np.uint8).reshape(len(raws), -1)
+    return np.array(logs, np.int64), raws
+
+
+def _decode(reader, conn, where: str, cdr: bool, bulk: dict | None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(header stamps ns, log times ns, values) of one topic."""
+    logs, raws = _messages(reader, conn, where, bulk)
+    if len(raws) == 0:
         raise RecordingError(f"{where}, topic {conn.topic}: no messages (empty)")
     n_doubles = 6 if conn.msgtype == TWIST else 7
-    fast = _fast(raws, conn.msgtype, n_doubles) if cdr else None  # ROS 1 is not CDR
+    fast = _fast(raws, conn.msgtype, n_doubles) if cdr and isinstance(raws, np.ndarray) else None
     if fast is not None:
         for i in (0, len(raws) - 1):  # the bulk layout must agree with rosbags' decoder
-            msg = reader.deserialize(raws[i], conn.msgtype)
+            msg = reader.deserialize(raws[i].tobytes(), conn.msgtype)
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             if stamp != fast[0][i] or not np.array_equal(np.array(_values(msg, conn.msgtype)), fast[1][i]):
                 fast = None
@@ -101,14 +114,19 @@ def _decode(reader, conn, where: str, cdr: bool) -> tuple[np.ndarray, np.ndarray
         stamps, rows = [], []
         for i, raw in enumerate(raws):
             try:
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg = reader.deserialize(bytes(raw), conn.msgtype)
             except Exception as e:  # rosbags raises several types for a malformed message
                 raise RecordingError(f"{where}, topic {conn.topic}, message {i + 1}: cannot be decoded "
                                      f"({type(e).__name__}: {e})") from None
             stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
             rows.append(_values(msg, conn.msgtype))
         fast = (np.array(stamps, np.int64), np.array(rows, float))
-    return fast[0], np.array(logs, np.int64), fast[1]
+    return fast[0], logs, fast[1]
+
+
+def _bulk_mcap(path: Path) -> dict | None:
+    files = [path] if path.suffix.lower() == ".mcap" else sorted(path.glob("*.mcap")) if path.is_dir() else []
+    return read_mcap(files[0]) if len(files) == 1 else None
 
 
 def _times(stamps: np.ndarray, logs: np.ndarray, notes: list[str], topic: str) -> np.ndarray:
@@ -133,13 +151,14 @@ def read_bag(path: Path) -> tuple[dict[str, Track], list[str]]:
                 topics = ", ".join(sorted(f"{c.topic} ({c.msgtype})" for c in conns)) or "none"
                 raise RecordingError(f"{where}: no PoseStamped or TransformStamped topic (topics: {topics})")
             twists = _pick([c for c in conns if c.msgtype == TWIST], "twist")
+            bulk = _bulk_mcap(path) if cdr else None
             tracks = {}
             for arm, conn in poses.items():
-                stamps, logs, v = _decode(reader, conn, where, cdr)
+                stamps, logs, v = _decode(reader, conn, where, cdr, bulk)
                 fields = {"position": v[:, :3], "rotation": _rotations(v[:, 3:7])}
                 track_t = _times(stamps, logs, notes, conn.topic)
                 if arm in twists:
-                    ts, tl, tv = _decode(reader, twists[arm], where, cdr)
+                    ts, tl, tv = _decode(reader, twists[arm], where, cdr, bulk)
                     tt = _times(ts, tl, notes, twists[arm].topic)
                     if len(tt) != len(track_t) or not np.array_equal(tt, track_t):
                         notes.append(f"{twists[arm].topic}: stamps differ from {conn.topic}; "
