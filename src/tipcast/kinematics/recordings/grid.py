@@ -131,6 +131,16 @@ def _overlap(tracks: dict[str, Track], where: str) -> tuple[float, float]:
     return start, end
 
 
+def _merged(spans: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    out: list[tuple[float, float]] = []
+    for a, b in sorted(spans):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
 def _kept_runs(kept: np.ndarray) -> list[tuple[int, int]]:
     edges = np.flatnonzero(np.diff(np.concatenate([[0], kept.astype(np.int8), [0]])))
     return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
@@ -169,7 +179,7 @@ def grid(rec: Recording, rate_hz: float | None = None, pause_s: float | None = N
             a, b = tr.t[i], tr.t[i + 1]
             report.pauses.append((float(a), float(b)))
             kept &= ~((ticks > a + SNAP * dt) & (ticks < b - SNAP * dt))
-    report.pauses.sort()
+    report.pauses = _merged(report.pauses)  # the same pause seen by several arms counts once
     ok = np.concatenate(gaps_ok)
     report.interval_std_s = float(ok.std()) if len(ok) else 0.0
     columns: dict[tuple[str, str], np.ndarray] = {}
