@@ -45,8 +45,12 @@ def pause_threshold(rate_hz: float, pause_s: float | None = None) -> float:
 
 
 def median_rate(tracks: list[Track]) -> float:
-    gaps = np.concatenate([np.diff(tr.t) for tr in tracks])
-    return float(f"{1.0 / float(np.median(gaps)):.6g}")
+    """1 / the median interval between distinct sorted stamps of all ``tracks``, to 6 significant digits."""
+    gaps = []
+    for tr in tracks:
+        d = np.diff(np.sort(tr.t))
+        gaps.append(d[d > 0])
+    return float(f"{1.0 / float(np.median(np.concatenate(gaps))):.6g}")
 
 
 @dataclass
@@ -109,16 +113,23 @@ def _interp(t: np.ndarray, values: np.ndarray, ticks: np.ndarray, dt: float, rot
     j = np.clip(np.searchsorted(t, ticks), 1, len(t) - 1)
     lo, hi = t[j - 1], t[j]
     near_lo, near_hi = np.abs(ticks - lo) <= SNAP * dt, np.abs(hi - ticks) <= SNAP * dt
-    exact = near_lo | near_hi
-    out = np.where(near_hi[:, None], values[j], values[j - 1])
-    inexact = ~exact
-    if inexact.any():
-        if rotation:
-            slerp = Slerp(t, Rotation.from_matrix(values.reshape(-1, 3, 3)))
-            out[inexact] = slerp(ticks[inexact]).as_matrix().reshape(-1, 9)
-        else:
-            w = ((ticks - lo) / (hi - lo))[inexact, None]
-            out[inexact] = values[j - 1][inexact] + w * (values[j][inexact] - values[j - 1][inexact])
+    inexact = ~(near_lo | near_hi)
+    if not inexact.any():  # on the grid already (JIGSAWS): the samples as they are
+        return values[np.where(near_hi, j, j - 1)]
+    if rotation:
+        out = values[np.where(near_hi, j, j - 1)]
+        slerp = Slerp(t, Rotation.from_matrix(values.reshape(-1, 3, 3)))
+        out[inexact] = slerp(ticks[inexact]).as_matrix().reshape(-1, 9)
+        return out
+    # in place, two arrays of the output's size at most (an hour at 1 kHz: 86 MB each)
+    out = values[j - 1]
+    step = values[j]
+    step -= out
+    step *= ((ticks - lo) / (hi - lo))[:, None]
+    out += step
+    del step
+    out[near_lo] = values[(j - 1)[near_lo]]
+    out[near_hi] = values[j[near_hi]]
     return out
 
 

@@ -123,10 +123,18 @@ def grid_all(recordings: list[Recording], opts: ImportOptions
     """Each recording on the grid at one shared rate (pooled median unless ``opts.rate_hz``)."""
     if not recordings:
         raise RecordingError("no trials to import (check --task and the names pattern)")
+    for rec in recordings:  # the errors ``clean`` names, before the rate needs the stamps
+        for arm, tr in rec.arms.items():
+            if len(tr.t) < 2 or not np.isfinite(tr.t).all():
+                clean(tr, arm)
     rate = opts.rate_hz
     if rate is None:
-        rate = median_rate([clean(tr, arm) for rec in recordings for arm, tr in rec.arms.items()])
-    return [grid(rec, rate, opts.pause_s) for rec in recordings], rate
+        rate = median_rate([tr for rec in recordings for tr in rec.arms.values()])
+    out = []
+    for rec in recordings:
+        out.append(grid(rec, rate, opts.pause_s))
+        rec.arms.clear()  # the raw samples are on the grid now: free them before the next trial
+    return out, rate
 
 
 def prepare(src: Path, opts: ImportOptions) -> tuple[list[Segment], dict[str, Any]]:

@@ -124,9 +124,11 @@ def clean(track: Track, arm: str) -> Track:
     keep = np.ones(n, bool)
     keep[1:] = np.diff(t) > 0
     duplicates = int(n - keep.sum())
-    idx = order[keep]
-    if len(idx) < 2:
+    if keep.sum() < 2:
         raise RecordingError(f"{track.where(0)}: only one distinct time stamp for arm {arm}; need two")
+    if not reordered and not duplicates:  # the usual case: no copy (an hour at 1 kHz is 86 MB a field)
+        return Track(t=t, fields=track.fields, source=track.source, rows=track.rows, row_word=track.row_word)
+    idx = order[keep]
     rows = None if track.rows is None else track.rows[idx]
     return Track(t=t[keep], fields={k: v[idx] for k, v in track.fields.items()}, source=track.source,
                  rows=rows, row_word=track.row_word, reordered=reordered, duplicates=duplicates)
