@@ -48,6 +48,29 @@ def test_orientation_by_slerp() -> None:
     np.testing.assert_allclose(got[:, 2], seg.t, atol=1e-9)
 
 
+def test_slerp_equals_scipy() -> None:
+    from scipy.spatial.transform import Slerp
+
+    from tipcast.kinematics.recordings.grid import _slerp
+
+    t = np.arange(0, 5.0, 0.1)
+    rots = Rotation.random(len(t), random_state=3)
+    ticks = np.arange(0, 4.9, 0.037)
+    j = np.searchsorted(t, ticks, side="right")
+    w = (ticks - t[j - 1]) / (t[j] - t[j - 1])
+    q = rots.as_quat()
+    got = Rotation.from_quat(_slerp(q[j - 1], q[j], w)).as_matrix()
+    np.testing.assert_allclose(got, Slerp(t, rots)(ticks).as_matrix(), atol=1e-12)
+
+
+def test_quaternion_orientation_becomes_rotation_columns() -> None:
+    t = np.arange(0, 2.0, 0.01)
+    quat = Rotation.from_rotvec(np.outer(t, [0, 1.0, 0])).as_quat()
+    (seg,), _ = grid(_rec(t, orientation=quat), rate_hz=33.0)
+    got = Rotation.from_matrix(seg.columns[("psm_left", "rotation")].reshape(-1, 3, 3)).as_rotvec()
+    np.testing.assert_allclose(got[:, 1], seg.t, atol=1e-9)
+
+
 def test_pauses_split_the_trial_and_no_segment_spans_one() -> None:
     t = np.arange(1000) / 100.0
     t = t[(t < 3.0) | (t > 3.5)]  # a 0.5 s pause

@@ -85,7 +85,7 @@ def _values(msg: object, msgtype: str) -> list[float]:
 def _messages(reader, conn, where: str, bulk: dict | None) -> tuple[np.ndarray, np.ndarray | list[bytes]]:
     """(log times ns, messages: (n, size) uint8 when they share one size, else a list of bytes)."""
     if bulk is not None and conn.topic in bulk:
-        return bulk[conn.topic]
+        return bulk.pop(conn.topic)  # popped: each topic's bytes are freed once decoded
     raws, logs = [], []
     for _c, log_ns, raw in reader.messages(connections=[conn]):
         raws.append(raw)
@@ -155,7 +155,7 @@ def read_bag(path: Path) -> tuple[dict[str, Track], list[str]]:
             tracks = {}
             for arm, conn in poses.items():
                 stamps, logs, v = _decode(reader, conn, where, cdr, bulk)
-                fields = {"position": v[:, :3], "rotation": _rotations(v[:, 3:7])}
+                fields = {"position": v[:, :3], "orientation": v[:, 3:7]}
                 track_t = _times(stamps, logs, notes, conn.topic)
                 if arm in twists:
                     ts, tl, tv = _decode(reader, twists[arm], where, cdr, bulk)
@@ -173,12 +173,3 @@ def read_bag(path: Path) -> tuple[dict[str, Track], list[str]]:
     except Exception as e:  # rosbags' ReaderError, struct errors, ... for a corrupt or unknown bag
         raise RecordingError(f"{where}: not a readable ROS bag ({type(e).__name__}: {e})") from None
     return tracks, notes
-
-
-def _rotations(quat: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    ok = np.isfinite(quat).all(axis=1) & (np.linalg.norm(quat, axis=1) > 0)
-    out = np.full((len(quat), 9), np.nan)
-    out[ok] = Rotation.from_quat(quat[ok]).as_matrix().reshape(-1, 9)
-    return out

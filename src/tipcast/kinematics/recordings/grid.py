@@ -5,7 +5,7 @@
 - Ticks: ``start + k / rate`` from the latest first sample of any arm to the earliest last one (arms on
   their own clocks share only that span; none at all is an error).
 - Values: linear interpolation between the two samples around a tick, orientation by slerp
-  (``scipy.spatial.transform.Slerp``). A tick within 1e-6 of an interval of a sample takes that sample as
+  (slerp of quaternions, ``_slerp``). A tick within 1e-6 of an interval of a sample takes that sample as
   it is, so a recording already on the grid (JIGSAWS) passes bit-identical.
 - Pause: any arm without a sample for longer than ``pause_s`` (default ``max(0.1 s, 5 intervals)``: the
   operator off the pedal, a dropped connection). Ticks inside a pause are not made up; they split the
@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from tipcast.kinematics.recordings.recording import (
     PSM_BLOCKS,
@@ -109,18 +109,49 @@ def segment_trial(name: str, user: str, task: str, rate_hz: float, n: int,
                  source=source)
 
 
-def _interp(t: np.ndarray, values: np.ndarray, ticks: np.ndarray, dt: float, rotation: bool) -> np.ndarray:
+def _slerp(qa: np.ndarray, qb: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Unit quaternions (n, 4) a -> b at fractions w. By hand, as scipy's ``Slerp`` would precompute every
+    interval of the recording (5x slower on an hour at 1 kHz); the same formula, checked against ``Slerp``
+    in the tests."""
+    qa = qa / np.linalg.norm(qa, axis=1, keepdims=True)
+    qb = qb / np.linalg.norm(qb, axis=1, keepdims=True)
+    dot = (qa * qb).sum(axis=1)
+    qb = np.where((dot < 0)[:, None], -qb, qb)  # the shorter way round
+    theta = np.arccos(np.clip(np.abs(dot), -1.0, 1.0))[:, None]
+    w = w[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sa, sb = np.sin((1 - w) * theta) / np.sin(theta), np.sin(w * theta) / np.sin(theta)
+    small = theta[:, 0] < 1e-9  # (nearly) the same orientation: linear is exact to rounding
+    sa[small], sb[small] = 1 - w[small], w[small]
+    return sa * qa + sb * qb
+
+
+def _quat(mats: np.ndarray) -> np.ndarray:
+    return Rotation.from_matrix(mats.reshape(-1, 3, 3)).as_quat()
+
+
+def _matrix(quats: np.ndarray) -> np.ndarray:
+    return Rotation.from_quat(quats).as_matrix().reshape(-1, 9)
+
+
+def _interp(t: np.ndarray, values: np.ndarray, ticks: np.ndarray, dt: float, kind: str) -> np.ndarray:
+    """``values`` at ``ticks``: exact samples as they are, else linear ("linear"), slerp of rotation
+    matrices ("rotation") or of quaternions, returned as rotation matrices ("orientation")."""
     j = np.clip(np.searchsorted(t, ticks), 1, len(t) - 1)
     lo, hi = t[j - 1], t[j]
     near_lo, near_hi = np.abs(ticks - lo) <= SNAP * dt, np.abs(hi - ticks) <= SNAP * dt
     inexact = ~(near_lo | near_hi)
-    if not inexact.any():  # on the grid already (JIGSAWS): the samples as they are
+    if not inexact.any() and kind != "orientation":  # on the grid already (JIGSAWS): the samples as they are
         return values[np.where(near_hi, j, j - 1)]
-    if rotation:
+    if kind != "linear":
         out = values[np.where(near_hi, j, j - 1)]
-        slerp = Slerp(t, Rotation.from_matrix(values.reshape(-1, 3, 3)))
-        out[inexact] = slerp(ticks[inexact]).as_matrix().reshape(-1, 9)
-        return out
+        w = ((ticks - lo) / (hi - lo))[inexact]
+        a, b = values[(j - 1)[inexact]], values[j[inexact]]
+        if kind == "rotation":
+            out[inexact] = _matrix(_slerp(_quat(a), _quat(b), w))
+            return out
+        out[inexact] = _slerp(a, b, w)
+        return _matrix(out)
     # in place, two arrays of the output's size at most (an hour at 1 kHz: 86 MB each)
     out = values[j - 1]
     step = values[j]
@@ -196,7 +227,9 @@ def grid(rec: Recording, rate_hz: float | None = None, pause_s: float | None = N
     columns: dict[tuple[str, str], np.ndarray] = {}
     for arm, tr in tracks.items():
         for name, values in tr.fields.items():
-            columns[(blocks[arm], name)] = _interp(tr.t, values, ticks, dt, rotation=name == "rotation")
+            kind = name if name in ("rotation", "orientation") else "linear"
+            key = "rotation" if name == "orientation" else name
+            columns[(blocks[arm], key)] = _interp(tr.t, values, ticks, dt, kind)
     runs = [(a, b) for a, b in _kept_runs(kept) if b - a >= MIN_TICKS]
     report.dropped_segments = len(_kept_runs(kept)) - len(runs)
     segments = []

@@ -107,26 +107,45 @@ def _walk(buf: bytes | memoryview, pos: int, end: int, out: _Out, top: bool) -> 
     return True
 
 
+def _top_level(f, out: _Out) -> bool:
+    """The file's top-level records, one at a time (a chunk is ~1 MB: the file is never all in memory)."""
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            return True
+        op, length = head[0], struct.unpack_from("<Q", head, 1)[0]
+        if op == DATA_END:
+            return True
+        if op not in (CHANNEL, MESSAGE, CHUNK):
+            f.seek(length, 1)
+            continue
+        body = f.read(length)
+        if len(body) < length or not _walk(head + body, 0, 9 + length, out, top=True):
+            return False
+
+
 def read_mcap(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
     """topic -> (log times ns (n,), message bytes (n, size)) of every topic whose messages share one size,
-    in file order; None when the file is not a plain MCAP this reader handles."""
-    with open(path, "rb") as f:
-        buf = f.read()
-    if not buf.startswith(MAGIC):
-        return None
+    in log-time order; None when the file is not a plain MCAP this reader handles."""
     out = _Out()
-    try:
-        if not _walk(memoryview(buf), len(MAGIC), len(buf), out, top=True):
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
             return None
-    except (struct.error, ValueError, UnicodeDecodeError):
-        return None
+        try:
+            if not _top_level(f, out):
+                return None
+        except (struct.error, ValueError, UnicodeDecodeError):
+            return None
     result = {}
-    for cid, parts in out.parts.items():
-        sizes = {d.shape[1] for _, d in parts}
-        if cid not in out.topics or len(sizes) != 1:
+    for cid in list(out.parts):
+        parts = out.parts.pop(cid)
+        if cid not in out.topics or len({d.shape[1] for _, d in parts}) != 1:
             return None
         log = np.concatenate([p[0] for p in parts])
         data = np.concatenate([p[1] for p in parts])
-        order = np.argsort(log, kind="stable")  # chunks may overlap in time; rosbags yields by log time
-        result[out.topics[cid]] = (log[order], data[order])
+        del parts
+        if (np.diff(log) < 0).any():  # chunks may overlap in time; rosbags yields by log time
+            order = np.argsort(log, kind="stable")
+            log, data = log[order], data[order]
+        result[out.topics[cid]] = (log, data)
     return result

@@ -3,8 +3,8 @@
 A ``Recording`` is what every reader produces (delimited text, Parquet, ROS bags, the JIGSAWS layout):
 one trial, with its user, task and source, and per arm a ``Track``: sample times ``t`` in seconds
 (float64) and fields in SI units (``position`` in metres, ``linear_velocity`` in m/s, ``rotation`` as
-9 row-major matrix entries, ``angular_velocity`` in rad/s, ``gripper`` in rad). Only ``position`` is
-required. ``clean`` sorts out-of-order samples, drops duplicate stamps (both counted) and refuses what no
+9 row-major matrix entries or ``orientation`` as a quaternion x y z w, ``angular_velocity`` in rad/s,
+``gripper`` in rad). Only ``position`` is required. ``clean`` sorts out-of-order samples, drops duplicate stamps (both counted) and refuses what no
 reordering can explain; ``tipcast.kinematics.recordings.grid`` then puts the arms on one uniform tick grid.
 
 Arms are named as the source names them (``PSM1``, ``MTML``, ``left``); ``BLOCKS`` says which of the
@@ -25,6 +25,8 @@ WIDTH = {name: stop - start for name, (start, stop) in FIELDS.items()}
 #: a sample may arrive this late (seconds behind the latest stamp so far) and still be sorted in;
 #: anything later is a clock that jumped back (two files concatenated, a clock reset): an error
 MAX_REORDER_S = 0.5
+#: |value| bounds of each field (``schema.PHYSICAL_BOUNDS``; a quaternion's entries lie in [-1, 1])
+BOUNDS = {**PHYSICAL_BOUNDS, "orientation": (1.5, "")}
 #: source units -> SI factor
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "ns": 1e-9}
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6}
@@ -95,7 +97,11 @@ def _check_finite(track: Track, arm: str) -> None:
         if bad.any():
             i = int(np.argmax(bad))
             raise RecordingError(f"{track.where(i)}: {arm} {name} is not a number ({values[i].tolist()})")
-        bound, unit = PHYSICAL_BOUNDS[name]
+        if name == "orientation" and (np.linalg.norm(values, axis=1) < 0.5).any():
+            i = int(np.argmax(np.linalg.norm(values, axis=1) < 0.5))
+            raise RecordingError(f"{track.where(i)}: {arm} orientation {values[i].tolist()} is not a unit "
+                                 "quaternion (x y z w)")
+        bound, unit = BOUNDS[name]
         beyond = (np.abs(values) > bound).any(axis=1)
         if beyond.any():
             i = int(np.argmax(beyond))

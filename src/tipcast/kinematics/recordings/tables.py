@@ -15,7 +15,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
-from scipy.spatial.transform import Rotation
 
 from tipcast.kinematics.recordings.mapping import ONE_ARM, ArmColumns, Column, Mapping, auto_arms, auto_time
 from tipcast.kinematics.recordings.recording import RecordingError, Track, unit_factor
@@ -139,11 +138,6 @@ def _arm_fields(table: Table, cols: ArmColumns, scale: float) -> dict[str, np.nd
         values = np.column_stack([table.column(c) for c in cs])
         if name == "linear_velocity":
             values = values * scale
-        if name == "orientation":
-            ok = np.isfinite(values).all(axis=1) & (np.linalg.norm(values, axis=1) > 0)
-            mats = np.full((len(values), 9), np.nan)
-            mats[ok] = Rotation.from_quat(values[ok]).as_matrix().reshape(-1, 9)
-            name, values = "rotation", mats
         fields[name] = values
     return fields
 
