@@ -111,7 +111,8 @@ def main() -> None:
         wall, cpu, gib = timed_import(src, args.work / f"ds_{fmt}")
         load = os.getloadavg()[0]
         print(f"| {fmt} | {args.seconds:g} s x {RATE:g} Hz x 2 arms | {size / 2**20:.0f} MiB | "
-              f"wall {wall:.1f} s | CPU {cpu:.1f} s | {gib:.2f} GiB | load {load:.1f} on {os.cpu_count()} cores |")
+              f"wall {wall:.1f} s | CPU {cpu:.1f} s | {gib:.2f} GiB | load {load:.1f} on {os.cpu_count()} "
+              "cores |")
 
 
 if __name__ == "__main__":

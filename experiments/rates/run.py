@@ -39,17 +39,17 @@ def in_time(cid: str, rate: float) -> ChannelConfig:
     return ChannelConfig(loss=cfg.model(), name=f"{cid}@time")
 
 
-def trials_at(rate: float, per_user: int, seed: int = 0) -> list:
-    cfg = SyntheticConfig(min_frames=450, max_frames=600)  # 15-20 s a trial (2 per user) keeps 1 kHz small
+def trials_at(rate: float, per_user: int, frames: tuple[int, int], seed: int = 0) -> list:
+    cfg = SyntheticConfig(min_frames=frames[0], max_frames=frames[1])  # counted at 30 Hz: 15-20 s by default
     recs = synthetic_recordings(rate, seed=seed, n_users=8, trials_per_user=per_user, jitter=0.1, pauses=1,
                                 pause_s=0.5, config=cfg)
     gridded, grid_rate = grid_all(recs, ImportOptions())
     return [s.to_trial() for segs, _ in gridded for s in segs], grid_rate
 
 
-def run(rate: float, traces: int, with_time: bool, per_user: int) -> None:
+def run(rate: float, traces: int, with_time: bool, per_user: int, frames: tuple[int, int]) -> None:
     t0 = time.time()
-    trials, grid_rate = trials_at(rate, per_user)
+    trials, grid_rate = trials_at(rate, per_user, frames)
     split = split_by_user(trials)
     conds: list = list(PACKET_CONDITIONS)
     if with_time:
@@ -65,13 +65,14 @@ def run(rate: float, traces: int, with_time: bool, per_user: int) -> None:
         tick = time.time()
         for cell in iter_cells(spec_list, split, conds, traces=traces, progress=False, safety=safe):
             m = cell.metrics
-            rows.setdefault(m["estimator"], {})[m["condition"]] = m
+            cond = m["condition"]
+            rows.setdefault(m["estimator"], {})[cond if isinstance(cond, str) else cond.name] = m
             timing[m["estimator"]] = time.time() - tick
     dv = rows["damped-velocity"]
     print(f"\n## {rate:g} Hz (grid {grid_rate:g} Hz; {len(trials)} segments, test users "
           f"{','.join(split.users.test)}; K={traces}; {time.time() - t0:.0f} s; "
           f"{', '.join(f'{k} {v:.0f} s' for k, v in timing.items())})")
-    keys = [k if isinstance(k, str) else k.key for k in conds]
+    keys = names
 
     def line(label: str, values: list[str]) -> None:
         print(f"| {label} | " + " | ".join(values) + " |")
@@ -93,11 +94,12 @@ def main() -> None:
     ap.add_argument("--rates", default="100,250,1000")
     ap.add_argument("--traces", type=int, default=5)
     ap.add_argument("--time", action="store_true", help="also the conditions in time")
-    ap.add_argument("--per-user", type=int, default=2, help="trials per user (15-20 s each)")
+    ap.add_argument("--per-user", type=int, default=2, help="trials per user")
+    ap.add_argument("--frames", default="450,600", help="trial length range, frames at 30 Hz (15-20 s)")
     args = ap.parse_args()
     with threadpool_limits(1):
         for rate in (float(r) for r in args.rates.split(",")):
-            run(rate, args.traces, args.time, args.per_user)
+            run(rate, args.traces, args.time, args.per_user, tuple(int(x) for x in args.frames.split(",")))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ def test_bulk_reader_equals_rosbags(tmp_path: Path) -> None:
         for conn in reader.connections:
             pairs = [(log, raw) for _c, log, raw in reader.messages(connections=[conn])]
             logs, raws = [p[0] for p in pairs], [p[1] for p in pairs]
-            got_logs, got = bulk[conn.topic]
+            got_logs, got = bulk[conn.topic].arrays()
             assert list(got_logs) == list(logs)
             assert [r.tobytes() for r in got] == list(raws)
 

@@ -85,7 +85,7 @@ def _values(msg: object, msgtype: str) -> list[float]:
 def _messages(reader, conn, where: str, bulk: dict | None) -> tuple[np.ndarray, np.ndarray | list[bytes]]:
     """(log times ns, messages: (n, size) uint8 when they share one size, else a list of bytes)."""
     if bulk is not None and conn.topic in bulk:
-        return bulk.pop(conn.topic)  # popped: each topic's bytes are freed once decoded
+        return bulk.pop(conn.topic).arrays()  # popped: each topic's bytes are freed once decoded
     raws, logs = [], []
     for _c, log_ns, raw in reader.messages(connections=[conn]):
         raws.append(raw)

@@ -52,14 +52,23 @@ def segment_entry(seg: Segment) -> dict[str, Any]:
             "t0_s": float(seg.t[0]), "file": f"trials/{seg.name}.parquet"}
 
 
-def write_segment(out: Path, seg: Segment) -> None:
-    arrays, names = [pa.array(seg.t)], ["t"]
-    for (block, name), values in sorted(seg.columns.items()):
-        for j, col in enumerate(block_columns(block, name)):
-            arrays.append(pa.array(np.ascontiguousarray(values[:, j])))
-            names.append(col)
+def write_segment(out: Path, seg: Segment, rows: int = 1 << 18) -> None:
+    """One segment's Parquet file, ``rows`` ticks per row group (an hour at 1 kHz is never copied whole)."""
+    names = ["t"] + [c for (block, name) in sorted(seg.columns) for c in block_columns(block, name)]
     (out / "trials").mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_arrays(arrays, names=names), out / segment_entry(seg)["file"])
+    writer = None
+    for start in range(0, len(seg.t), rows):
+        sl = slice(start, start + rows)
+        arrays = [pa.array(seg.t[sl])]
+        for key in sorted(seg.columns):
+            values = seg.columns[key][sl]
+            arrays += [pa.array(np.ascontiguousarray(values[:, j])) for j in range(values.shape[1])]
+        table = pa.Table.from_arrays(arrays, names=names)
+        if writer is None:
+            writer = pq.ParquetWriter(out / segment_entry(seg)["file"], table.schema)
+        writer.write_table(table)
+    if writer is not None:
+        writer.close()
 
 
 def write_manifest(out: Path, manifest: dict[str, Any]) -> None:

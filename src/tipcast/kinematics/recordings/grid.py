@@ -38,6 +38,7 @@ PAUSE_MIN_S = 0.1
 PAUSE_INTERVALS = 5
 MIN_TICKS = 2
 SNAP = 1e-6  # a tick this close to a sample (in intervals) takes the sample as it is
+BLOCK = 1 << 18  # ticks slerped at a time
 
 
 def pause_threshold(rate_hz: float, pause_s: float | None = None) -> float:
@@ -144,14 +145,20 @@ def _interp(t: np.ndarray, values: np.ndarray, ticks: np.ndarray, dt: float, kin
     if not inexact.any() and kind != "orientation":  # on the grid already (JIGSAWS): the samples as they are
         return values[np.where(near_hi, j, j - 1)]
     if kind != "linear":
-        out = values[np.where(near_hi, j, j - 1)]
-        w = ((ticks - lo) / (hi - lo))[inexact]
-        a, b = values[(j - 1)[inexact]], values[j[inexact]]
-        if kind == "rotation":
-            out[inexact] = _matrix(_slerp(_quat(a), _quat(b), w))
-            return out
-        out[inexact] = _slerp(a, b, w)
-        return _matrix(out)
+        exact = values[np.where(near_hi, j, j - 1)]
+        out = exact if kind == "rotation" else np.empty((len(ticks), 9))
+        w = (ticks - lo) / (hi - lo)
+        for start in range(0, len(ticks), BLOCK):  # in blocks: slerp's temporaries stay ~100 MB
+            sl = slice(start, start + BLOCK)
+            idx = np.flatnonzero(inexact[sl]) + start
+            a, b = values[j[idx] - 1], values[j[idx]]
+            if kind == "rotation":
+                out[idx] = _matrix(_slerp(_quat(a), _quat(b), w[idx]))
+            else:
+                q = exact[sl].copy()
+                q[idx - start] = _slerp(a, b, w[idx])
+                out[sl] = _matrix(q)
+        return out
     # in place, two arrays of the output's size at most (an hour at 1 kHz: 86 MB each)
     out = values[j - 1]
     step = values[j]

@@ -124,9 +124,28 @@ def _top_level(f, out: _Out) -> bool:
             return False
 
 
-def read_mcap(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
-    """topic -> (log times ns (n,), message bytes (n, size)) of every topic whose messages share one size,
-    in log-time order; None when the file is not a plain MCAP this reader handles."""
+class Topic:
+    """One topic's messages as read, in parts; ``arrays`` joins them (and frees the parts), so that only one
+    topic at a time exists twice in memory."""
+
+    def __init__(self, parts: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        self._parts = parts
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(log times ns (n,), message bytes (n, size)) in log-time order."""
+        parts, self._parts = self._parts, []
+        log = np.concatenate([p[0] for p in parts])
+        data = np.concatenate([p[1] for p in parts])
+        del parts
+        if (np.diff(log) < 0).any():  # chunks may overlap in time; rosbags yields by log time
+            order = np.argsort(log, kind="stable")
+            log, data = log[order], data[order]
+        return log, data
+
+
+def read_mcap(path: Path) -> dict[str, Topic] | None:
+    """topic -> its messages (``Topic.arrays``) for every topic whose messages share one size; None when
+    the file is not a plain MCAP this reader handles."""
     out = _Out()
     with open(path, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
@@ -137,15 +156,8 @@ def read_mcap(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
         except (struct.error, ValueError, UnicodeDecodeError):
             return None
     result = {}
-    for cid in list(out.parts):
-        parts = out.parts.pop(cid)
+    for cid, parts in out.parts.items():
         if cid not in out.topics or len({d.shape[1] for _, d in parts}) != 1:
             return None
-        log = np.concatenate([p[0] for p in parts])
-        data = np.concatenate([p[1] for p in parts])
-        del parts
-        if (np.diff(log) < 0).any():  # chunks may overlap in time; rosbags yields by log time
-            order = np.argsort(log, kind="stable")
-            log, data = log[order], data[order]
-        result[out.topics[cid]] = (log, data)
+        result[out.topics[cid]] = Topic(parts)
     return result
