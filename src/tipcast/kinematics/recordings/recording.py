@@ -5,7 +5,8 @@ one trial, with its user, task and source, and per arm a ``Track``: sample times
 (float64) and fields in SI units (``position`` in metres, ``linear_velocity`` in m/s, ``rotation`` as
 9 row-major matrix entries or ``orientation`` as a quaternion x y z w, ``angular_velocity`` in rad/s,
 ``gripper`` in rad). Only ``position`` is required. ``clean`` sorts out-of-order samples, drops duplicate
-stamps (both counted) and refuses what no reordering can explain; ``tipcast.kinematics.recordings.grid`` then puts the arms on one uniform tick grid.
+stamps (both counted) and refuses what no reordering can explain; ``tipcast.kinematics.recordings.grid``
+then puts the arms on one uniform tick grid.
 
 Arms are named as the source names them (``PSM1``, ``MTML``, ``left``); ``BLOCKS`` says which of the
 76-column JIGSAWS blocks each name fills when a recording becomes ``Trial`` frames (``arm_blocks``).
