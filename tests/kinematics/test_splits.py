@@ -52,3 +52,16 @@ def test_louo_folds(trials) -> None:
 def test_louo_needs_three_users(trials) -> None:
     with pytest.raises(KinematicsError, match="at least 3 users"):
         louo_folds([t for t in trials if t.user in "BC"])
+
+
+def test_users_with_other_names_are_split_by_position() -> None:
+    from dataclasses import replace
+
+    from tipcast.kinematics import synthetic_task
+    from tipcast.kinematics.splits import positional_split
+
+    assert positional_split(list("BCDEFGHI")) == PROTOCOL_SPLIT  # the protocol's positions
+    trials = [replace(t, user=f"S{ord(t.user) - 65}") for t in synthetic_task(trials_per_user=1)]
+    split = split_by_user(trials)
+    assert split.users == UserSplit(train=("S1", "S3", "S5", "S6", "S7"), val=("S2",), test=("S4", "S8"))
+    assert {t.user for t in split.test} == {"S4", "S8"}

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 from tipcast.kinematics.loader import KinematicsError
 from tipcast.kinematics.trial import Trial
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -40,16 +43,34 @@ class Split:
     users: UserSplit
 
 
+def positional_split(users: Sequence[str]) -> UserSplit:
+    """The protocol's split by position for users with other names (an imported recording): sorted, the
+    2nd is validation, the 4th and the last are test (B..I: C; E, I, exactly PROTOCOL_SPLIT), the rest
+    train. Fewer than 5 users: the 2nd validates, the last tests."""
+    users = sorted(users)
+    if len(users) < 3:
+        raise KinematicsError(f"a split by user needs at least 3 users, got {users}")
+    test = (users[3], users[-1]) if len(users) >= 5 else (users[-1],)
+    val = (users[1],)
+    return UserSplit(train=tuple(u for u in users if u not in test + val), val=val, test=test)
+
+
 def split_by_user(trials: Sequence[Trial], split: UserSplit = PROTOCOL_SPLIT) -> Split:
     """Partition ``trials`` by user. Trials of users named in no split are left out (e.g. an extra user
-    in another task); any split that ends up empty raises KinematicsError naming it."""
+    in another task); any split that ends up empty raises KinematicsError naming it. With the default
+    split and none of its users present (a recording whose users have other names), the split is
+    ``positional_split`` of the users present, with a logged warning naming it."""
+    present = sorted({t.user for t in trials})
+    if split is PROTOCOL_SPLIT and present and not set(present) & {*split.train, *split.val, *split.test}:
+        split = positional_split(present)
+        log.warning("users %s are not JIGSAWS': split by position, train %s, validation %s, test %s",
+                    ",".join(present), ",".join(split.train), ",".join(split.val), ",".join(split.test))
     parts: dict[str, list[Trial]] = {"train": [], "val": [], "test": []}
     owner = {u: part for part in parts for u in getattr(split, part)}
     for trial in trials:
         part = owner.get(trial.user)
         if part is not None:
             parts[part].append(trial)
-    present = sorted({t.user for t in trials})
     for part, members in parts.items():
         if not members:
             raise KinematicsError(f"split {part!r} is empty: no trial of users {getattr(split, part)} "
