@@ -10,10 +10,13 @@ import time
 
 import numpy as np
 import pytest
-from tests.runtime.dds import dds_env, need_dds, start_observer  # noqa: F401  (dds_env is a fixture)
+from tests.runtime import dds
+from tests.runtime.dds import need_dds, start_observer
 
 need_dds()
-rosbags_typesys = pytest.importorskip("rosbags.typesys", reason="rosbags not installed (pip install tipcast[ros])")
+rosbags_typesys = pytest.importorskip("rosbags.typesys",
+                                      reason="rosbags not installed (pip install tipcast[ros])")
+dds_env = dds.dds_env  # the fixture
 
 from tipcast.bridge import messages as m  # noqa: E402  (after the skips: needs cyclonedds)
 from tipcast.bridge.ros import RosSink, domain_id  # noqa: E402
@@ -30,7 +33,8 @@ def _ros_pose(stamp_ns: int, frame_id: str, pos: list[float], quat: list[float])
     sec, nsec = divmod(stamp_ns, 1_000_000_000)
     header = _ros("std_msgs/msg/Header", stamp=_ros("builtin_interfaces/msg/Time", sec=sec, nanosec=nsec),
                   frame_id=frame_id)
-    pose = _ros("geometry_msgs/msg/Pose", position=_ros("geometry_msgs/msg/Point", x=pos[0], y=pos[1], z=pos[2]),
+    pose = _ros("geometry_msgs/msg/Pose",
+                position=_ros("geometry_msgs/msg/Point", x=pos[0], y=pos[1], z=pos[2]),
                 orientation=_ros("geometry_msgs/msg/Quaternion", x=quat[0], y=quat[1], z=quat[2], w=quat[3]))
     return _ros("geometry_msgs/msg/PoseStamped", header=header, pose=pose)
 
@@ -41,9 +45,10 @@ def _rosbags_cdr(msg: object) -> bytes:
 
 def _tick(rng: np.random.Generator, frame_tick: bool = True) -> TickOut:
     q = rng.normal(size=(2, 4))
-    return TickOut(t_s=1.25, stamp_ns=1_766_400_000_123_456_789, seq=37, frame_tick=frame_tick, received=True,
-                   estimate=rng.normal(size=6), radius=np.array([0.002, np.inf]), command=rng.normal(size=6),
-                   state=np.array([1, 3], dtype=np.int8), rotation=q / np.linalg.norm(q, axis=1, keepdims=True))
+    return TickOut(t_s=1.25, stamp_ns=1_766_400_000_123_456_789, seq=37, frame_tick=frame_tick,
+                   received=True, estimate=rng.normal(size=6), radius=np.array([0.002, np.inf]),
+                   command=rng.normal(size=6), state=np.array([1, 3], dtype=np.int8),
+                   rotation=q / np.linalg.norm(q, axis=1, keepdims=True))
 
 
 @pytest.mark.parametrize("frame_id", ["", "a", "PSM1_base", "PSM12_base", "long/frame_name_x"])
