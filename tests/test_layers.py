@@ -17,6 +17,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "tipcast"
 LAYERS = {
     "__main__": 10,  # ``python -m tipcast``: runs the CLI
     "cli": 9,
+    "bridge": 8.5,  # tipcast patient / surgeon and the ROS transport: on the runtime, under the CLI
     "benchmark": 8,
     "training": 7, "runtime": 7,
     "safety": 6.5,  # bounds and governor sit on an estimator's output

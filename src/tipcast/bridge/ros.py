@@ -150,6 +150,10 @@ class RosSink:
         self._state_msg.data = [int(s) for s in tick.state]
         self._state.write(self._state_msg)
 
+    def subscribers(self) -> int:
+        """How many readers the servo_cp writers are matched with (the fewer of the two)."""
+        return min(len(w.get_matched_subscriptions()) for w in self._poses) if self._poses else 0
+
     def poll_operator(self) -> bool | None:
         """The last ``operator_present`` heard (None if never): read between ticks, off the tick path."""
         if self._reader is not None:

@@ -11,8 +11,10 @@ from tipcast.cli import (  # noqa: F401  (imported for their @app.command side e
     demo,
     evaluate,
     export,
+    patient,
     readme,
     simulate,
+    surgeon,
     train,
     tune,
 )

@@ -96,9 +96,10 @@ class DemoConfig:
 
 
 class PatientSocket:
-    """The patient's UDP socket: a large receive buffer (read back) and the kernel's drop count."""
+    """The patient's UDP socket: a large receive buffer (read back) and the kernel's drop count.
+    ``host``: the address to bind (the demo's 127.0.0.1; ``tipcast patient --listen`` any)."""
 
-    def __init__(self, port: int, rcvbuf_bytes: int = RCVBUF_BYTES) -> None:
+    def __init__(self, port: int, rcvbuf_bytes: int = RCVBUF_BYTES, host: str = LOOPBACK) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.rcvbuf_requested = rcvbuf_bytes
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
@@ -109,7 +110,7 @@ class PatientSocket:
             self.kernel_drops: int | None = 0
         except OSError:  # not Linux: no drop counter; reported as None ("unknown"), never as 0
             self.kernel_drops = None
-        self.sock.bind((LOOPBACK, port))
+        self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.address: tuple[str, int] = self.sock.getsockname()
 

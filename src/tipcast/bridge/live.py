@@ -1,0 +1,240 @@
+"""The patient's pipeline, one tick at a time: receive checks, estimate, bound, governor; watchdog, rejoin.
+
+``LivePipeline`` wraps the live path that ``tipcast demo`` runs (``runtime.Receiver`` in front of a
+``StreamingEstimator`` with a ``LiveSafety``), so every datagram gets the same checks (HMAC, replay window,
+too early, plausibility) and every frame tick the same estimate, radius and command. Two additions for a
+program that runs unattended in front of a robot:
+
+- **watchdog** (``hold``): while set, every frame tick's governor sees an infinite radius, so a lost tick
+  brakes to rest and holds instead of following the estimator's prediction (the patient sets it when no
+  valid packet came for ``--watchdog-s``; the first valid packet clears it);
+- **rejoin** (``start(first_seq, command)``): a pipeline that starts mid-stream (after a restart, or after
+  the surgeon came back far ahead) starts its estimator and bound afresh at ``first_seq`` — online state
+  is *reset*, not restored — while the governor starts *at rest at the last command sent* (from the
+  ``CommandSnapshot``), so the first commands are a governed rejoin: they converge on the received
+  position within the step, speed, acceleration and box limits instead of jumping there.
+
+Frames and ticks. Packets are frames of the recording at its rate (30 Hz for JIGSAWS; the v1 wire format's
+rate). The patient may tick faster (``--rate``): a tick that reaches a frame's due time runs the
+pipeline for it (``frame_tick``); a tick between frames extrapolates that frame's command along its last
+governed step, ``c_k + f·(c_k − c_{k−1})`` for the fraction f ∈ [0, 1] of the frame elapsed, clipped to
+the box. Sampled at the frame ticks, the command stream is exactly the governor's (the limits are checked
+there); between them it moves on a straight line at the governor's last speed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import mmap
+import os
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from tipcast.estimators.base import Estimator
+from tipcast.kinematics.schema import field
+from tipcast.kinematics.splits import Split
+from tipcast.runtime.packet import PacketError, decode
+from tipcast.runtime.receiver import Receiver
+from tipcast.runtime.session import calibrate_live, fit_estimator
+from tipcast.runtime.streaming import LiveSafety, SafeTick, StreamingEstimator
+from tipcast.safety import ConformalBound, Limits
+from tipcast.safety.governor import WAITING
+
+_INF2 = np.full(2, np.inf)
+#: the two PSM rotation matrices of a frame, [left, right] (the quaternions of the ROS poses)
+ROTATIONS = (field("psm_left", "rotation"), field("psm_right", "rotation"))
+
+
+class HoldableSafety(LiveSafety):
+    """``LiveSafety`` whose governor can be told to hold (the watchdog): the bound runs as always."""
+
+    hold = False
+
+    def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> SafeTick:
+        radius = self.bound.step(frame, estimate)
+        gov_radius = _INF2 if self.hold and frame is None else radius
+        command, state = self.governor.step(estimate, gov_radius, frame is not None)
+        return SafeTick(estimate, radius, command, state, frame is not None)
+
+    def start_at(self, command: np.ndarray) -> None:
+        """Start the (freshly reset) governor at rest at ``command`` instead of at the first packet.
+        (Sets the governor's per-arm command state; a public ``Governor`` method would be the better home.)"""
+        for a, arm in enumerate(self.governor._arms):
+            arm.c = arm.clip(np.asarray(command[3 * a:3 * a + 3], float).tolist())
+            arm.u = [0.0, 0.0, 0.0]
+
+
+@dataclass
+class PatientModel:
+    """What a patient needs before the first packet: the fitted estimator, the calibrated bound, the
+    governor's limits, and where they came from. Saved and loaded whole (``save`` / ``load``) so that a
+    restart does not refit or recalibrate."""
+
+    estimator: Estimator
+    bound: ConformalBound
+    limits: Limits
+    source: str
+    adaptive: bool = True
+    r_max: float | None = None
+
+    def save(self, directory: Path | str) -> Path:
+        """Write ``pipeline.pkl`` (mode 0600: it is code-bearing, load only your own) atomically."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        path, tmp = d / "pipeline.pkl", d / "pipeline.pkl.tmp"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(self, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+        return path
+
+    @staticmethod
+    def load(directory: Path | str) -> PatientModel:
+        path = Path(directory) / "pipeline.pkl"
+        if not path.is_file():
+            raise FileNotFoundError(f"no saved pipeline at {path}")
+        if path.stat().st_mode & 0o022:
+            raise ValueError(f"{path} is writable by others: refusing to unpickle it (chmod 600)")
+        with path.open("rb") as f:
+            model = pickle.load(f)  # noqa: S301  (our own file, mode-checked above)
+        if not isinstance(model, PatientModel):
+            raise ValueError(f"{path} does not hold a tipcast patient pipeline")
+        return model
+
+
+def build_model(split: Split, estimator: str | None = None, checkpoint: str | None = None,
+                backend: str = "eager") -> PatientModel:
+    """Fit and calibrate what the demo runs: a classical estimator by name (default damped velocity) or a
+    checkpoint's network inside ``combined``; the bound calibrated on the validation user only, the
+    governor's limits from the training users (``runtime.session``)."""
+    est = fit_estimator(estimator, checkpoint, split.train, backend, val=split.val)
+    bound, limits, source = calibrate_live(est, split)
+    return PatientModel(est, bound, limits, source)
+
+
+class CommandSnapshot:
+    """The last command sent, in a memory-mapped file: written every tick (a 64-byte store, no system call)
+    and kept by the kernel's page cache when the process is killed (-9 included), so a restarted patient
+    resumes from where the robot was last told to be. Layout: float64 [valid flag, seq, command (6)]."""
+
+    SIZE = 8 * 8
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            if os.fstat(fd).st_size != self.SIZE:
+                os.ftruncate(fd, self.SIZE)
+            self._mm = mmap.mmap(fd, self.SIZE)
+        finally:
+            os.close(fd)
+        self._a = np.frombuffer(self._mm, dtype=np.float64)
+
+    def read(self, limits: Limits | None = None) -> tuple[int, np.ndarray] | None:
+        """(seq, command) of the last tick written, or None (never written, corrupt, outside the box)."""
+        a = self._a.copy()
+        if a[0] != 1.0 or not np.isfinite(a).all():
+            return None
+        cmd = a[2:]
+        if limits is not None and (np.any(cmd < limits.lo) or np.any(cmd > limits.hi)):
+            return None
+        return int(a[1]), cmd
+
+    def write(self, seq: int, command: np.ndarray) -> None:
+        self._a[2:] = command
+        self._a[1] = seq
+        self._a[0] = 1.0
+
+    def close(self) -> None:
+        self._a = None  # type: ignore[assignment]
+        self._mm.close()
+
+
+class LivePipeline:
+    """Datagrams in, one ``SafeTick`` per frame out (see the module docstring); ``start`` before the first
+    frame tick."""
+
+    def __init__(self, model: PatientModel, key: bytes | None, capacity: int = 256, *,
+                 insecure: bool = False) -> None:
+        self.model = model
+        self.safety = HoldableSafety(model.bound, model.limits, model.adaptive, model.r_max)
+        self.streaming = StreamingEstimator(model.estimator, capacity=capacity, safety=self.safety)
+        self.receiver = Receiver(self.streaming, key=key, insecure=insecure)
+        self.key = key
+        self.rotation: np.ndarray | None = None  # (2, 4) quaternions of the last received frame
+        self.last: SafeTick | None = None
+        self.last_seq = -1  # the frame of ``last``
+        self.prev_command: np.ndarray | None = None
+        self.started = False
+        self.rejoined_from: np.ndarray | None = None
+
+    @property
+    def hold(self) -> bool:
+        return self.safety.hold
+
+    @hold.setter
+    def hold(self, value: bool) -> None:
+        self.safety.hold = value
+
+    def peek_seq(self, data: bytes) -> int | None:
+        """The sequence number of an authentic datagram (None if it is not one); changes nothing."""
+        try:
+            return decode(data, self.key).seq
+        except PacketError:
+            return None
+
+    def start(self, first_seq: int, command: np.ndarray | None = None) -> None:
+        """Start (or restart) the stream at frame ``first_seq``: estimator and bound afresh; the governor at
+        rest at ``command`` (the last command sent) if given, else at the first packet. The receiver's
+        replay window and counters carry on (a restart must never re-accept an old packet)."""
+        self.streaming.first_tick = first_seq
+        self.streaming.reset()
+        self.receiver.features.reset()
+        if command is not None:
+            self.safety.start_at(command)
+        self.rejoined_from = None if command is None else np.array(command, float)
+        self.last, self.prev_command, self.started = None, None, True
+
+    def handle_datagram(self, data: bytes, arrival_ns: int) -> str:
+        """One datagram through the receiver's checks: "on_time", "late" or the rejection reason."""
+        return self.receiver.handle_datagram(data, arrival_ns)
+
+    @property
+    def next_frame(self) -> int:
+        return self.streaming.tick_index
+
+    def frame_tick(self) -> SafeTick:
+        """Run the pipeline for frame ``next_frame`` (the critical path: estimate, radius, command)."""
+        self.receiver.tick()
+        self.prev_command = None if self.last is None else self.last.command
+        assert self.streaming.last is not None
+        self.last = self.streaming.last
+        return self.last
+
+    def command_at(self, fraction: float) -> np.ndarray:
+        """The command ``fraction`` of a frame after the last frame tick (see the module docstring)."""
+        last = self.last
+        assert last is not None, "no frame tick yet"
+        if self.prev_command is None or fraction <= 0.0 or np.any(last.state == WAITING):
+            return last.command
+        f = min(fraction, 1.0)
+        c = last.command + f * (last.command - self.prev_command)
+        return np.clip(c, self.model.limits.lo, self.model.limits.hi)
+
+    def prepare(self, frame_seq: int | None = None) -> None:
+        """Between ticks, after a frame tick: the estimator's and the bound's deferred work, and the
+        orientation of frame ``frame_seq`` if it was received (scipy: off the critical path)."""
+        self.receiver.prepare()
+        if frame_seq is not None and self.last is not None and self.last.received:
+            # the frame is still in its ring slot (reused only ``capacity`` frames later)
+            frame = self.streaming._frames[frame_seq % self.streaming.capacity]
+            mats = np.stack([frame[s].reshape(3, 3) for s in ROTATIONS])
+            with contextlib.suppress(ValueError):  # a degenerate recorded matrix: keep the last orientation
+                self.rotation = Rotation.from_matrix(mats).as_quat()  # (x, y, z, w): ROS's order
+
+
+__all__ = ["CommandSnapshot", "build_model", "HoldableSafety", "LivePipeline", "PatientModel", "ROTATIONS"]
