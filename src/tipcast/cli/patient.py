@@ -135,11 +135,13 @@ def patient_command(
                    err=True)
 
     patient = Patient(config, LivePipeline(model, key_bytes), FanOut(sinks), snapshot, recorder, on_listen)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: patient.stop())
+    # a clean exit with the summary on SIGINT / SIGTERM (the previous handlers come back afterwards)
+    previous = {sig: signal.signal(sig, lambda *_: patient.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         summary = patient.run()
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if recorder is not None:
             recorder.close()
         if snapshot is not None:

@@ -53,13 +53,17 @@ def surgeon_command(
     trials = load_trials(data, task)
     chosen = pick_trial(trials, split_by_user(trials).test, trial)
     n = len(chosen) if seconds is None else min(len(chosen), max(1, round(seconds * FRAME_RATE_HZ)))
-    stopped = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stopped.append(True))
+    stopped: list[bool] = []
+    previous = {sig: signal.signal(sig, lambda *_: stopped.append(True))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     typer.echo(f"tipcast surgeon: {chosen.name} ({n} frames, {n / FRAME_RATE_HZ:.1f} s) -> "
                f"{dest[0]}:{dest[1]}, condition {condition}", err=True)
-    report = send_recording(chosen.frames[:n], dest, key_bytes, channel, seed=seed, name=chosen.name,
-                            first_seq=first_seq, stop=lambda: bool(stopped))
+    try:
+        report = send_recording(chosen.frames[:n], dest, key_bytes, channel, seed=seed, name=chosen.name,
+                                first_seq=first_seq, stop=lambda: bool(stopped))
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     report["trial"] = chosen.name
     typer.echo(json.dumps(report, indent=2))
     if json_path is not None:

@@ -1,0 +1,57 @@
+"""Shared pieces of the patient / surgeon tests: a key file, a free port, a fitted model on synthetic data."""
+
+from __future__ import annotations
+
+import os
+import secrets
+import socket
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from tipcast.bridge.live import PatientModel, build_model
+from tipcast.bridge.surgeon import send_recording
+from tipcast.kinematics import load_or_synthesize, split_by_user
+from tipcast.kinematics.trial import Trial
+
+
+def key_file(directory: Path) -> tuple[Path, bytes]:
+    path = directory / "tipcast.key"
+    key = secrets.token_bytes(32)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(key)
+    return path, key
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def synthetic() -> tuple[PatientModel, Trial]:
+    """Damped velocity fitted on the synthetic task (calibrated on its user C), and a test-user trial."""
+    trials = load_or_synthesize(None, "Knot_Tying")
+    split = split_by_user(trials)
+    return build_model(split), split.test[0]
+
+
+def surgeon_thread(frames: np.ndarray, port: int, key: bytes, condition: str | None = "c3",
+                   delay_s: float = 0.0, first_seq: int = 0,
+                   host: str = "127.0.0.1") -> tuple[threading.Thread, dict]:
+    """``send_recording`` in a thread after ``delay_s``; the report lands in the returned dict."""
+    report: dict = {}
+    stop = threading.Event()
+
+    def run() -> None:
+        if stop.wait(delay_s):
+            return
+        report.update(send_recording(frames, (host, port), key, condition, first_seq=first_seq,
+                                     stop=stop.is_set))
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    report["_stop"] = stop
+    return t, report

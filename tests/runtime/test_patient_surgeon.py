@@ -1,0 +1,132 @@
+"""``tipcast patient`` and ``tipcast surgeon`` on loopback: sinks, counters, watchdog, recording, replay."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from tests.runtime.bridge_helpers import free_port, key_file, surgeon_thread, synthetic
+
+from tipcast.bridge.live import CommandSnapshot, LivePipeline
+from tipcast.bridge.patient import Patient, PatientConfig
+from tipcast.bridge.sinks import CSV_COLUMNS, CsvSink, FanOut, JsonlSink
+from tipcast.safety import STATES, count_violations
+
+HOLDING = STATES.index("holding")
+
+
+@pytest.fixture(scope="module")
+def model_and_trial():
+    return synthetic()
+
+
+def _run(model, trial, tmp_path: Path, seconds: float, send_s: float, rate: float = 100.0, sinks=(),
+         condition: str | None = "c3", snapshot=None, recorder=None, watchdog_s: float = 0.5):
+    _, key = key_file(tmp_path)
+    port = free_port()
+    frames = trial.frames[: round(send_s * 30)]
+    thread, report = surgeon_thread(frames, port, key, condition, delay_s=0.3)
+    cfg = PatientConfig(port=port, rate_hz=rate, seconds=seconds, watchdog_s=watchdog_s)
+    patient = Patient(cfg, LivePipeline(model, key), FanOut(list(sinks)), snapshot, recorder)
+    summary = patient.run()
+    thread.join(timeout=30)
+    return summary, patient, report, key
+
+
+def test_patient_counts_and_sinks(model_and_trial, tmp_path: Path) -> None:
+    model, trial = model_and_trial
+    jl, cs = tmp_path / "ticks.jsonl", tmp_path / "ticks.csv"
+    summary, patient, sent, _ = _run(model, trial, tmp_path, seconds=4.0, send_s=3.0,
+                                     sinks=[JsonlSink(jl), CsvSink(cs)])
+    # every datagram the surgeon's channel delivered was read, and each is accounted for
+    assert summary["datagrams"] == sent["delivered"] == sent["sent"] - sent["dropped"]
+    assert summary["on_time"] + summary["late"] + summary["rejected"] == summary["datagrams"]
+    assert summary["rejected"] == 0
+    arrays = patient.arrays()
+    assert arrays["received"].sum() <= summary["on_time"]
+    assert summary["limit_violations"] == count_violations(arrays["command"], model.limits) == 0
+    # one row per published tick, in both files; the file's frame ticks are the pipeline's frames
+    rows = [json.loads(line) for line in jl.read_text().splitlines()]
+    with cs.open() as f:
+        table = list(csv.reader(f))
+    assert table[0] == CSV_COLUMNS
+    assert len(table) - 1 == len(rows) == summary["ticks"] - summary["skipped_ticks"]
+    frame_rows = [r for r in rows if r["frame_tick"]]
+    assert len(frame_rows) <= summary["frames"]
+    assert all(np.isfinite(r["command"]).all() for r in rows)
+    # after the surgeon stops, the watchdog holds
+    assert summary["watchdog_trips"] >= 1 and rows[-1]["state"] == ["holding", "holding"]
+    # at 100 Hz with 30 Hz frames, about 3.3 ticks per frame
+    assert 2.5 < len(rows) / max(len(frame_rows), 1) < 4.5
+
+
+def test_between_frames_the_command_moves_along_the_last_step(model_and_trial, tmp_path: Path) -> None:
+    model, trial = model_and_trial
+    jl = tmp_path / "ticks.jsonl"
+    _run(model, trial, tmp_path, seconds=3.0, send_s=2.5, rate=120.0, sinks=[JsonlSink(jl)], condition=None)
+    rows = [json.loads(line) for line in jl.read_text().splitlines()]
+    lo, hi = model.limits.lo, model.limits.hi
+    cmds = np.array([r["command"] for r in rows])
+    assert np.all(cmds >= lo - 1e-12) and np.all(cmds <= hi + 1e-12)
+    # a tick between frames k and k+1 lies on the segment from c_k towards c_k + (c_k - c_{k-1})
+    frames = [i for i, r in enumerate(rows) if r["frame_tick"]]
+    checked = 0
+    for a, b, c in zip(frames, frames[1:], frames[2:], strict=False):
+        step = cmds[b] - cmds[a]
+        for i in range(b + 1, c):
+            off = cmds[i] - cmds[b]
+            if np.linalg.norm(step) > 1e-9 and rows[b]["state"] == ["tracking", "tracking"]:
+                f = float(off @ step / (step @ step))
+                assert -1e-9 <= f <= 1 + 1e-9 and np.allclose(off, f * step, atol=1e-12)
+                checked += 1
+    assert checked > 20
+
+
+def test_record_then_replay_gives_the_same_commands(model_and_trial, tmp_path: Path) -> None:
+    pytest.importorskip("rosbags", reason="rosbags not installed (pip install tipcast[ros])")
+    from tipcast.bridge.record import BagRecorder, read_bag, replay
+
+    model, trial = model_and_trial
+    bag = tmp_path / "run.mcap"
+    recorder = BagRecorder(bag)
+    summary, patient, _, key = _run(model, trial, tmp_path, seconds=3.5, send_s=3.0, recorder=recorder)
+    recorder.close()
+    recorded = read_bag(bag)
+    live = patient.arrays()
+    assert len(recorded["/tipcast/received"]) == summary["datagrams"]
+    assert len(recorded["/tipcast/command"]) == summary["frames"] == len(live["command"])
+    assert np.array_equal(np.stack([d for _, d in recorded["/tipcast/command"]]), live["command"])
+    again = replay(bag, LivePipeline(model, key))
+    assert again.shape == live["command"].shape
+    assert np.array_equal(again, live["command"])
+
+
+def test_snapshot_survives_and_rejoin_is_governed(model_and_trial, tmp_path: Path) -> None:
+    """A second patient started mid-stream from the first one's snapshot rejoins within the limits."""
+    model, trial = model_and_trial
+    snap = CommandSnapshot(tmp_path / "last_command.bin")
+    assert snap.read() is None
+    _, first, _, _ = _run(model, trial, tmp_path, seconds=2.0, send_s=2.0, snapshot=snap)
+    seq, last = snap.read(model.limits)
+    assert np.array_equal(last, first._out.command)
+    snap.close()
+    # the restarted patient: the surgeon is 5 s further on in the recording
+    later = trial.frames[150:]
+    snap2 = CommandSnapshot(tmp_path / "last_command.bin")
+    _, key = key_file(tmp_path)
+    port = free_port()
+    thread, _ = surgeon_thread(later[:90], port, key, None, delay_s=0.3, first_seq=seq + 150)
+    second = Patient(PatientConfig(port=port, rate_hz=30.0, seconds=3.0), LivePipeline(model, key),
+                     snapshot=snap2)
+    summary = second.run()
+    thread.join(timeout=30)
+    assert summary["started_from_snapshot"]
+    cmds = second.arrays()["command"]
+    states = second.arrays()["state"]
+    assert STATES[int(states[0, 0])] in ("rejoining", "tracking")
+    assert (states == STATES.index("rejoining")).any()  # it did not jump: it converged
+    assert count_violations(np.vstack([last, cmds]), model.limits) == 0
+    snap2.close()
