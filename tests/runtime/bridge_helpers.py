@@ -6,6 +6,7 @@ import os
 import secrets
 import socket
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_bound(port: int, timeout_s: float = 120.0, host: str = "127.0.0.1") -> bool:
+    """Wait until someone holds UDP ``port`` (our own bind then fails): the patient is listening."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                return True
+        time.sleep(0.05)
+    return False
+
+
 def synthetic() -> tuple[PatientModel, Trial]:
     """Damped velocity fitted on the synthetic task (calibrated on its user C), and a test-user trial."""
     trials = load_or_synthesize(None, "Knot_Tying")
@@ -40,13 +54,16 @@ def synthetic() -> tuple[PatientModel, Trial]:
 
 def surgeon_thread(frames: np.ndarray, port: int, key: bytes, condition: str | None = "c3",
                    delay_s: float = 0.0, first_seq: int = 0,
-                   host: str = "127.0.0.1") -> tuple[threading.Thread, dict]:
-    """``send_recording`` in a thread after ``delay_s``; the report lands in the returned dict."""
+                   host: str = "127.0.0.1", wait_for_patient: bool = False) -> tuple[threading.Thread, dict]:
+    """``send_recording`` in a thread after ``delay_s`` (and, with ``wait_for_patient``, once the port is
+    taken); the report lands in the returned dict."""
     report: dict = {}
     stop = threading.Event()
 
     def run() -> None:
         if stop.wait(delay_s):
+            return
+        if wait_for_patient and not wait_bound(port, host=host):
             return
         report.update(send_recording(frames, (host, port), key, condition, first_seq=first_seq,
                                      stop=stop.is_set))
