@@ -24,7 +24,7 @@ there); between them it moves on a straight line at the governor's last speed.
 
 from __future__ import annotations
 
-import contextlib
+import math
 import mmap
 import os
 import pickle
@@ -32,7 +32,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from tipcast.estimators.base import Estimator
 from tipcast.kinematics.schema import field
@@ -47,6 +46,33 @@ from tipcast.safety.governor import WAITING
 _INF2 = np.full(2, np.inf)
 #: the two PSM rotation matrices of a frame, [left, right] (the quaternions of the ROS poses)
 ROTATIONS = (field("psm_left", "rotation"), field("psm_right", "rotation"))
+
+
+def quaternion(m: list[float]) -> list[float] | None:
+    """The unit quaternion (x, y, z, w: ROS's order) of a row-major 3x3 rotation matrix, by Shepperd's
+    method (the largest of the four diagonal combinations, so no division by a small number), normalised;
+    None if the matrix is degenerate or not finite. By hand: scipy's ``Rotation.from_matrix`` takes ~0.8 ms
+    (it orthonormalises by SVD), this ~5 µs, and it runs once per received frame at 1 kHz."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    tr = m00 + m11 + m22
+    if tr >= max(m00, m11, m22):
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        q = [(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s] if s > 0 else None
+    elif m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        q = [0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s] if s > 0 else None
+    elif m11 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
+        q = [(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s] if s > 0 else None
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
+        q = [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s] if s > 0 else None
+    if q is None:
+        return None
+    n = math.sqrt(sum(x * x for x in q))
+    if not (math.isfinite(n) and n > 0):
+        return None
+    return [x / n for x in q]
 
 
 class HoldableSafety(LiveSafety):
@@ -227,14 +253,15 @@ class LivePipeline:
 
     def prepare(self, frame_seq: int | None = None) -> None:
         """Between ticks, after a frame tick: the estimator's and the bound's deferred work, and the
-        orientation of frame ``frame_seq`` if it was received (scipy: off the critical path)."""
+        orientation of frame ``frame_seq`` if it was received."""
         self.receiver.prepare()
         if frame_seq is not None and self.last is not None and self.last.received:
             # the frame is still in its ring slot (reused only ``capacity`` frames later)
             frame = self.streaming._frames[frame_seq % self.streaming.capacity]
-            mats = np.stack([frame[s].reshape(3, 3) for s in ROTATIONS])
-            with contextlib.suppress(ValueError):  # a degenerate recorded matrix: keep the last orientation
-                self.rotation = Rotation.from_matrix(mats).as_quat()  # (x, y, z, w): ROS's order
+            q = [quaternion(frame[s].tolist()) for s in ROTATIONS]
+            if all(x is not None for x in q):  # a degenerate recorded matrix: keep the last orientation
+                self.rotation = np.array(q)
 
 
-__all__ = ["CommandSnapshot", "build_model", "HoldableSafety", "LivePipeline", "PatientModel", "ROTATIONS"]
+__all__ = ["ROTATIONS", "CommandSnapshot", "HoldableSafety", "LivePipeline", "PatientModel", "build_model",
+           "quaternion"]
