@@ -4,26 +4,33 @@ Timeline. Nothing is commanded before the first authentic packet (seq s, arrivin
 due at ``a + (k − s)/rate_frames + playout``; the patient's own clock ticks every 1/``rate_hz`` from frame s's
 due time. Each tick (the critical path, timed): read what the socket holds, run the pipeline for every
 frame due by the tick's time (normally at most one; more only to catch up), publish the tick's command.
-Then, off the critical path: the estimator's and the bound's deferred work, the command snapshot, the
-sink's flush, the watchdog. A tick misses its deadline when its command is published more than
-``budget_s`` (default one tick period) after its due time; a tick the loop could not even start before
-the next one was due is skipped and counted as a miss too.
+Then, off the critical path: the command snapshot, the sink's flush, the watchdog, and the estimator's
+and the bound's deferred work (``prepare``: a neural forecast takes milliseconds) in a worker thread, so
+the ticks between two frames keep their deadlines while it runs. Datagrams read meanwhile are held and
+handed to the pipeline once it is done, before the next frame tick: the pipeline sees exactly the order
+it would see with ``prepare`` inline (``background_prepare=False``), so the numbers are the same.
+
+A tick misses its deadline when its command is published more than ``budget_s`` (default one tick
+period) after its due time; a tick the loop could not even start before the next one was due is skipped
+and counted as a miss too.
 
 Watchdog: no valid packet for ``watchdog_s`` → the governor holds (``LivePipeline.hold``) until one
 comes. A surgeon that comes back far ahead (its packets ``too_early`` for the ring) is rejoined: the
 pipeline restarts at its sequence number with the governor at rest at the last command.
 
-Stops after ``seconds`` (of ticking) or when ``stop()`` is called (the CLI's SIGINT/SIGTERM handler), and
-returns the summary.
+Stops ``seconds`` after it starts listening (waiting for the surgeon included) or when ``stop()`` is
+called (the CLI's SIGINT/SIGTERM handler), and returns the summary.
 """
 
 from __future__ import annotations
 
 import math
 import select
+import sys
 import time
 from collections import Counter
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -51,6 +58,7 @@ class PatientConfig:
     budget_s: float | None = None  # None: one tick period
     watchdog_s: float = 0.5
     first_packet_timeout_s: float | None = None  # None: wait as long as ``seconds`` allows (or forever)
+    background_prepare: bool = True  # the deferred work in a worker thread (see the module docstring)
     rcvbuf_bytes: int = RCVBUF_BYTES
 
     def __post_init__(self) -> None:
@@ -115,6 +123,9 @@ class Patient:
         self._frame_radius: list[np.ndarray] = []
         self._frame_estimate: list[np.ndarray] = []
         self._frame_seq: list[int] = []
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: Future | None = None  # the worker's prepare, while it runs
+        self._held: list[tuple[bytes, int]] = []  # datagrams read while it runs
 
     def stop(self) -> None:
         self._stop = True
@@ -137,6 +148,22 @@ class Patient:
     def _handle(self, sock: PatientSocket, data: bytes, now: int) -> None:
         if self.recorder is not None:
             self.recorder.received(now, data)
+        if self._pending is not None:  # the pipeline is busy in the worker: later, in arrival order
+            self._held.append((data, now))
+            return
+        self._use(data, now)
+
+    def _settle(self) -> None:
+        """Wait for the worker's prepare, then hand the pipeline what arrived meanwhile."""
+        if self._pending is None:
+            return
+        self._pending.result()  # re-raises the worker's exception, if any
+        self._pending = None
+        held, self._held = self._held, []
+        for data, arrival in held:
+            self._use(data, arrival)
+
+    def _use(self, data: bytes, now: int) -> None:
         pipe = self.pipe
         if not pipe.started or (pipe.hold and len(data) and self._far_ahead(data)):
             seq = pipe.peek_seq(data)
@@ -178,6 +205,8 @@ class Patient:
         pipe = self.pipe
         ran = None
         self._ran_now = []
+        if self._pending is not None and self._frame_due(pipe.next_frame) <= due:
+            self._settle()
         while self._frame_due(pipe.next_frame) <= due:
             seq = pipe.next_frame
             tick = pipe.frame_tick()
@@ -209,7 +238,10 @@ class Patient:
         """Off the critical path: deferred work, snapshot, flush, watchdog."""
         pipe, out = self.pipe, self._out
         if ran:
-            pipe.prepare(pipe.last_seq)
+            if self._pool is not None:
+                self._pending = self._pool.submit(pipe.prepare, pipe.last_seq)
+            else:
+                pipe.prepare(pipe.last_seq)
         if self.snapshot is not None:
             self.snapshot.write(out.seq, out.command)
         if self.recorder is not None:
@@ -227,11 +259,21 @@ class Patient:
         # --seconds counts from here: waiting for the surgeon is part of the run
         self.listen_ns = time.monotonic_ns()
         self.end_ns = None if cfg.seconds is None else self.listen_ns + round(cfg.seconds * NS)
+        switch = sys.getswitchinterval()
+        if cfg.background_prepare:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="tipcast-prepare")
+            # the worker's Python (a combined estimator's weighting) holds the GIL: let the tick take it
+            # back within 0.1 ms instead of the default 5 ms
+            sys.setswitchinterval(1e-4)
         try:
             if self.on_listen is not None:
                 self.on_listen(sock.address)
             self._loop(sock)
+            self._settle()
         finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+                sys.setswitchinterval(switch)
             sock.close()
             self.sink.close()
         return self.summary(sock)
