@@ -130,3 +130,16 @@ def test_snapshot_survives_and_rejoin_is_governed(model_and_trial, tmp_path: Pat
     assert (states == STATES.index("rejoining")).any()  # it did not jump: it converged
     assert count_violations(np.vstack([last, cmds]), model.limits) == 0
     snap2.close()
+
+
+def test_quaternion_matches_scipy() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from tipcast.bridge.live import quaternion
+
+    half_turns = [Rotation.from_euler(axis, 180, degrees=True) for axis in "xyz"]
+    for r in [*Rotation.random(200, random_state=0), Rotation.identity(), *half_turns]:
+        q = np.array(quaternion(r.as_matrix().ravel().tolist()))
+        ref = r.as_quat()
+        assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-12  # q and -q are one rotation
+    assert quaternion([0.0] * 9) is None and quaternion([float("nan")] * 9) is None
