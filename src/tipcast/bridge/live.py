@@ -51,8 +51,8 @@ ROTATIONS = (field("psm_left", "rotation"), field("psm_right", "rotation"))
 def quaternion(m: list[float]) -> list[float] | None:
     """The unit quaternion (x, y, z, w: ROS's order) of a row-major 3x3 rotation matrix, by Shepperd's
     method (the largest of the four diagonal combinations, so no division by a small number), normalised;
-    None if the matrix is not close to a rotation (|det − 1| ≥ 0.1) or not finite. By hand: scipy's ``Rotation.from_matrix`` takes ~0.8 ms
-    (it orthonormalises by SVD), this ~5 µs, and it runs once per received frame at 1 kHz."""
+    None if the matrix is not close to a rotation (|det − 1| ≥ 0.1) or not finite. By hand: scipy's
+    ``Rotation.from_matrix`` takes ~0.8 ms (it orthonormalises by SVD), this ~5 µs, once per frame."""
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
     det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20)
     if not abs(det - 1.0) < 0.1:  # not (close to) a rotation: zero, a reflection, NaN
