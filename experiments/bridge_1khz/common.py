@@ -36,13 +36,14 @@ def default_informer_checkpoint(split, directory: Path) -> Path:
     stats = compute_stats(streams, prior, fcfg, streams)
     cfg = TrainConfig(model="informer", model_params=params, features=fcfg)
     path = directory / "best.pt"
-    save_checkpoint(path, {"model_name": "informer", "model_params": params, "model_state": model.state_dict(),
-                           "config": cfg.to_dict(), "stats": stats.to_dict(), "prior": prior.to_dict()})
+    save_checkpoint(path, {"model_name": "informer", "model_params": params,
+                           "model_state": model.state_dict(), "config": cfg.to_dict(),
+                           "stats": stats.to_dict(), "prior": prior.to_dict()})
     return directory
 
 
 def pipeline_model(kind: str, data: Path | None = None) -> tuple[PatientModel, object]:
-    """("damped" | "combined") model fitted on ``data`` (JIGSAWS if present, else synthetic), and the split."""
+    """The ("damped" | "combined") model fitted on ``data`` (default JIGSAWS if present, else synthetic)."""
     root = data if data is not None else (JIGSAWS if (JIGSAWS / "Knot_Tying").is_dir() else None)
     split = split_by_user(load_or_synthesize(root, "Knot_Tying"))
     if kind == "damped":

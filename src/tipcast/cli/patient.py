@@ -49,10 +49,11 @@ def _key(path: Path) -> bytes:
 
 
 def _model(pipeline: Path | None, estimator: str | None, checkpoint: Path | None, data: Path | None,
-           task: str) -> PatientModel:
+           task: str, backend: str) -> PatientModel:
     if pipeline is not None and (pipeline / "pipeline.pkl").is_file():
         return PatientModel.load(pipeline)
-    model = build_model(load_split(data, task), estimator, None if checkpoint is None else str(checkpoint))
+    model = build_model(load_split(data, task), estimator, None if checkpoint is None else str(checkpoint),
+                        backend)
     if pipeline is not None:
         model.save(pipeline)
     return model
@@ -109,6 +110,7 @@ def patient_command(
     estimator: Annotated[str | None, typer.Option(help="registry name (default damped-velocity)")] = None,
     checkpoint: Annotated[Path | None, typer.Option(help="neural run dir / checkpoint (inside combined)")
                           ] = None,
+    backend: Annotated[str, typer.Option(help="for --checkpoint: eager, torchscript or onnx")] = "eager",
     pipeline: Annotated[Path | None, typer.Option(help="saved pipeline folder (created on the first start)")
                         ] = None,
     data: Annotated[Path | None, typer.Option(help="JIGSAWS root to fit and calibrate on (default: "
@@ -122,7 +124,8 @@ def patient_command(
     _check(estimator, checkpoint, jsonl, csv_path, rate, seconds, watchdog_s)
     host, port = parse_address(listen, "--listen")
     key_bytes = _key(key)
-    model = _model(pipeline, estimator, checkpoint, data, task)
+    # (an unknown --backend is refused where the checkpoint is loaded: importing the list loads torch)
+    model = _model(pipeline, estimator, checkpoint, data, task, backend)
     config = PatientConfig(host=host, port=port, rate_hz=rate, seconds=seconds, watchdog_s=watchdog_s,
                            playout_s=playout_ms / 1e3)
     snapshot = None if pipeline is None else CommandSnapshot(pipeline / "last_command.bin")
