@@ -143,3 +143,24 @@ def test_quaternion_matches_scipy() -> None:
         ref = r.as_quat()
         assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-12  # q and -q are one rotation
     assert quaternion([0.0] * 9) is None and quaternion([float("nan")] * 9) is None
+
+
+def test_a_restarted_patient_refuses_the_old_run_s_packets(model_and_trial, tmp_path: Path) -> None:
+    """Packets recorded from the first run, replayed to the restarted patient, are refused (replayed or
+    too old); the genuine stream that continues after them is used."""
+    model, trial = model_and_trial
+    snap = CommandSnapshot(tmp_path / "last_command.bin")
+    snap.write(200, trial.psm_position[200])
+    _, key = key_file(tmp_path)
+    port = free_port()
+    old, _ = surgeon_thread(trial.frames[:60], port, key, None, delay_s=0.3)  # seq 0..59: an old recording
+    new, _ = surgeon_thread(trial.frames[201:261], port, key, None, delay_s=2.5, first_seq=201)
+    patient = Patient(PatientConfig(port=port, rate_hz=30.0, seconds=5.0), LivePipeline(model, key),
+                      snapshot=snap)
+    summary = patient.run()
+    old.join(timeout=30)
+    new.join(timeout=30)
+    refused = summary["rejected_by_reason"]
+    assert refused.get("too_old", 0) + refused.get("replayed", 0) == 60
+    assert patient.arrays()["seq"][0] == 201 and summary["on_time"] > 0
+    snap.close()

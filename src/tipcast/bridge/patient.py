@@ -126,6 +126,16 @@ class Patient:
         self._pool: ThreadPoolExecutor | None = None
         self._pending: Future | None = None  # the worker's prepare, while it runs
         self._held: list[tuple[bytes, int]] = []  # datagrams read while it runs
+        # A restarted patient refuses every sequence number up to the last one its predecessor commanded
+        # (the snapshot's): the replay window lives in memory, so without this an old recorded packet
+        # replayed to a fresh patient would be accepted as its first.
+        self.seq_floor = -1
+        last = snapshot.read() if snapshot is not None else None
+        if last is not None:
+            self.seq_floor = last[0]
+            window = pipeline.receiver.window
+            for seq in range(max(0, last[0] - window.size + 1), last[0] + 1):
+                window.accept(seq)
 
     def stop(self) -> None:
         self._stop = True
@@ -167,9 +177,8 @@ class Patient:
         pipe = self.pipe
         if not pipe.started or (pipe.hold and len(data) and self._far_ahead(data)):
             seq = pipe.peek_seq(data)
-            if seq is None:  # not authentic: counted by the receiver's checks below
-                pipe.handle_datagram(data, now)
-                self.outcomes["before_start" if not pipe.started else "rejected"] += 1
+            if seq is None or seq <= self.seq_floor:  # not authentic, or not newer than the last run's
+                self.outcomes[pipe.handle_datagram(data, now)] += 1  # counted by the receiver's checks
                 return
             if pipe.started:
                 self.rejoins += 1

@@ -43,9 +43,13 @@ def parse_address(text: str, option: str) -> tuple[str, int]:
 
 def _key(path: Path) -> bytes:
     try:
-        return load_key(path)
+        key = load_key(path)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--key") from exc
+    if path.stat().st_mode & 0o077:
+        typer.echo(f"warning: key file {path} is readable by other users (chmod 600 {path}): anyone who "
+                   "reads it can command the robot", err=True)
+    return key
 
 
 def _model(pipeline: Path | None, estimator: str | None, checkpoint: Path | None, data: Path | None,
