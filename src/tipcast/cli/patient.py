@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -84,6 +85,15 @@ def _sinks(ros: bool, jsonl: Path | None, csv_path: Path | None) -> list[Sink]:
     return sinks
 
 
+def _realtime(priority: int) -> None:
+    """SCHED_FIFO for this process: a 1 kHz loop on a busy machine is otherwise descheduled for whole
+    time slices (milliseconds) by whatever else runs; a robot's control PC would do the same."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:
+        raise RuntimeError(f"--realtime {priority}: cannot switch to SCHED_FIFO ({exc})") from None
+
+
 def _check(estimator: str | None, checkpoint: Path | None, jsonl: Path | None, csv_path: Path | None,
            *values: float | None) -> None:
     if estimator is not None and checkpoint is not None:
@@ -124,6 +134,8 @@ def patient_command(
                                               "packet")] = 0.5,
     playout_ms: Annotated[float, typer.Option("--playout-ms", min=0, help="wait this long for a frame "
                                               "after its expected arrival")] = 20.0,
+    realtime: Annotated[int | None, typer.Option(min=1, max=99, help="run the loop under SCHED_FIFO at this "
+                                                 "priority (Linux; needs CAP_SYS_NICE)")] = None,
 ) -> None:
     _check(estimator, checkpoint, jsonl, csv_path, rate, seconds, watchdog_s)
     host, port = parse_address(listen, "--listen")
@@ -141,6 +153,8 @@ def patient_command(
                    f"{config.tick_rate:g} Hz, sink: {', '.join(type(s).__name__ for s in sinks) or 'none'}",
                    err=True)
 
+    if realtime is not None:
+        _realtime(realtime)
     patient = Patient(config, LivePipeline(model, key_bytes), FanOut(sinks), snapshot, recorder, on_listen)
     # a clean exit with the summary on SIGINT / SIGTERM (the previous handlers come back afterwards)
     previous = {sig: signal.signal(sig, lambda *_: patient.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
