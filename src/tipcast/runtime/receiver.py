@@ -37,7 +37,7 @@ import numpy as np
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.network.channel import LOSS_RATE_WINDOW
 from tipcast.network.stream import FEATURE_NAMES
-from tipcast.runtime.packet import PacketError, ReplayWindow, decode
+from tipcast.runtime.packet import Packet, PacketError, ReplayWindow, decode
 from tipcast.runtime.streaming import LATE, STORED, StreamingEstimator
 
 log = logging.getLogger(__name__)
@@ -150,9 +150,20 @@ class Receiver:
 
     def handle_datagram(self, data: bytes, arrival_ns: int = 0) -> str:
         """Process one datagram; return "on_time", "late" or the rejection reason."""
-        self.stats.datagrams += 1
         try:
             packet = decode(data, self.key)
+        except PacketError as exc:
+            self.stats.datagrams += 1
+            self.stats.rejected[exc.reason] += 1
+            log.debug("dropped datagram (%d bytes): %s", len(data), exc)
+            return exc.reason
+        return self.handle_packet(packet, arrival_ns, len(data))
+
+    def handle_packet(self, packet: Packet, arrival_ns: int = 0, size: int = 0) -> str:
+        """Process one decoded packet (``handle_datagram`` after ``decode``, or a transport that decodes
+        its own messages): the same checks, counters and outcome."""
+        self.stats.datagrams += 1
+        try:
             if packet.seq >= self.streaming.tick_index + self.streaming.capacity:
                 raise PacketError("too_early", f"seq {packet.seq} at tick {self.streaming.tick_index}")
             reason = self.streaming.estimator.implausible(packet.values)
@@ -162,7 +173,7 @@ class Receiver:
             self.window.accept(packet.seq)
         except PacketError as exc:
             self.stats.rejected[exc.reason] += 1
-            log.debug("dropped datagram (%d bytes): %s", len(data), exc)
+            log.debug("dropped packet (%d bytes): %s", size, exc)
             return exc.reason
         self.last_latency_s = self._latency(packet.seq, packet.send_time_ns, arrival_ns)
         outcome = self.streaming.offer(packet.seq, packet.values)

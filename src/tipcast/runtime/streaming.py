@@ -130,9 +130,10 @@ class StreamingEstimator:
         self.last_received = False  # whether the last emitted tick had its (plausible) packet
         self.last_rejected: str | None = None  # why the gate refused the last tick's packet, if it did
         self.implausible.clear()
-        self.estimator.reset()
-        if self.safety is not None:
+        if self.safety is not None:  # the last tick's owed lost table, before the estimator forgets it
+            self.safety.settle(self.estimator)
             self.safety.reset()
+        self.estimator.reset()
         self.last = None
 
     def offer(self, seq: int, values: np.ndarray) -> str:
