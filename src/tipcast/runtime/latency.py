@@ -39,6 +39,7 @@ from tipcast.neural.features import FeatureConfig, compute_stats
 from tipcast.neural.models import build_model
 from tipcast.neural.prior import DampedPrior
 from tipcast.runtime.packet import encode
+from tipcast.runtime.pipeline import Pipeline
 from tipcast.runtime.receiver import Receiver
 from tipcast.runtime.streaming import LiveSafety, StreamingEstimator
 
@@ -74,17 +75,23 @@ def time_ticks(estimator: Estimator, trials: Sequence[Trial], ticks: int = 10_00
         # Datagrams are encoded before the clock runs: encoding is the sender's cost, not the patient's.
         frames, received = stream.trial.frames, stream.received
         datagrams = [encode(t, 0, frames[t], key) if received[t] else None for t in range(len(stream))]
-        # key None: unauthenticated, which is safe here: the datagrams are this process's own, no socket
-        receiver = Receiver(StreamingEstimator(estimator, safety=safety), key=key, insecure=key is None)
+        # key None: unauthenticated, which is safe here: the datagrams are this process's own, no socket.
+        # The safe path is the user's own object, a Pipeline; the estimate alone is its receive + estimator.
+        if safety is None:
+            receiver = Receiver(StreamingEstimator(estimator), key=key, insecure=key is None)
+            handle, tick, prepare = receiver.handle_datagram, receiver.tick, receiver.prepare
+        else:
+            pipe = Pipeline(estimator, safety.bound, safety.limits, adaptive=safety.adaptive, key=key)
+            handle, tick, prepare = pipe.receive, pipe.tick, pipe.prepare
         for data in datagrams:
             if i == total:
                 break
             start, cpu_start = clock(), cpu_clock()
             if data is not None:
-                receiver.handle_datagram(data, 0)
-            receiver.tick()
+                handle(data, 0)
+            tick()
             ready, cpu_ready = clock(), cpu_clock()
-            receiver.prepare()  # off the critical path: between this tick's estimate and the next tick
+            prepare()  # off the critical path: between this tick's estimate and the next tick
             estimate_ns[i] = ready - start
             cpu_ns[i] = cpu_ready - cpu_start
             work_ns[i] = clock() - start

@@ -8,10 +8,11 @@
   surgeon is dropped if the trace loses packet k (netem draws per packet in arrival order, so does this),
   else held for its delay and forwarded; jitter reorders packets as it would on a real path. With
   ``garbage_rate`` it also sends that many bad datagrams per second (``runtime.garbage``) to the patient.
-- The **patient** runs the ``Receiver`` + ``StreamingEstimator`` on its own 30 Hz clock: tick t fires at
-  t0 + t/30 + playout, hands packet t (if it is there) or None to the estimator and records the estimate.
-  A tick misses its deadline if its estimate is ready later than ``budget_s`` after the tick's time.
-  Right after the estimate it calls ``Receiver.prepare`` (a neural estimator's forecast for the next tick).
+- The **patient** is a ``tipcast.Pipeline`` (receive checks, gated estimator, bound, governor) on its own
+  30 Hz clock: tick t fires at t0 + t/30 + playout, ``Pipeline.tick`` uses packet t (if it is there) and
+  returns estimate, radius and command. A tick misses its deadline if its command is ready later than
+  ``budget_s`` after the tick's time. Right after it comes ``Pipeline.prepare`` (a neural estimator's
+  forecast for the next tick).
 
 Authenticated by default: without a key the harness makes a fresh random one (``secrets``) that only its
 own processes get; unauthenticated packets are accepted only with ``insecure=True``. Anyone on the host
@@ -39,12 +40,11 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.estimators.base import Estimator
 from tipcast.kinematics.schema import DT
 from tipcast.kinematics.trial import Trial
+from tipcast.runtime.pipeline import Pipeline
 from tipcast.runtime.receiver import Receiver
 from tipcast.runtime.senders import MAX_BURST, NS, TICK_NS, network, surgeon
-from tipcast.runtime.streaming import LiveSafety, StreamingEstimator
 
 log = logging.getLogger(__name__)
 
@@ -230,8 +230,9 @@ def _make_children(ctx: Any, frames: np.ndarray, lost: np.ndarray, delay_s: np.n
     return _Children(procs, t0_ns, go, done, [ready_s, ready_n], results)
 
 
-def _patient_loop(patient: PatientSocket, receiver: Receiver, n: int, t0: int, playout_ns: int) -> dict:
+def _patient_loop(patient: PatientSocket, pipeline: Pipeline, n: int, t0: int, playout_ns: int) -> dict:
     """The 30 Hz clock: tick t at t0 + t/30 + playout; per-tick estimates, timings and features."""
+    receiver = pipeline.receiver
     out = {"estimates": np.empty((n, 6)), "received": np.zeros(n, dtype=bool),
            "features": np.empty((n, len(receiver.last_features))),
            "compute_ns": np.empty(n, dtype=np.int64),  # estimate latency: tick() only
@@ -240,21 +241,20 @@ def _patient_loop(patient: PatientSocket, receiver: Receiver, n: int, t0: int, p
            # the bound and the governor (NaN / 0 without safety): radius per arm, command, state per arm
            "radius": np.full((n, 2), np.nan), "command": np.full((n, 6), np.nan),
            "state": np.zeros((n, 2), dtype=np.int8)}
-    streaming = receiver.streaming
+    streaming = pipeline.streaming
     for t in range(n):
         due = t0 + t * TICK_NS + playout_ns
         patient.wait_and_drain(due, receiver, out["latencies"])
         start = time.perf_counter_ns()
-        out["estimates"][t] = receiver.tick()
+        tick = pipeline.tick()  # estimate + bound + governor: the latency the robot sees
         out["compute_ns"][t] = time.perf_counter_ns() - start
-        out["lateness_ns"][t] = time.monotonic_ns() - due  # when the estimate was ready (before prepare)
-        out["received"][t] = streaming.last_received
+        out["lateness_ns"][t] = time.monotonic_ns() - due  # when the command was ready (before prepare)
+        out["estimates"][t], out["received"][t] = tick.estimate, tick.received
         out["features"][t] = receiver.last_features
-        if streaming.last is not None:  # with safety the estimate latency above includes bound + governor
-            out["radius"][t], out["command"][t], out["state"][t] = (
-                streaming.last.radius, streaming.last.command, streaming.last.state)
+        out["radius"][t], out["command"][t] = tick.radius, tick.command
+        out["state"][t] = streaming.last.state  # type: ignore[union-attr]  # the codes (tick.state: names)
         # Off the critical path, inside this frame: e.g. a neural estimator's forecast for tick t+1.
-        receiver.prepare()
+        pipeline.prepare()
         out["work_ns"][t] = time.perf_counter_ns() - start
     return out
 
@@ -270,15 +270,14 @@ def _drain_stragglers(patient: PatientSocket, receiver: Receiver, latencies: lis
             break
 
 
-def run_loopback(trial: Trial, estimator: Estimator, lost: np.ndarray, delay_s: np.ndarray,
+def run_loopback(trial: Trial, pipeline: Pipeline, lost: np.ndarray, delay_s: np.ndarray,
                  deadline_s: float | None, config: DemoConfig,
-                 on_listen: Callable[[tuple[str, int], DemoConfig], None] | None = None,
-                 safety: LiveSafety | None = None) -> dict:
+                 on_listen: Callable[[tuple[str, int], DemoConfig], None] | None = None) -> dict:
     """Run surgeon -> network -> patient for ``config.seconds`` of ``trial``; return estimates and counters.
 
-    With ``safety`` every tick also computes the bound's radius and the governor's command (on the
-    critical path: the robot needs the command, not the estimate); they come back as ``radius``,
-    ``command`` and ``state``.
+    The patient is ``pipeline`` (a ``tipcast.Pipeline``, given the session's key here): every tick computes
+    the estimate, the bound's radius and the governor's command (on the critical path: the robot needs the
+    command, not the estimate); they come back as ``estimates``, ``radius``, ``command`` and ``state``.
 
     ``lost`` / ``delay_s`` / ``deadline_s``: the channel trace for the trial's packets (``ChannelTrace``).
     ``on_listen(address, config)`` is called once the patient's socket is bound, before anything is sent.
@@ -304,9 +303,9 @@ def run_loopback(trial: Trial, estimator: Estimator, lost: np.ndarray, delay_s: 
         t0 = children.start(config.startup_timeout_s)
         surgeon_sock.close()  # the children hold their own copies now
         net_sock.close()
-        receiver = Receiver(StreamingEstimator(estimator, capacity=256, safety=safety), key=config.key,
-                            insecure=config.insecure)
-        live = _patient_loop(patient, receiver, n, t0, round(playout_s * NS))
+        pipeline.use_key(config.key, insecure=config.insecure)
+        receiver = pipeline.receiver
+        live = _patient_loop(patient, pipeline, n, t0, round(playout_s * NS))
         _drain_stragglers(patient, receiver, live["latencies"], children.done,
                           float(np.max(delay_s, initial=0.0)))
         receiver.expect_up_to(n - 1)  # the surgeon sends 0 .. n-1: trailing never-accepted ones are gaps

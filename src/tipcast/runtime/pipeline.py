@@ -200,6 +200,12 @@ class Pipeline:
         bound's online update), off the critical path. Changes no number."""
         self.receiver.prepare()
 
+    def use_key(self, key: bytes | None, insecure: bool = False) -> None:
+        """Check raw datagrams against ``key`` from now on (a transport's session key); starts a new
+        stream. Without a key ``insecure=True`` must say that unauthenticated datagrams are accepted."""
+        self.streaming.reset()
+        self.receiver = Receiver(self.streaming, key=key, insecure=insecure)
+
     def reset(self) -> None:
         """Start a new stream at tick 0 (the bound's online state θ carries on, as a live receiver's)."""
         self.streaming.reset()

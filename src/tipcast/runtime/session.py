@@ -39,6 +39,7 @@ from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import compute_metrics
 from tipcast.protocol.streams import fit_streams, training_stats
 from tipcast.runtime.loopback import DemoConfig, run_loopback
+from tipcast.runtime.pipeline import Pipeline
 from tipcast.runtime.streaming import LiveSafety
 from tipcast.safety import STATES, ConformalBound, Limits
 from tipcast.safety.calibration import (
@@ -250,10 +251,11 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
     if on_calibrate is not None:
         on_calibrate(source)
     r_max = None if r_max_mm is None else r_max_mm / 1e3
-    safety = LiveSafety(bound, limits, adaptive, r_max)
+    pipeline = Pipeline(est, bound, limits, adaptive=adaptive, r_max=r_max)
+    safety = pipeline.safety
     cfg = resolve_condition(condition)
     trace = simulate_trace(cfg, len(trial), trace_seed, trial.name)  # = transmit(trial, condition, seed)
-    live = run_loopback(trial, est, trace.lost, trace.delay_s, cfg.deadline_s, config, on_listen, safety)
+    live = run_loopback(trial, pipeline, trace.lost, trace.delay_s, cfg.deadline_s, config, on_listen)
     n = live["n_ticks"]
 
     offline_stream = ReceivedStream(trial=trial, received=trace.received, features=network_features(trace),
