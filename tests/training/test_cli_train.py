@@ -8,6 +8,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from tipcast import Pipeline
 from tipcast.cli.main import app
 from tipcast.safety.calibration import CALIBRATION_FILE, load_calibration
 
@@ -31,6 +32,10 @@ def test_train_then_evaluate_checkpoint(tmp_path) -> None:
     bound, meta = load_calibration(run / CALIBRATION_FILE)
     assert meta["task"] == "synthetic" and meta["calibration_users"] == ["C"]
     assert bound.calibrated and all(q > 0 for q in bound.quantiles)
+    # ... and the whole patient side: a Pipeline from the run directory alone, gated, with that bound
+    pipe = Pipeline.from_checkpoint(run)
+    assert "gate_" in vars(pipe.estimator) and pipe.estimator.name == "gru"
+    assert pipe.bound.to_dict() == bound.to_dict()
     r = CliRunner().invoke(app, ["evaluate", "--estimators", "damped-velocity", "--checkpoint", str(run),
                                  "--conditions", "c3", "--traces", "1", "--json", str(tmp_path / "r.json")])
     assert r.exit_code == 0, r.output

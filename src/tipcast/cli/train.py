@@ -13,6 +13,7 @@ from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import write_json
 from tipcast.kinematics import KinematicsError
 from tipcast.protocol.streams import fit_streams
+from tipcast.runtime.pipeline import Pipeline
 from tipcast.safety.calibration import CALIBRATION_FILE, calibrate_bound, save_calibration
 from tipcast.training import TrainConfig, train
 from tipcast.training.data import load_tasks, parse_tasks
@@ -75,6 +76,9 @@ def _calibrate(out: Path, data: Path | None, task: str) -> None:
     est = NeuralEstimator.from_checkpoint(out).fit(fit_streams(split.train))
     save_calibration(out / CALIBRATION_FILE, calibrate_bound(est, split),
                      task if data is not None else "synthetic", split)
+    # the whole patient side beside it, so that Pipeline.from_checkpoint(out) needs no data: the network
+    # with its gate and mean learnt from the training users, this calibration and the governor's limits
+    Pipeline.from_checkpoint(out, split.train + split.val + split.test, combined=False).save(out)
 
 
 @app.command("fit-head")

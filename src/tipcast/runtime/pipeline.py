@@ -135,19 +135,20 @@ class Pipeline:
     @classmethod
     def from_checkpoint(cls, path: str | Path, trials: Sequence[Trial] | None = None, *,
                         data: str | Path | None = None, task: str = "Knot_Tying", backend: str = "eager",
-                        combined: bool = True, alpha: float = 0.05, **kw: Any) -> Pipeline:
+                        combined: bool | None = None, alpha: float = 0.05, **kw: Any) -> Pipeline:
         """The pipeline of a ``tipcast train`` run directory (or a ``.pt`` file).
 
         With a ``pipeline.json`` there (``tipcast train`` writes one), everything comes from it: the gate,
         the calibration, the limits (``load``). Otherwise the gate and the limits are learnt from the
         training users of ``trials`` (or ``data``/``task``; the built-in synthetic set without either) and
-        the bound is the checkpoint's ``calibration.json`` (bare network) or calibrated here. ``combined``
-        (default): the network inside the online combination with damped velocity, as the demo runs it.
+        the bound is the checkpoint's ``calibration.json`` (bare network) or calibrated here. ``combined``:
+        the network inside the online combination with damped velocity, as the demo runs it (True), or the
+        network alone (False); None (default): what the saved ``pipeline.json`` holds, else combined.
         ``backend``: "eager", "torchscript" or "onnx" (exported on the fly)."""
         path = Path(path)
         run_dir = path if path.is_dir() else path.parent
         saved = run_dir / PIPELINE_FILE
-        if saved.is_file() and trials is None and data is None and _holds_combined(saved) == combined:
+        if saved.is_file() and trials is None and data is None and combined in (None, _holds_combined(saved)):
             return cls.load(run_dir, backend=backend)
         cal = calibration_path(path)
         if trials is None and data is None and cal.is_file():
@@ -157,7 +158,7 @@ class Pipeline:
                                  f"those training users: give data=ROOT (and task=) or trials=")
         split = _split(trials, data, task, PROTOCOL_SPLIT)
         neural = _load_neural(path, backend).fit(fit_streams(split.train))
-        if combined:
+        if combined is not False:
             est: Estimator = make_estimator("combined", neural=neural)
             est.fit(fit_streams(split.train), weight_streams=fit_streams(split.val))  # type: ignore[call-arg]
             bound, limits = calibrate_bound(est, split, alpha), None
