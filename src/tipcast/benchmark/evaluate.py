@@ -42,6 +42,7 @@ import numpy as np
 from tqdm import tqdm
 
 from tipcast.benchmark.tables import fmt, markdown
+from tipcast.estimators import make_estimator
 from tipcast.estimators.base import Estimator
 from tipcast.io import save_npz
 from tipcast.kinematics.splits import Split
@@ -53,7 +54,8 @@ from tipcast.safety import ConformalBound, Governor, Limits, bound_stream
 from tipcast.safety.calibration import calibrate_bound
 from tipcast.safety.evaluate import SafetyTrace, governor_metrics, interval_metrics
 
-EstimatorSpec = Estimator | Callable[[], Estimator]
+#: an estimator, a factory of one, or a registry name ("damped-velocity")
+EstimatorSpec = Estimator | Callable[[], Estimator] | str
 
 
 def _slug(text: str) -> str:
@@ -61,9 +63,11 @@ def _slug(text: str) -> str:
 
 
 def _instantiate(spec: EstimatorSpec) -> Estimator:
-    est = spec if isinstance(spec, Estimator) else spec()
+    est = (spec if isinstance(spec, Estimator) else make_estimator(spec) if isinstance(spec, str)
+           else spec())
     if not isinstance(est, Estimator):
-        raise TypeError(f"expected an Estimator or a factory returning one, got {type(est).__name__}")
+        raise TypeError(f"expected an Estimator, a factory returning one or a registry name, got "
+                        f"{type(est).__name__}")
     return est
 
 
@@ -208,7 +212,8 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
         raise ValueError(f"traces must be >= 1, got {traces}")
     if eval_set not in ("test", "val"):
         raise ValueError(f"eval_set must be 'test' or 'val', got {eval_set!r}")
-    specs = list(estimators) if isinstance(estimators, Sequence) else [estimators]
+    one = isinstance(estimators, Estimator | str) or not isinstance(estimators, Sequence)
+    specs = [estimators] if one else list(estimators)
     conditions = list(conditions)
     fit_conditions = list(FIT_CONDITIONS if fit_conditions is None else fit_conditions)
     eval_trials = getattr(split, eval_set)

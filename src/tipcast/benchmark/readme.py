@@ -166,8 +166,13 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
 }
 
 
+#: the documents with generated blocks, relative to the repository root
+DOCUMENTS = ("README.md", "docs/RESULTS.md", "docs/RUNTIME.md")
+
+
 def render_readme(readme: Path, root: Path | None = None) -> str:
-    """README's text with every marked block re-rendered from ``root/docs/results``."""
+    """A document's text (README.md or a page under docs/) with every marked block re-rendered from
+    ``root/docs/results`` (``root``: the repository, by default the folder holding README.md)."""
     root = readme.parent if root is None else root
     text = readme.read_text()
 
@@ -179,3 +184,23 @@ def render_readme(readme: Path, root: Path | None = None) -> str:
         return m.group(1) + render(root / "docs" / "results" / rel).rstrip() + "\n" + m.group(4)
 
     return BLOCK.sub(fill, text)
+
+
+def render_all(root: Path) -> list[Path]:
+    """Rewrite every document of ``DOCUMENTS`` under ``root`` whose blocks are out of date; return those."""
+    changed = []
+    for rel in DOCUMENTS:
+        path = root / rel
+        text = render_readme(path, root)
+        if text != path.read_text():
+            path.write_text(text)
+            changed.append(path)
+    return changed
+
+
+if __name__ == "__main__":  # ``make readme``: python -m tipcast.benchmark.readme [REPO]
+    import sys
+
+    repo = Path(sys.argv[1]) if len(sys.argv) > 1 else Path.cwd()
+    for p in render_all(repo):
+        print(f"re-rendered {p}")
