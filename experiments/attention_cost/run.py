@@ -2,7 +2,7 @@
 
     python -m experiments attention_cost            # the table in experiments/attention_cost/README.md
     python -m experiments attention_cost --lengths 48 96 192 --batches 1
-    python -m experiments attention_cost --tiny     # two lengths, batch 1, few repeats (seconds; the test suite)
+    python -m experiments attention_cost --tiny     # two lengths, batch 1, few repeats (the test suite)
 
 One CPU thread, eval mode, no autograd; the inner attention only (q, k, v [B, H, L, E] -> [B, H, L, E]):
 the q/k/v/out projections cost the same O(L) for all three and are left out. Times are the median of

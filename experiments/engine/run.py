@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("what", nargs="?", choices=("cluster", "scaling", "worker", "gaps"))
     ap.add_argument("--out", type=Path, default=Path("runs/engine"))
     ap.add_argument("--no-overhead", action="store_true", help="scaling: skip the LocalCluster-of-1 run")
-    ap.add_argument("--tiny", action="store_true", help="`gaps` on the committed full run (no cluster started)")
+    ap.add_argument("--tiny", action="store_true", help="`gaps` on the committed full run (no cluster)")
     args = ap.parse_args(argv)
     if args.tiny:
         args.what, args.out = "gaps", FULL

@@ -4,7 +4,7 @@ config files (default: both committed configs of this experiment, ``configs/stag
 alike). Random inputs of the right shapes; the cost does not depend on values.
 
     python -m experiments long_bursts [--config experiments/long_bursts/configs/stage_long.json]
-    python -m experiments long_bursts --tiny     # one step and two forwards at batch 4 (seconds; the test suite)
+    python -m experiments long_bursts --tiny     # one step and two forwards at batch 4 (the test suite)
 """
 
 from __future__ import annotations
