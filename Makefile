@@ -21,11 +21,11 @@ run: $(STAMP)
 	$(VENV)/bin/tipcast benchmark --profile quick --out $(OUT)
 
 test: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests experiments
 	$(PY) -m pytest
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests experiments
 
 clean:
 	rm -rf $(VENV) runs
