@@ -51,7 +51,7 @@ class Ablation:
 #: ``tipcast.objectives.ObjectiveConfig`` weights, set by order of magnitude so that each term is a visible
 #: fraction of the O(1) normalised position loss (not tuned: tuning would need validation-only sweeps).
 #: "prior alone" needs no training (``grid.PRIOR``). The encoder loss L_enc (split mode, off by default) is
-#: not in the grid: its ablation on user C is ``benchmarks/encoder_loss.py`` (BENCHMARKS.md).
+#: not in the grid: its ablation on user C is ``experiments/neural_ablations``.
 ALL_ABLATIONS: tuple[Ablation, ...] = (
     Ablation("pos-aware", "M_pos on (λ1 = 1)", {"model_params": {"pos_aware_lambda": 1.0}}),
     Ablation("no-netfeat", "network features off", {"features": {"network_features": False}}),
@@ -131,7 +131,7 @@ QUICK = Profile(
     ablations=tuple(a for a in ALL_ABLATIONS if a.name in ("pos-aware", "no-netfeat")),
 )
 
-#: between the two, for measuring the engine (``benchmarks/engine_check.py scaling``): every estimator,
+#: between the two, for measuring the engine (``python -m experiments engine scaling``): every estimator,
 #: every condition, 2 traces, 300 training steps per neural model, no ablations.
 MEDIUM = Profile(name="medium", traces=2, seeds=1, train={**QUICK.train, "max_steps": 300}, ablations=())
 

@@ -4,7 +4,7 @@ Why: the validation user C moves 1.5× faster than the training users on Knot_Ty
 users 0.75× as fast, so a network trained on one task's training users meets other time scales of the same
 gestures. Replaying each training trial at other speeds (positions, rotations and grippers interpolated
 linearly in time, linear and angular velocities scaled by the factor) shows it those time scales
-(``TrainConfig.speed_augment``; measured in ``benchmarks/train_speed_augment.py``). Linear interpolation of a
+(``TrainConfig.speed_augment``; measured in ``experiments/training_data``). Linear interpolation of a
 rotation matrix is not a rotation; between two 33 ms frames the error is far below the data's own noise.
 
 Written by hand: resampling a (T, 76) array is one ``np.interp``-style gather; no augmentation library

@@ -18,7 +18,7 @@ Master / PSM coupling (fixed, documented, tested):
     ``psm_rotation[t] = R_align @ master_rotation[t - lag]``
     ``psm_gripper[t]  = grip_scale * master_gripper[t - lag]``
 with ``motion_scale = 0.5``: on the real knot-tying data the ratio of PSM to master step sizes is
-0.41-0.61 per axis and the speed percentiles differ by ~0.5 (benchmarks/data_facts.py).
+0.41-0.61 per axis and the speed percentiles differ by ~0.5 (experiments/data_facts).
 
 Velocity columns: linear velocity is the central difference of position (m/s, ``np.gradient`` at 30 Hz)
 plus a little sensor noise while moving; angular velocity is the central difference of the rotation,

@@ -9,7 +9,7 @@ the window score covers only the lost steps inside the horizon, and the horizon 
 parameters (a short horizon would look better by scoring fewer, easier steps).
 
 Trial 0 of a new study is the shipped default (``default_params``), so every study scores it under its own
-objective. ``benchmarks/tune_recheck.py`` retrains the default and the best trial with other seeds: a lead
+objective. ``experiments/tune`` (README) retrained the default and the best trial with other seeds: a lead
 smaller than the seed spread is the seed, not the config (BENCHMARKS.md).
 
 Storage: an Optuna RDB URL. The default is SQLite in ``DIR`` (one machine; processes on it may share it);
