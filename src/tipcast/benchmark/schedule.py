@@ -154,7 +154,7 @@ def _training_keys(key: CellKey) -> list[CellKey]:
 
 
 #: relative training time per step of each model at its defaults, one thread (measured on this box: the
-#: ``medium`` profile's trainings, BENCHMARKS.md "The benchmark on Dask"). Only a scheduling hint — the
+#: ``medium`` profile's trainings, experiments/engine). Only a scheduling hint — the
 #: trainings start longest first, so the last one to finish is not a long one that started late while the
 #: other workers ran out of cells; no number depends on it, an unknown model counts as 1.
 TRAIN_COST = {"transformer": 2.8, "informer": 1.7, "gru": 1.2, "tcn": 1.1, "lstm": 1.0, "rnn": 1.0}

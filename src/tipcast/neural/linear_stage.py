@@ -5,7 +5,7 @@ The stage's weights are buffers, not parameters: the optimiser does not move the
 model's state dict and exported with it (ONNX/TorchScript see one matrix product, or two and a select).
 
 Two options (model parameters ``linear_far`` and ``linear_gate``, both off by default, see
-BENCHMARKS.md "Long bursts" for what they were measured to do):
+experiments/long_bursts for what they were measured to do):
 
 - far taps: besides the last ``n_ticks`` ticks the map also sees the ticks ``far`` lags before the anchor
   (a longer window's mean-reversion signal, for a longer horizon);

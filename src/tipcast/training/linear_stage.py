@@ -3,7 +3,7 @@
 Why: a least-squares map from the last N ticks' channels (positions relative to the anchor, velocities,
 master arms, mask, ...) to the prior's residual at each horizon step k beats the damped-velocity prior by
 ~15 % on the short outages of c1..c4 (validation user C), while the networks trained by SGD on the same
-inputs plateau at ~9 % (BENCHMARKS.md, "linear stage"): the few-frame motion that predicts the next ticks
+inputs plateau at ~9 % (experiments/neural_models): the few-frame motion that predicts the next ticks
 is small next to the window's spread, and gradient descent does not find it in the training budget.
 Solving it in closed form first and training the network on what is left gives the network the easy part
 for free; the network's output layer is zero-initialised, so an untrained model equals this stage.

@@ -10,7 +10,7 @@ parameters (a short horizon would look better by scoring fewer, easier steps).
 
 Trial 0 of a new study is the shipped default (``default_params``), so every study scores it under its own
 objective. ``experiments/tune`` (README) retrained the default and the best trial with other seeds: a lead
-smaller than the seed spread is the seed, not the config (BENCHMARKS.md).
+smaller than the seed spread is the seed, not the config.
 
 Storage: an Optuna RDB URL. The default is SQLite in ``DIR`` (one machine; processes on it may share it);
 a PostgreSQL URL (``postgresql+psycopg://user:pw@host/db``, needs ``pip install psycopg``) lets
