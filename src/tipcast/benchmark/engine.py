@@ -77,7 +77,7 @@ def _undo_fixed_malloc_thresholds() -> None:
     Why: the nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536`` (to return memory to the OS).
     Setting any threshold switches off glibc's *dynamic* mmap threshold, so every array above 128 KiB is
     mmapped and unmapped again, page faults included: trainings ran 30 % slower in a worker than
-    in-process (measured: experiments/engine). The variable is read once at startup, so a remote ``dask worker``
+    in-process (experiments/engine). The variable is read once at startup, so a remote ``dask worker``
     cannot be fixed from the client's side except here, in the task: raise the mmap threshold to glibc's
     maximum (32 MiB) and the trim threshold with it. Nothing changes where the variable is not set."""
     global _allocator_checked
