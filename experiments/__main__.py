@@ -26,9 +26,8 @@ def question(folder: Path) -> str:
     readme = folder / "README.md"
     if not readme.exists():
         return ""
-    lines = [ln.strip() for ln in readme.read_text().splitlines()]
-    body = [ln for ln in lines[1:] if ln and not ln.startswith("#")]
-    return body[0] if body else ""
+    paragraphs = readme.read_text().split("\n\n")[1:]  # [0] is the title
+    return " ".join(paragraphs[0].split()) if paragraphs else ""
 
 
 def main(argv: list[str]) -> int:
