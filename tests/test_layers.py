@@ -29,7 +29,7 @@ LAYERS = {
     "kinematics": 2,
     "io": 1,
 }
-MAX_LOCAL_IMPORTS = 10
+MAX_LOCAL_IMPORTS = 11  # +1: cli/patient.py loads the optional ROS extra (cyclonedds) only for --ros
 
 
 def _imports(path: Path) -> list[tuple[str, bool, int]]:

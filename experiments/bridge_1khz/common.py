@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from tipcast.bridge.live import PatientModel, build_model
+from tipcast.bridge.live import build_pipeline
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.neural.checkpoint import save_checkpoint
 from tipcast.neural.features import FeatureConfig, compute_stats
@@ -20,6 +20,7 @@ from tipcast.neural.models import build_model as build_net
 from tipcast.neural.prior import DampedPrior
 from tipcast.neural.registry import model_params
 from tipcast.protocol.streams import fit_streams
+from tipcast.runtime.pipeline import Pipeline
 from tipcast.training.config import TrainConfig
 
 JIGSAWS = Path(__file__).resolve().parents[3] / "shared" / "data" / "jigsaws"
@@ -42,11 +43,12 @@ def default_informer_checkpoint(split, directory: Path) -> Path:
     return directory
 
 
-def pipeline_model(kind: str, data: Path | None = None) -> tuple[PatientModel, object]:
+def pipeline_model(kind: str, data: Path | None = None) -> tuple[Pipeline, object]:
     """The ("damped" | "combined") model fitted on ``data`` (default JIGSAWS if present, else synthetic)."""
     root = data if data is not None else (JIGSAWS if (JIGSAWS / "Knot_Tying").is_dir() else None)
-    split = split_by_user(load_or_synthesize(root, "Knot_Tying"))
+    trials = load_or_synthesize(root, "Knot_Tying")
+    split = split_by_user(trials)
     if kind == "damped":
-        return build_model(split), split
+        return build_pipeline(trials), split
     ckpt = default_informer_checkpoint(split, Path(tempfile.mkdtemp(prefix="tipcast-informer-")))
-    return build_model(split, checkpoint=str(ckpt), backend="onnx"), split
+    return build_pipeline(trials, checkpoint=str(ckpt), backend="onnx"), split

@@ -11,10 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tipcast.bridge.live import PatientModel, build_model
+from tipcast.bridge.live import build_pipeline
 from tipcast.bridge.surgeon import send_recording
 from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.kinematics.trial import Trial
+from tipcast.runtime.pipeline import Pipeline
 
 
 def key_file(directory: Path) -> tuple[Path, bytes]:
@@ -45,11 +46,22 @@ def wait_bound(port: int, timeout_s: float = 120.0, host: str = "127.0.0.1") -> 
     return False
 
 
-def synthetic() -> tuple[PatientModel, Trial]:
+class Saved:
+    """A fitted pipeline saved once; ``load()`` gives a fresh copy per run (a pipeline holds one stream)."""
+
+    def __init__(self, pipeline: Pipeline, directory: Path) -> None:
+        self.directory = directory
+        pipeline.save(directory)
+        self.limits = pipeline.limits
+
+    def load(self) -> Pipeline:
+        return Pipeline.load(self.directory)
+
+
+def synthetic(directory: Path) -> tuple[Saved, Trial]:
     """Damped velocity fitted on the synthetic task (calibrated on its user C), and a test-user trial."""
     trials = load_or_synthesize(None, "Knot_Tying")
-    split = split_by_user(trials)
-    return build_model(split), split.test[0]
+    return Saved(build_pipeline(trials), directory), split_by_user(trials).test[0]
 
 
 def surgeon_thread(frames: np.ndarray, port: int, key: bytes, condition: str | None = "c3",

@@ -19,8 +19,8 @@ HOLDING = STATES.index("holding")
 
 
 @pytest.fixture(scope="module")
-def model_and_trial():
-    return synthetic()
+def model_and_trial(tmp_path_factory: pytest.TempPathFactory):
+    return synthetic(tmp_path_factory.mktemp("pipeline"))
 
 
 def _run(model, trial, tmp_path: Path, seconds: float, send_s: float, rate: float = 100.0, sinks=(),
@@ -30,7 +30,7 @@ def _run(model, trial, tmp_path: Path, seconds: float, send_s: float, rate: floa
     frames = trial.frames[: round(send_s * 30)]
     thread, report = surgeon_thread(frames, port, key, condition, delay_s=0.3)
     cfg = PatientConfig(port=port, rate_hz=rate, seconds=seconds, watchdog_s=watchdog_s)
-    patient = Patient(cfg, LivePipeline(model, key), FanOut(list(sinks)), snapshot, recorder)
+    patient = Patient(cfg, LivePipeline(model.load(), key), FanOut(list(sinks)), snapshot, recorder)
     summary = patient.run()
     thread.join(timeout=30)
     return summary, patient, report, key
@@ -78,7 +78,8 @@ def test_between_frames_the_command_moves_along_the_last_step(model_and_trial, t
         step = cmds[b] - cmds[a]
         for i in range(b + 1, c):
             off = cmds[i] - cmds[b]
-            if np.linalg.norm(step) > 1e-9 and rows[b]["state"] == ["tracking", "tracking"]:
+            consecutive = rows[a]["seq"] + 1 == rows[b]["seq"]  # (a late tick may catch up on a frame)
+            if consecutive and np.linalg.norm(step) > 1e-9 and rows[b]["state"] == ["tracking", "tracking"]:
                 f = float(off @ step / (step @ step))
                 assert -1e-9 <= f <= 1 + 1e-9 and np.allclose(off, f * step, atol=1e-12)
                 checked += 1
@@ -99,7 +100,7 @@ def test_record_then_replay_gives_the_same_commands(model_and_trial, tmp_path: P
     assert len(recorded["/tipcast/received"]) == summary["datagrams"]
     assert len(recorded["/tipcast/command"]) == summary["frames"] == len(live["command"])
     assert np.array_equal(np.stack([d for _, d in recorded["/tipcast/command"]]), live["command"])
-    again = replay(bag, LivePipeline(model, key))
+    again = replay(bag, LivePipeline(model.load(), key))
     assert again.shape == live["command"].shape
     assert np.array_equal(again, live["command"])
 
@@ -119,7 +120,7 @@ def test_snapshot_survives_and_rejoin_is_governed(model_and_trial, tmp_path: Pat
     _, key = key_file(tmp_path)
     port = free_port()
     thread, _ = surgeon_thread(later[:90], port, key, None, delay_s=0.3, first_seq=seq + 150)
-    second = Patient(PatientConfig(port=port, rate_hz=30.0, seconds=3.0), LivePipeline(model, key),
+    second = Patient(PatientConfig(port=port, rate_hz=30.0, seconds=3.0), LivePipeline(model.load(), key),
                      snapshot=snap2)
     summary = second.run()
     thread.join(timeout=30)
@@ -155,7 +156,7 @@ def test_a_restarted_patient_refuses_the_old_run_s_packets(model_and_trial, tmp_
     port = free_port()
     old, _ = surgeon_thread(trial.frames[:60], port, key, None, delay_s=0.3)  # seq 0..59: an old recording
     new, _ = surgeon_thread(trial.frames[201:261], port, key, None, delay_s=2.5, first_seq=201)
-    patient = Patient(PatientConfig(port=port, rate_hz=30.0, seconds=5.0), LivePipeline(model, key),
+    patient = Patient(PatientConfig(port=port, rate_hz=30.0, seconds=5.0), LivePipeline(model.load(), key),
                       snapshot=snap)
     summary = patient.run()
     old.join(timeout=30)

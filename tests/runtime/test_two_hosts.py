@@ -51,9 +51,8 @@ def _wait_lines(path: Path, n: int, timeout_s: float) -> bool:
 
 
 def test_two_namespaces_kill_and_restart(tmp_path: Path) -> None:
-    model, _ = synthetic()
     state = tmp_path / "pipeline"
-    model.save(state)
+    model, _ = synthetic(state)
     key_path, _ = key_file(tmp_path)
     env = {**os.environ, "PYTHONPATH": SRC, "OMP_NUM_THREADS": "1", "ROS_DOMAIN_ID": "7",
            "CYCLONEDDS_URI": cyclone_xml(tmp_path / "cyclone.xml")}

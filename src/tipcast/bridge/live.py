@@ -1,8 +1,9 @@
 """The patient's pipeline, one tick at a time: receive checks, estimate, bound, governor; watchdog, rejoin.
 
-``LivePipeline`` wraps the live path that ``tipcast demo`` runs (``runtime.Receiver`` in front of a
-``StreamingEstimator`` with a ``LiveSafety``), so every datagram gets the same checks (HMAC, replay window,
-too early, plausibility) and every frame tick the same estimate, radius and command. Two additions for a
+``LivePipeline`` wraps a ``tipcast.Pipeline`` (the object the demo and ``bench-latency`` run: the
+receive checks, the gated estimator, the bound, the governor), so every datagram gets the same checks
+(HMAC, replay window, too early, plausibility) and every frame tick the same estimate, radius and command;
+``Pipeline.save`` / ``load`` is how a restart gets it back without refitting. Two additions for a
 program that runs unattended in front of a robot:
 
 - **watchdog** (``hold``): while set, every frame tick's governor sees an infinite radius, so a lost tick
@@ -27,20 +28,18 @@ from __future__ import annotations
 import math
 import mmap
 import os
-import pickle
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from tipcast.estimators.base import Estimator
 from tipcast.kinematics.schema import field
-from tipcast.kinematics.splits import Split
+from tipcast.kinematics.trial import Trial
 from tipcast.runtime.packet import PacketError, decode
-from tipcast.runtime.receiver import Receiver
-from tipcast.runtime.session import calibrate_live, fit_estimator
-from tipcast.runtime.streaming import LiveSafety, SafeTick, StreamingEstimator
-from tipcast.safety import ConformalBound, Limits
+from tipcast.runtime.pipeline import Pipeline
+from tipcast.runtime.streaming import LiveSafety, SafeTick
+from tipcast.safety import Limits
 from tipcast.safety.governor import WAITING
 
 _INF2 = np.full(2, np.inf)
@@ -78,71 +77,40 @@ def quaternion(m: list[float]) -> list[float] | None:
     return [x / n for x in q]
 
 
-class HoldableSafety(LiveSafety):
-    """``LiveSafety`` whose governor can be told to hold (the watchdog): the bound runs as always."""
+class Watchdog:
+    """The pipeline's ``LiveSafety`` with a hold switch: while ``hold`` is set, a tick without a packet
+    gives the governor an infinite radius (it brakes to rest and holds); the bound runs as always. Wraps
+    the instance a ``Pipeline`` built (everything else is delegated to it)."""
 
-    hold = False
+    def __init__(self, inner: LiveSafety) -> None:
+        self.inner = inner
+        self.hold = False
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
 
     def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> SafeTick:
-        radius = self.bound.step(frame, estimate)
-        gov_radius = _INF2 if self.hold and frame is None else radius
-        command, state = self.governor.step(estimate, gov_radius, frame is not None)
-        return SafeTick(estimate, radius, command, state, frame is not None)
+        if not self.hold or frame is not None:
+            return self.inner.step(frame, estimate)
+        radius = self.inner.bound.step(frame, estimate)
+        command, state = self.inner.governor.step(estimate, _INF2, False)
+        return SafeTick(estimate, radius, command, state, False)
 
     def start_at(self, command: np.ndarray) -> None:
         """Start the (freshly reset) governor at rest at ``command`` instead of at the first packet.
         (Sets the governor's per-arm command state; a public ``Governor`` method would be the better home.)"""
-        for a, arm in enumerate(self.governor._arms):
+        for a, arm in enumerate(self.inner.governor._arms):
             arm.c = arm.clip(np.asarray(command[3 * a:3 * a + 3], float).tolist())
             arm.u = [0.0, 0.0, 0.0]
 
 
-@dataclass
-class PatientModel:
-    """What a patient needs before the first packet: the fitted estimator, the calibrated bound, the
-    governor's limits, and where they came from. Saved and loaded whole (``save`` / ``load``) so that a
-    restart does not refit or recalibrate."""
-
-    estimator: Estimator
-    bound: ConformalBound
-    limits: Limits
-    source: str
-    adaptive: bool = True
-    r_max: float | None = None
-
-    def save(self, directory: Path | str) -> Path:
-        """Write ``pipeline.pkl`` (mode 0600: it is code-bearing, load only your own) atomically."""
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        path, tmp = d / "pipeline.pkl", d / "pipeline.pkl.tmp"
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(self, f, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
-        return path
-
-    @staticmethod
-    def load(directory: Path | str) -> PatientModel:
-        path = Path(directory) / "pipeline.pkl"
-        if not path.is_file():
-            raise FileNotFoundError(f"no saved pipeline at {path}")
-        if path.stat().st_mode & 0o022:
-            raise ValueError(f"{path} is writable by others: refusing to unpickle it (chmod 600)")
-        with path.open("rb") as f:
-            model = pickle.load(f)  # noqa: S301  (our own file, mode-checked above)
-        if not isinstance(model, PatientModel):
-            raise ValueError(f"{path} does not hold a tipcast patient pipeline")
-        return model
-
-
-def build_model(split: Split, estimator: str | None = None, checkpoint: str | None = None,
-                backend: str = "eager") -> PatientModel:
-    """Fit and calibrate what the demo runs: a classical estimator by name (default damped velocity) or a
-    checkpoint's network inside ``combined``; the bound calibrated on the validation user only, the
-    governor's limits from the training users (``runtime.session``)."""
-    est = fit_estimator(estimator, checkpoint, split.train, backend, val=split.val)
-    bound, limits, source = calibrate_live(est, split)
-    return PatientModel(est, bound, limits, source)
+def build_pipeline(trials: Sequence[Trial], estimator: str | None = None, checkpoint: str | None = None,
+                   backend: str = "eager") -> Pipeline:
+    """``tipcast.Pipeline`` fitted on ``trials``: a classical estimator by name (default damped velocity)
+    or a checkpoint's network inside ``combined``; the bound calibrated on the validation user only."""
+    if checkpoint is not None:
+        return Pipeline.from_checkpoint(checkpoint, trials, backend=backend)
+    return Pipeline.for_estimator(estimator or "damped-velocity", trials)
 
 
 class CommandSnapshot:
@@ -187,12 +155,14 @@ class LivePipeline:
     """Datagrams in, one ``SafeTick`` per frame out (see the module docstring); ``start`` before the first
     frame tick."""
 
-    def __init__(self, model: PatientModel, key: bytes | None, capacity: int = 256, *,
-                 insecure: bool = False) -> None:
-        self.model = model
-        self.safety = HoldableSafety(model.bound, model.limits, model.adaptive, model.r_max)
-        self.streaming = StreamingEstimator(model.estimator, capacity=capacity, safety=self.safety)
-        self.receiver = Receiver(self.streaming, key=key, insecure=insecure)
+    def __init__(self, pipeline: Pipeline, key: bytes | None, *, insecure: bool = False) -> None:
+        pipeline.use_key(key, insecure=insecure)
+        self.pipeline = pipeline
+        self.limits = pipeline.limits
+        self.streaming = pipeline.streaming
+        self.receiver = pipeline.receiver
+        self.safety = Watchdog(pipeline.safety)
+        self.streaming.safety = self.safety  # type: ignore[assignment]  (a LiveSafety with a hold switch)
         self.key = key
         self.rotation: np.ndarray | None = None  # (2, 4) quaternions of the last received frame
         self.last: SafeTick | None = None
@@ -252,7 +222,7 @@ class LivePipeline:
             return last.command
         f = min(fraction, 1.0)
         c = last.command + f * (last.command - self.prev_command)
-        return np.clip(c, self.model.limits.lo, self.model.limits.hi)
+        return np.clip(c, self.limits.lo, self.limits.hi)
 
     def prepare(self, frame_seq: int | None = None) -> None:
         """Between ticks, after a frame tick: the estimator's and the bound's deferred work, and the
@@ -266,5 +236,4 @@ class LivePipeline:
                 self.rotation = np.array(q)
 
 
-__all__ = ["ROTATIONS", "CommandSnapshot", "HoldableSafety", "LivePipeline", "PatientModel", "build_model",
-           "quaternion"]
+__all__ = ["ROTATIONS", "CommandSnapshot", "LivePipeline", "Watchdog", "build_pipeline", "quaternion"]

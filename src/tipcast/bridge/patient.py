@@ -146,7 +146,7 @@ class Patient:
         return t0 + round((seq - s0) * self.frame_ns)
 
     def _start(self, seq: int, arrival_ns: int) -> None:
-        restored = self.snapshot.read(self.pipe.model.limits) if self.snapshot is not None else None
+        restored = self.snapshot.read(self.pipe.limits) if self.snapshot is not None else None
         if restored is None and self.pipe.last is not None:  # a rejoin within this run
             restored = (self.pipe.last_seq, self.pipe.last.command)
         self.pipe.start(seq, None if restored is None else restored[1])
@@ -339,8 +339,7 @@ class Patient:
         return {
             "listen": f"{sock.address[0]}:{sock.address[1]}", "rate_hz": self.cfg.tick_rate,
             "frame_rate_hz": self.cfg.frame_rate_hz, "playout_ms": self.cfg.playout_s * 1e3,
-            "budget_ms": self.budget_ns / 1e6, "estimator": self.pipe.model.estimator.name,
-            "calibration": self.pipe.model.source,
+            "budget_ms": self.budget_ns / 1e6, "estimator": self.pipe.pipeline.estimator.name,
             "ticks": ticks, "deadline_misses": misses, "miss_fraction": misses / ticks if ticks else 0.0,
             "skipped_ticks": self._missed_skipped,
             "tick_latency_ms": _pct(lat),  # tick's due time -> its command published
@@ -348,7 +347,7 @@ class Patient:
             "frames": n_frames, "frames_received": int(received.sum()),
             "state_fraction": {name: float((state == code).mean()) if n_frames else 0.0
                                for code, name in enumerate(STATES)},
-            "limit_violations": count_violations(cmd, self.pipe.model.limits) if n_frames else 0,
+            "limit_violations": count_violations(cmd, self.pipe.limits) if n_frames else 0,
             "watchdog_trips": self.watchdog_trips, "rejoins": self.rejoins,
             "started_from_snapshot": self.restored_command,
             "ms_first_packet_to_first_command": first_ms,

@@ -11,13 +11,14 @@ from typing import Annotated
 
 import typer
 
-from tipcast.bridge.live import CommandSnapshot, LivePipeline, PatientModel, build_model
+from tipcast.bridge.live import CommandSnapshot, LivePipeline, build_pipeline
 from tipcast.bridge.patient import Patient, PatientConfig
 from tipcast.bridge.sinks import CsvSink, FanOut, JsonlSink, Sink
 from tipcast.cli.app import app
-from tipcast.cli.options import estimator_name, load_split, positive
+from tipcast.cli.options import estimator_name, load_trials, positive
 from tipcast.io import write_json
 from tipcast.runtime.packet import load_key
+from tipcast.runtime.pipeline import PIPELINE_FILE, Pipeline
 
 _HELP = """Listen for the surgeon's authenticated packets and command the robot, one tick at a time.
 
@@ -27,9 +28,10 @@ PSMn/servo_cp over DDS; --jsonl / --csv: a file), and prints a summary on exit (
 SIGTERM). No valid packet for --watchdog-s: the command brakes and holds.
 
 \b
-With --pipeline DIR the fitted pipeline is saved there on the first start and loaded on the next (no
-refit), and the last command sent is kept in DIR/last_command.bin: a patient restarted after a crash
-(kill -9 included) resumes from it with a governed rejoin (estimator and bound start afresh).
+With --pipeline DIR the fitted pipeline (tipcast.Pipeline.save) is saved there on the first start and
+loaded on the next (no refit), and the last command sent is kept in DIR/last_command.bin: a patient
+restarted after a crash (kill -9 included) resumes from it with a governed rejoin (estimator and bound
+start afresh).
 Exit status: 0; 1 if a deadline was missed or a command broke a limit; 2 for a bad option.
 """
 
@@ -54,11 +56,11 @@ def _key(path: Path) -> bytes:
 
 
 def _model(pipeline: Path | None, estimator: str | None, checkpoint: Path | None, data: Path | None,
-           task: str, backend: str) -> PatientModel:
-    if pipeline is not None and (pipeline / "pipeline.pkl").is_file():
-        return PatientModel.load(pipeline)
-    model = build_model(load_split(data, task), estimator, None if checkpoint is None else str(checkpoint),
-                        backend)
+           task: str, backend: str) -> Pipeline:
+    if pipeline is not None and (pipeline / PIPELINE_FILE).is_file():
+        return Pipeline.load(pipeline, backend=None if checkpoint is None else backend)
+    model = build_pipeline(load_trials(data, task), estimator,
+                           None if checkpoint is None else str(checkpoint), backend)
     if pipeline is not None:
         model.save(pipeline)
     return model
