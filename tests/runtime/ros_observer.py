@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -85,10 +86,12 @@ def main() -> None:
     qos = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.Durability.Volatile,
               Policy.History.KeepLast(10))
     reader = DataReader(dp, Topic(dp, args.topic, PoseStamped, qos=qos), qos=qos)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(True))  # stop early, still print the summary
     print("observer ready", file=sys.stderr, flush=True)
     arrivals, stamps, first, last, finite, frames = [], [], None, None, 0, set()
     end = time.monotonic() + args.seconds
-    while time.monotonic() < end and not (args.expect and len(arrivals) >= args.expect):
+    while time.monotonic() < end and not stop and not (args.expect and len(arrivals) >= args.expect):
         if args.idle and arrivals and time.monotonic() - arrivals[-1] > args.idle:
             break
         for s in reader.take(N=256):

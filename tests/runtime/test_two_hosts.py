@@ -85,12 +85,14 @@ def test_two_namespaces_kill_and_restart(tmp_path: Path) -> None:
             second = patient("run2", 14)
             assert second.wait(120) in (0, 1), (tmp_path / "run2.err").read_text()
             assert surgeon.wait(120) == 0  # the surgeon never noticed the patient's absence
+            observer.terminate()  # it prints its summary on SIGTERM
+            out, _ = observer.communicate(timeout=30)
         finally:
             for p in (first, surgeon, observer):
                 if p.poll() is None:
                     p.kill()
                     p.wait(10)
-        seen = json.loads(observer.communicate()[0].strip().splitlines()[-1])
+        seen = json.loads(out.strip().splitlines()[-1])
     summary = json.loads((tmp_path / "run2.json").read_text())
     rows = _rows(tmp_path / "run2.jsonl")
     assert summary["started_from_snapshot"] and summary["datagrams"] > 0
