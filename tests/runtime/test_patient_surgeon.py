@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -165,3 +166,29 @@ def test_a_restarted_patient_refuses_the_old_run_s_packets(model_and_trial, tmp_
     assert refused.get("too_old", 0) + refused.get("replayed", 0) == 60
     assert patient.arrays()["seq"][0] == 201 and summary["on_time"] > 0
     snap.close()
+
+
+def test_operator_away_holds_while_packets_arrive_then_rejoins(model_and_trial, tmp_path: Path) -> None:
+    model, trial = model_and_trial
+    _, key = key_file(tmp_path)
+    port = free_port()
+    thread, _ = surgeon_thread(trial.frames[:150], port, key, None, delay_s=0.3)
+    started: list[float] = []
+
+    def present() -> bool | None:  # unknown at first, then away from 1.5 s to 3 s after the first call
+        if not started:
+            started.append(time.monotonic())
+        dt = time.monotonic() - started[0]
+        return None if dt < 0.5 else not (1.5 <= dt < 3.0)
+
+    patient = Patient(PatientConfig(port=port, rate_hz=30.0, seconds=5.5), LivePipeline(model.load(), key),
+                      operator=present)
+    summary = patient.run()
+    thread.join(timeout=30)
+    a = patient.arrays()
+    names = [STATES[int(s)] for s in a["state"][:, 0]]
+    held = [i for i, n in enumerate(names) if n == "holding"]
+    assert summary["operator_away_events"] == 1 and len(held) >= 30  # ~1.5 s of holding at 30 Hz
+    # packets kept arriving meanwhile (the surgeon sends 5 s), and afterwards the command rejoined
+    assert "rejoining" in names[held[-1]:]
+    assert count_violations(a["command"], model.limits) == 0

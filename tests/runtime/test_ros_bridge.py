@@ -129,3 +129,23 @@ def test_separate_plain_cyclonedds_process_receives(dds_env: dict[str, str], tmp
     assert doc["finite"] == doc["samples"]
     assert doc["frame_ids"] == ["PSM1_base"]
     assert doc["last"] == last
+
+
+def test_operator_present_is_read_from_its_topic(dds_env: dict[str, str]) -> None:
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+
+    from tipcast.bridge.ros import ROS_DEFAULT_QOS, RosConfig
+
+    sink = RosSink(RosConfig(operator_topic="console/operator_present"))
+    assert sink.poll_operator() is None  # nothing heard yet
+    dp = sink.participant
+    writer = DataWriter(dp, Topic(dp, "rt/console/operator_present", m.Bool, qos=ROS_DEFAULT_QOS),
+                        qos=ROS_DEFAULT_QOS)
+    for value in (False, True, False):
+        writer.write(m.Bool(value))
+        deadline = time.monotonic() + 5.0
+        while sink.poll_operator() is not value and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sink.operator_present is value
+    sink.close()

@@ -85,12 +85,13 @@ class Watchdog:
     def __init__(self, inner: LiveSafety) -> None:
         self.inner = inner
         self.hold = False
+        self.away = False  # the operator is away (console/operator_present false): hold, packets or not
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
 
     def step(self, frame: np.ndarray | None, estimate: np.ndarray) -> SafeTick:
-        if not self.hold or frame is not None:
+        if not self.away and (not self.hold or frame is not None):
             return self.inner.step(frame, estimate)
         radius = self.inner.bound.step(frame, estimate)
         command, state = self.inner.governor.step(estimate, _INF2, False)

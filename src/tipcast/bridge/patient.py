@@ -15,8 +15,10 @@ period) after its due time; a tick the loop could not even start before the next
 and counted as a miss too.
 
 Watchdog: no valid packet for ``watchdog_s`` → the governor holds (``LivePipeline.hold``) until one
-comes. A surgeon that comes back far ahead (its packets ``too_early`` for the ring) is rejoined: the
-pipeline restarts at its sequence number with the governor at rest at the last command.
+comes. ``operator`` (e.g. the ROS sink's ``console/operator_present``, read between ticks): while it says
+the operator is away, every tick holds, packets or not; when they are back, the command rejoins. A
+surgeon that comes back far ahead (its packets ``too_early`` for the ring) is rejoined: the pipeline
+restarts at its sequence number with the governor at rest at the last command.
 
 Stops ``seconds`` after it starts listening (waiting for the surgeon included) or when ``stop()`` is
 called (the CLI's SIGINT/SIGTERM handler), and returns the summary.
@@ -95,9 +97,12 @@ class Patient:
 
     def __init__(self, config: PatientConfig, pipeline: LivePipeline, sink: Sink | None = None,
                  snapshot: CommandSnapshot | None = None, recorder: Recorder | None = None,
-                 on_listen: Callable[[tuple[str, int]], None] | None = None) -> None:
+                 on_listen: Callable[[tuple[str, int]], None] | None = None,
+                 operator: Callable[[], bool | None] | None = None) -> None:
         self.cfg, self.pipe, self.sink = config, pipeline, sink or NullSink()
         self.snapshot, self.recorder, self.on_listen = snapshot, recorder, on_listen
+        self.operator = operator  # the operator's presence (None: unknown); away -> hold
+        self.operator_away_events = 0
         self._stop = False
         self.period_ns = round(NS / config.tick_rate)
         self.frame_ns = NS / config.frame_rate_hz
@@ -258,6 +263,12 @@ class Patient:
                 self.recorder.frame(extra)
             self.recorder.tick(out, ran)
         self.sink.flush()
+        if self.operator is not None:  # e.g. RosSink.poll_operator: None until heard
+            present = self.operator()
+            away = present is False
+            if away and not pipe.safety.away:
+                self.operator_away_events += 1
+            pipe.safety.away = away
         if not pipe.hold and now - self.last_valid_ns > self.cfg.watchdog_s * NS:
             pipe.hold = True
             self.watchdog_trips += 1
@@ -349,6 +360,7 @@ class Patient:
                                for code, name in enumerate(STATES)},
             "limit_violations": count_violations(cmd, self.pipe.limits) if n_frames else 0,
             "watchdog_trips": self.watchdog_trips, "rejoins": self.rejoins,
+            "operator_away_events": self.operator_away_events,
             "started_from_snapshot": self.restored_command,
             "ms_first_packet_to_first_command": first_ms,
             "datagrams": rx["datagrams"], "rejected": rx["rejected"], "rejected_by_reason":

@@ -76,10 +76,13 @@ def _ros_extra(option: str):  # noqa: ANN202  (a module)
     return rosextra
 
 
-def _sinks(ros: bool, jsonl: Path | None, csv_path: Path | None) -> list[Sink]:
+def _sinks(ros: bool, jsonl: Path | None, csv_path: Path | None, operator: str | None) -> list[Sink]:
     sinks: list[Sink] = []
     if ros:
-        sinks.append(_ros_extra("--ros").RosSink())
+        extra = _ros_extra("--ros")
+        sinks.append(extra.RosSink(extra.RosConfig(operator_topic=operator)))
+    elif operator is not None:
+        raise ValueError("--operator-topic needs --ros")
     if jsonl is not None:
         sinks.append(JsonlSink(jsonl))
     if csv_path is not None:
@@ -136,6 +139,9 @@ def patient_command(
                                               "packet")] = 0.5,
     playout_ms: Annotated[float, typer.Option("--playout-ms", min=0, help="wait this long for a frame "
                                               "after its expected arrival")] = 20.0,
+    operator_topic: Annotated[str | None, typer.Option("--operator-topic", help="with --ros: hold while this "
+                                                       "std_msgs/Bool topic says false, e.g. "
+                                                       "console/operator_present")] = None,
     realtime: Annotated[int | None, typer.Option(min=1, max=99, help="run the loop under SCHED_FIFO at this "
                                                  "priority (Linux; needs CAP_SYS_NICE)")] = None,
 ) -> None:
@@ -147,7 +153,7 @@ def patient_command(
     config = PatientConfig(host=host, port=port, rate_hz=rate, seconds=seconds, watchdog_s=watchdog_s,
                            playout_s=playout_ms / 1e3)
     snapshot = None if pipeline is None else CommandSnapshot(pipeline / "last_command.bin")
-    sinks = _sinks(ros, jsonl, csv_path)
+    sinks = _sinks(ros, jsonl, csv_path, operator_topic)
     recorder = None if record is None else _ros_extra("--record").BagRecorder(record)
 
     def on_listen(address: tuple[str, int]) -> None:
@@ -157,7 +163,9 @@ def patient_command(
 
     if realtime is not None:
         _realtime(realtime)
-    patient = Patient(config, LivePipeline(model, key_bytes), FanOut(sinks), snapshot, recorder, on_listen)
+    presence = sinks[0].poll_operator if operator_topic is not None else None  # type: ignore[attr-defined]
+    patient = Patient(config, LivePipeline(model, key_bytes), FanOut(sinks), snapshot, recorder, on_listen,
+                      presence)
     # a clean exit with the summary on SIGINT / SIGTERM (the previous handlers come back afterwards)
     previous = {sig: signal.signal(sig, lambda *_: patient.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
