@@ -37,6 +37,7 @@ def _run(model, trial, tmp_path: Path, seconds: float, send_s: float, rate: floa
     return summary, patient, report, key
 
 
+@pytest.mark.slow  # a few seconds of real time on the patient's clock
 def test_patient_counts_and_sinks(model_and_trial, tmp_path: Path) -> None:
     model, trial = model_and_trial
     jl, cs = tmp_path / "ticks.jsonl", tmp_path / "ticks.csv"
@@ -64,6 +65,7 @@ def test_patient_counts_and_sinks(model_and_trial, tmp_path: Path) -> None:
     assert 2.5 < len(rows) / max(len(frame_rows), 1) < 4.5
 
 
+@pytest.mark.slow  # a few seconds of real time on the patient's clock
 def test_between_frames_the_command_moves_along_the_last_step(model_and_trial, tmp_path: Path) -> None:
     model, trial = model_and_trial
     jl = tmp_path / "ticks.jsonl"
@@ -87,6 +89,7 @@ def test_between_frames_the_command_moves_along_the_last_step(model_and_trial, t
     assert checked > 20
 
 
+@pytest.mark.slow  # a few seconds of real time on the patient's clock
 def test_record_then_replay_gives_the_same_commands(model_and_trial, tmp_path: Path) -> None:
     pytest.importorskip("rosbags", reason="rosbags not installed (pip install tipcast[ros])")
     from tipcast.bridge.record import BagRecorder, read_bag, replay
@@ -106,6 +109,7 @@ def test_record_then_replay_gives_the_same_commands(model_and_trial, tmp_path: P
     assert np.array_equal(again, live["command"])
 
 
+@pytest.mark.slow  # a few seconds of real time on the patient's clock
 def test_snapshot_survives_and_rejoin_is_governed(model_and_trial, tmp_path: Path) -> None:
     """A second patient started mid-stream from the first one's snapshot rejoins within the limits."""
     model, trial = model_and_trial
@@ -147,6 +151,7 @@ def test_quaternion_matches_scipy() -> None:
     assert quaternion([0.0] * 9) is None and quaternion([float("nan")] * 9) is None
 
 
+@pytest.mark.slow  # a few seconds of real time on the patient's clock
 def test_a_restarted_patient_refuses_the_old_run_s_packets(model_and_trial, tmp_path: Path) -> None:
     """Packets recorded from the first run, replayed to the restarted patient, are refused (replayed or
     too old); the genuine stream that continues after them is used."""
@@ -168,6 +173,7 @@ def test_a_restarted_patient_refuses_the_old_run_s_packets(model_and_trial, tmp_
     snap.close()
 
 
+@pytest.mark.slow  # a few seconds of real time on the patient's clock
 def test_operator_away_holds_while_packets_arrive_then_rejoins(model_and_trial, tmp_path: Path) -> None:
     model, trial = model_and_trial
     _, key = key_file(tmp_path)
