@@ -81,8 +81,6 @@ def _sinks(ros: bool, jsonl: Path | None, csv_path: Path | None, operator: str |
     if ros:
         extra = _ros_extra("--ros")
         sinks.append(extra.RosSink(extra.RosConfig(operator_topic=operator)))
-    elif operator is not None:
-        raise ValueError("--operator-topic needs --ros")
     if jsonl is not None:
         sinks.append(JsonlSink(jsonl))
     if csv_path is not None:
@@ -145,6 +143,8 @@ def patient_command(
     realtime: Annotated[int | None, typer.Option(min=1, max=99, help="run the loop under SCHED_FIFO at this "
                                                  "priority (Linux; needs CAP_SYS_NICE)")] = None,
 ) -> None:
+    if operator_topic is not None and not ros:
+        raise ValueError("--operator-topic needs --ros")
     _check(estimator, checkpoint, jsonl, csv_path, rate, seconds, watchdog_s)
     host, port = parse_address(listen, "--listen")
     key_bytes = _key(key)
