@@ -73,7 +73,7 @@ def test_two_namespaces_kill_and_restart(tmp_path: Path) -> None:
         first = patient("run1", 120)
         surgeon = subprocess.Popen(hosts.exec("surgeon", robot + [
             "surgeon", "--to", f"{netns.PATIENT_ADDR}:{PORT}", "--key", str(key_path), "--condition", "c3",
-            "--seconds", "40", "--json", str(tmp_path / "surgeon.json")]), env=env,
+            "--seconds", "25", "--json", str(tmp_path / "surgeon.json")]), env=env,
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             assert _wait_lines(tmp_path / "run1.jsonl", 400, 90), (tmp_path / "run1.err").read_text()
@@ -82,7 +82,7 @@ def test_two_namespaces_kill_and_restart(tmp_path: Path) -> None:
             killed = CommandSnapshot(state / "last_command.bin").read(model.limits)
             assert killed is not None
             restart_wall = time.time_ns()
-            second = patient("run2", 14)
+            second = patient("run2", 10)
             assert second.wait(120) in (0, 1), (tmp_path / "run2.err").read_text()
             assert surgeon.wait(120) == 0  # the surgeon never noticed the patient's absence
             observer.terminate()  # it prints its summary on SIGTERM
