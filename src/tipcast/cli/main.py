@@ -12,8 +12,10 @@ from tipcast.cli import (  # noqa: F401  (imported for their @app.command side e
     evaluate,
     export,
     import_data,
+    patient,
     readme,
     simulate,
+    surgeon,
     train,
     tune,
 )

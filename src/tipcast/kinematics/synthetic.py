@@ -18,7 +18,7 @@ Master / PSM coupling (fixed, documented, tested):
     ``psm_rotation[t] = R_align @ master_rotation[t - lag]``
     ``psm_gripper[t]  = grip_scale * master_gripper[t - lag]``
 with ``motion_scale = 0.5``: on the real knot-tying data the ratio of PSM to master step sizes is
-0.41-0.61 per axis and the speed percentiles differ by ~0.5 (benchmarks/data_facts.py).
+0.41-0.61 per axis and the speed percentiles differ by ~0.5 (experiments/data_facts).
 
 Any rate (``SyntheticConfig.rate_hz``, default 30 Hz): durations are in seconds, so a trial at 1 kHz is the
 same motion sampled 33 times as often (``tipcast.kinematics.recordings.synthetic`` adds jitter and pauses).
