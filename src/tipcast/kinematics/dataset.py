@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from tipcast.kinematics.loader import KinematicsError, load_task
+from tipcast.kinematics.recordings.dataset import is_dataset, read_dataset
 from tipcast.kinematics.synthetic import synthetic_task
 from tipcast.kinematics.trial import Trial
 
@@ -21,9 +22,6 @@ def load_or_synthesize(root: Path | str | None, task: str = "Knot_Tying", min_le
         if short:
             raise KinematicsError(f"synthetic trials {short} are shorter than min_length {min_length}")
         return trials
-    # here, not at the top: the recordings package loads pyarrow, which the JIGSAWS path never needs
-    from tipcast.kinematics.recordings.dataset import is_dataset, read_dataset
-
     if is_dataset(root):
         return read_dataset(root, task, min_length=min_length)
     return load_task(root, task, min_length=min_length)
