@@ -12,7 +12,8 @@ from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stat
 
 from tipcast.estimators import ESTIMATORS, NAMES, make_estimator
 from tipcast.estimators.base import NotFittedError
-from tipcast.estimators.combined import CLASSICAL, DEFAULT_CLASSICAL, CombinedEstimator, combination_bins
+from tipcast.estimators import ESTIMATORS
+from tipcast.estimators.combined import DEFAULT_CLASSICAL, CombinedEstimator, combination_bins
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.schema import DT
 from tipcast.kinematics.splits import split_by_user
@@ -46,7 +47,7 @@ def fitted(request) -> tuple[CombinedEstimator, list]:
     train = [random_stream(t, rng) for t in trials[:2]]
     val = [random_stream(t, rng) for t in trials[2:3]]
     # every classical candidate (not the default's two): each shadow law is exercised
-    ce = CombinedEstimator(neural=_neural(**request.param), classical=CLASSICAL, k_max=12,
+    ce = CombinedEstimator(neural=_neural(**request.param), classical=tuple(ESTIMATORS), k_max=12,
                            shadow_every=3).fit(train, weight_streams=val)
     return ce, [random_stream(trials[3], rng, condition="t") for _ in range(2)]
 

@@ -131,7 +131,8 @@ def test_neural_needs_a_trained_network() -> None:
     with pytest.raises(ValueError, match="beyond_horizon"):
         NeuralEstimator(beyond_horizon="nope")
     ready = NeuralEstimator.from_parts(_network(), beyond_horizon="prior")
-    assert _fitted_attributes(ready) == {"network_", "mean_position_"}
+    assert _fitted_attributes(ready) == {"mean_position_"}  # the network is a parameter, not fitted
+    assert ready.network is ready.network_ and ready.get_params(deep=False)["network"] is ready.network
     np.testing.assert_array_equal(ready.mean_position_, np.zeros(6))  # a checkpoint stores no mean
     ready.fit([stream])
     np.testing.assert_allclose(ready.mean_position_, stream.truth.mean(axis=0))
@@ -145,11 +146,11 @@ def test_with_model_keeps_every_other_field() -> None:
     other = build_model("gru", CFG, {"d_model": 8})
     copy = est.with_model(other, name="mine[x]")
     assert copy.model is other and copy.name == "mine[x]"
-    assert {**copy.get_params(), "name": "mine"} == est.get_params()
+    assert {**copy.get_params(), "name": "mine", "network": est.network} == est.get_params()
     for f in dataclasses.fields(TrainedNetwork):
         if f.name != "model":
             assert getattr(copy.network_, f.name) is getattr(est.network_, f.name), f.name
-    assert copy.projection == box and copy._proj is not None
+    assert copy.projection == box and copy.projector is not None
     np.testing.assert_array_equal(copy.mean_position_, est.mean_position_)
     assert _fitted_attributes(copy) == _fitted_attributes(est)  # no fitted attribute left behind
     # the copy owns its buffers: estimating with one does not disturb the other's step state

@@ -141,8 +141,9 @@ def test_damped_velocity_recovers_tau_and_gain():
     assert est.tau_ == pytest.approx(tau, rel=0.01)
     assert est.gain_ == pytest.approx(g, rel=0.01)
     # the limit k ≪ τ is the velocity extrapolation, k ≫ τ stops at g·v·Δt·τ
-    assert est._basis(np.array(1e-6)) == pytest.approx(1e-6, rel=1e-3)
-    assert est._basis(np.array(1e6)) == pytest.approx(est.tau_)
+    unit = est.gain_ * DT  # c(k) = g·Δt·b(k)
+    assert est.law.coef(np.array(1e-6)) / unit == pytest.approx(1e-6, rel=1e-3)
+    assert est.law.coef(np.array(1e6)) / unit == pytest.approx(est.tau_)
     with pytest.raises(ValueError, match="tau"):
         DampedVelocity(tau=0.0)
 

@@ -1,7 +1,8 @@
 """One causal interface for everything that estimates PSM tool-tip positions.
 
-scikit-learn's contract: construct with typed parameters only (``get_params`` / ``set_params``), ``fit`` on
-training streams, then ``estimate`` a whole stream or ``step`` one tick. What ``fit`` learns lives in
+scikit-learn's contract: construct with typed parameters only, stored unchanged (``get_params(deep=True)`` /
+``set_params``; ``sklearn.base.clone`` gives an unfitted copy with equal parameters), ``fit`` on training
+streams, then ``estimate`` a whole stream or ``step`` one tick. What ``fit`` learns lives in
 attributes with a trailing underscore (``mean_position_``, ``gain_``, ...) that exist only after ``fit``;
 before it, ``reset`` / ``step`` / ``estimate`` raise ``NotFittedError`` instead of predicting with defaults.
 
@@ -63,22 +64,39 @@ class Estimator(ABC):
         variadic = (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)
         return [p.name for p in params if p.name != "self" and p.kind not in variadic]
 
-    def get_params(self) -> dict[str, Any]:
-        """The constructor's parameters, e.g. ``{"gain": None, "tau": 8.0}`` (``type(est)(**params)`` is an
-        unfitted copy)."""
-        return {n: getattr(self, n) for n in self._param_names()}
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """The constructor's parameters, e.g. ``{"gain": None, "tau": 8.0}`` (``type(est)(**est.get_params(
+        deep=False))`` is an unfitted copy: what ``sklearn.base.clone`` builds). ``deep``: also a nested
+        estimator's parameters as ``name__param`` (``combined``'s ``neural__beyond_horizon``)."""
+        out: dict[str, Any] = {}
+        for n in self._param_names():
+            value = getattr(self, n)
+            if deep and hasattr(value, "get_params") and not isinstance(value, type):
+                out.update((f"{n}__{k}", v) for k, v in value.get_params().items())
+            out[n] = value
+        return out
 
     def set_params(self, **params: Any) -> Self:
-        """Change constructor parameters (validated as the constructor does). What ``fit`` learnt depended
-        on the old values, so it is forgotten: ``fit`` again before estimating."""
+        """Change constructor parameters (validated as the constructor does; ``name__param`` reaches a
+        nested estimator's). What ``fit`` learnt depended on the old values, so it is forgotten: ``fit``
+        again before estimating."""
         names = self._param_names()
-        unknown = sorted(set(params) - set(names))
+        own = {k: v for k, v in params.items() if "__" not in k}
+        nested: dict[str, dict[str, Any]] = {}
+        for k, v in params.items():
+            if "__" in k:
+                head, sub = k.split("__", 1)
+                nested.setdefault(head, {})[sub] = v
+        unknown = sorted(set(own) - set(names)) + sorted(
+            f"{k}__..." for k in nested if k not in names or not hasattr(getattr(self, k), "set_params"))
         if unknown:
             raise ValueError(f"{type(self).__name__}: unknown parameter(s) {', '.join(unknown)}; "
                              f"expected {', '.join(names) or 'none'}")
-        merged = {**self.get_params(), **params}
+        merged = {**self.get_params(deep=False), **own}
         type(self)(**merged)  # raises on a bad value before anything here changes
-        for k, v in params.items():
+        for k, sub in nested.items():
+            getattr(self, k).set_params(**sub)
+        for k, v in own.items():
             setattr(self, k, v)
         self._forget_fit()
         return self
@@ -88,7 +106,7 @@ class Estimator(ABC):
             delattr(self, k)
 
     def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params(deep=False).items())
         return f"{type(self).__name__}({args})"
 
     # -- fitting ------------------------------------------------------------------------------------------

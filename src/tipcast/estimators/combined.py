@@ -61,17 +61,16 @@ import numpy as np
 
 from tipcast.estimators import hedge
 from tipcast.estimators.base import N_TARGETS, Estimator
+from tipcast.estimators.classical import CLASSICAL_ESTIMATORS
 from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation
 from tipcast.estimators.hedge import combination_bins
-from tipcast.estimators.kalman import _KalmanFilter
+from tipcast.estimators.kalman import KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.estimators.registry import make_estimator
 from tipcast.estimators.shadow_laws import shadow_law, shadow_tables, stream_pieces
 from tipcast.estimators.stacking import fit_stack, reference_index, stack_values, stack_weights
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream
 
-CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
 #: the classical candidates whose lost-tick output levels off: during an outage the weights are the ones the
 #: shadow errors gave before it, and a candidate that extrapolates without bound (linear, velocity, Kalman)
 #: ruins a long burst
@@ -110,7 +109,11 @@ class CombinedEstimator(Estimator):
             raise ValueError(f"combined: rule must be one of {RULES}, got {rule!r}")
         if neural is None and not classical:
             raise ValueError("combined: no candidate (give a neural estimator or classical names)")
-        self.neural, self.classical = neural, tuple(classical)
+        unknown = [n for n in classical if n not in CLASSICAL_ESTIMATORS]
+        if unknown:
+            raise ValueError(f"combined: unknown classical candidate(s) {unknown}; expected names from "
+                             f"{', '.join(CLASSICAL_ESTIMATORS)}")
+        self.neural, self.classical = neural, classical  # stored as given (scikit-learn's contract)
         self.eta, self.discount, self.k_max = eta, discount, k_max
         self.shadow_every, self.loss_scale, self.rule = shadow_every, loss_scale, rule
         self.prior_ticks = prior_ticks  # the start counts as this many scored ticks (None: 1/(1 − γ))
@@ -130,9 +133,10 @@ class CombinedEstimator(Estimator):
     def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         cands: list[Estimator] = []
         if self.neural is not None:
-            # a copy sharing the model: the given estimator stays as it was
-            cands.append(self.neural.with_model(self.neural.model).fit(streams))
-        cands += [make_estimator(n).fit(streams) for n in self.classical]
+            # an unfitted copy sharing the network (what ``sklearn.base.clone`` makes): the given estimator
+            # stays as it was
+            cands.append(type(self.neural)(**self.neural.get_params(deep=False)).fit(streams))
+        cands += [CLASSICAL_ESTIMATORS[n]().fit(streams) for n in self.classical]
         for c in cands:
             # unguarded inside: the combination's own gate admits the frames they see and clips the output
             # (the same refusals; one gate instead of one per candidate on the critical path)
@@ -178,7 +182,7 @@ class CombinedEstimator(Estimator):
         if not isinstance(self.candidates_[0], NeuralEstimator):
             raise ValueError("combined: with_model needs a neural candidate (built with neural=...)")
         neural = self.candidates_[0].with_model(model, **params)
-        out = type(self)(**{**self.get_params(), "neural": neural})
+        out = type(self)(**{**self.get_params(deep=False), "neural": neural})
         fitted = {k: v for k, v in self.__dict__.items() if k.endswith("_") and not k.startswith("_")}
         cands = [neural, *(copy.deepcopy(c) for c in self.candidates_[1:])]
         out.__dict__.update({**fitted, "candidates_": cands, "names_": tuple(c.name for c in cands)})
@@ -330,9 +334,7 @@ class CombinedEstimator(Estimator):
         self._pending = -1
         fc = None
         if isinstance(self.candidates_[0], NeuralEstimator):
-            ne = self.candidates_[0]
-            ne.prepare()  # the anchor's forecast (a no-op when it already ran)
-            fc = ne._fc[None]
+            fc = self.candidates_[0].anchor_forecast()[None]  # runs it if pending
         far_w = self._far_weight(self.candidates_)
         self._tab[r] = shadow_tables(self.laws_, self.k_max, P, V, slope, kx, fc, far_w)[0]
 
@@ -438,12 +440,8 @@ class CombinedEstimator(Estimator):
         kx: list = []
         for c in self.candidates_:
             if isinstance(c, LinearExtrapolation):
-                slope = c._slope[None].copy()
-            kx.append(c._bank.x[0][None].copy() if isinstance(c, _KalmanFilter) else None)
+                slope = c.slope[None]
+            kx.append(c.posterior[None] if isinstance(c, KalmanFilter) else None)
         P, V = frame[SCHEMA.psm_position][None].copy(), frame[SCHEMA.psm_velocity][None].copy()
         self._pending, self._pending_state = r, (P, V, slope, kx)
 
-
-def combined_from_checkpoint(path: str, **params: Any) -> CombinedEstimator:
-    """The factory the CLI needs: ``combined`` around the network of a run directory (unfitted)."""
-    return CombinedEstimator(neural=NeuralEstimator.from_checkpoint(path), **params)

@@ -1,6 +1,7 @@
 """Extrapolation from the last received packet(s): hold-last, linear, velocity, damped velocity.
 
-Each estimator keeps O(1) state for ``step`` (the reference, and what a live loop calls) and a vectorised
+The laws themselves are written once, in ``tipcast.estimators.laws``. Each estimator keeps O(1) state for
+``step`` (the reference, and what a live loop calls) and a vectorised
 ``estimate`` that computes the same numbers for a whole stream from "index of the last received packet at or
 before t" — tests check that both agree on random streams. After k lost frames (k = frames since the last
 received packet, 0 on a received tick) with last received position p and PSM linear velocity v (m/s):
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
+from tipcast.estimators.laws import VelocityLaw, linear_table
 from tipcast.kinematics.schema import DT, SCHEMA
 from tipcast.network.stream import ReceivedStream, damped_basis, last_received_index
 
@@ -80,6 +82,13 @@ class LinearExtrapolation(Estimator):
             return self.mean_position_.copy()
         return self._p + self._slope * self._k
 
+    @property
+    def slope(self) -> np.ndarray:
+        """(6,) metres per tick between the last two received packets (zeros before the second one): the
+        state ``laws.linear_table`` extrapolates from (``combined`` reads it at its shadow anchors)."""
+        self._check_fitted("reading .slope")
+        return self._slope.copy()
+
     def peek_lost(self) -> np.ndarray:
         """The estimate ``step(None)`` would return now, without consuming the tick (O(1), no copy)."""
         self._check_fitted("peek_lost")
@@ -88,8 +97,7 @@ class LinearExtrapolation(Estimator):
     def _lost_table(self, horizon: int) -> np.ndarray:
         if self._p is None:
             return np.repeat(self.mean_position_[None], horizon, axis=0)
-        k = self._k + np.arange(1, horizon + 1)
-        return self._p + self._slope * k[:, None]
+        return linear_table(self._p, self._slope, self._k + np.arange(1, horizon + 1))
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
         received = stream.received
@@ -112,16 +120,19 @@ class LinearExtrapolation(Estimator):
         return out
 
 
-class _VelocityBase(Estimator):
+class VelocityBase(Estimator):
     """Shared machinery: p + g · v · Δt · b(k), with a basis b(k) chosen by the subclass."""
 
     def __init__(self, gain: float | None = None) -> None:
         self.gain = gain
 
-    def _basis(self, k: np.ndarray) -> np.ndarray:
+    @property
+    def law(self) -> VelocityLaw:
+        """The fitted law p + c(k) · v (``tipcast.estimators.laws.VelocityLaw``)."""
         raise NotImplementedError
 
     def _reset(self) -> None:
+        self._law = self.law  # built once per stream: ``step`` only evaluates it
         self._p: np.ndarray | None = None
         self._v = np.zeros(N_TARGETS)
         self._k = 0
@@ -133,28 +144,26 @@ class _VelocityBase(Estimator):
             self._k += 1
         if self._p is None:
             return self.mean_position_.copy()
-        return self._p + (self.gain_ * DT * float(self._basis(np.array(self._k)))) * self._v
+        return self._law.at(self._p, self._v, self._k)
 
     def peek_lost(self) -> np.ndarray:
         """The estimate ``step(None)`` would return now, without consuming the tick (O(1), no copy)."""
         self._check_fitted("peek_lost")
         if self._p is None:
             return self.mean_position_.copy()
-        return self._p + (self.gain_ * DT * float(self._basis(np.array(self._k + 1)))) * self._v
+        return self._law.at(self._p, self._v, self._k + 1)
 
     def _lost_table(self, horizon: int) -> np.ndarray:
         if self._p is None:
             return np.repeat(self.mean_position_[None], horizon, axis=0)
-        coef = self.gain_ * DT * self._basis(self._k + np.arange(1, horizon + 1))
-        return self._p + coef[:, None] * self._v
+        return self._law.table(self._p, self._v, self._k + np.arange(1, horizon + 1))
 
     def _lost_tables(self, stream: ReceivedStream, horizon: int) -> np.ndarray:
         out = np.full((len(stream), horizon, N_TARGETS), np.nan)
         rx = np.flatnonzero(stream.received)
         frames = stream.trial.frames[rx]
-        coef = self.gain_ * DT * self._basis(np.arange(1, horizon + 1))
-        p, v = frames[:, None, SCHEMA.psm_position], frames[:, None, SCHEMA.psm_velocity]
-        out[rx] = p + coef[None, :, None] * v
+        out[rx] = self.law.table(frames[:, SCHEMA.psm_position], frames[:, SCHEMA.psm_velocity],
+                                 np.arange(1, horizon + 1))
         return out
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:
@@ -162,7 +171,7 @@ class _VelocityBase(Estimator):
         last = last_received_index(stream.received)
         safe_last = np.maximum(last, 0)
         k = np.arange(len(last)) - safe_last
-        scale = self.gain_ * DT * self._basis(k)
+        scale = self.law.coef(k)
         src = frames[safe_last]
         out = src[:, SCHEMA.psm_position] + scale[:, None] * src[:, SCHEMA.psm_velocity]
         out[last < 0] = self.mean_position_
@@ -207,7 +216,7 @@ def _gap_moments(streams: Sequence[ReceivedStream]) -> tuple[np.ndarray, np.ndar
     return np.flatnonzero(present), A[present], B[present], C
 
 
-class VelocityExtrapolation(_VelocityBase):
+class VelocityExtrapolation(VelocityBase):
     """p + g · v · Δt · k: extrapolate with the last received PSM linear velocity.
 
     ``gain=None`` fits g by least squares on the training streams; ``fit_on`` says on what:
@@ -231,8 +240,10 @@ class VelocityExtrapolation(_VelocityBase):
         super().__init__(gain=gain)
         self.fit_on = fit_on
 
-    def _basis(self, k: np.ndarray) -> np.ndarray:
-        return k.astype(float)
+    @property
+    def law(self) -> VelocityLaw:
+        self._check_fitted("reading .law")
+        return VelocityLaw(self.gain_)
 
     def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         if self.gain is not None:
@@ -253,7 +264,7 @@ class VelocityExtrapolation(_VelocityBase):
         return {"gain_": ru / uu}
 
 
-class DampedVelocity(_VelocityBase):
+class DampedVelocity(VelocityBase):
     """p + g · v · Δt · τ · (1 − e^(−k/τ)): the velocity's contribution decays with time constant τ (frames).
 
     For k ≪ τ it is the velocity extrapolation; for k ≫ τ it stops at p + g·v·Δt·τ instead of running away
@@ -271,8 +282,10 @@ class DampedVelocity(_VelocityBase):
         super().__init__(gain=gain)
         self.tau = tau
 
-    def _basis(self, k: np.ndarray) -> np.ndarray:
-        return damped_basis(k, self.tau_)
+    @property
+    def law(self) -> VelocityLaw:
+        self._check_fitted("reading .law")
+        return VelocityLaw(self.gain_, self.tau_)
 
     def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         if self.gain is not None and self.tau is not None:

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.estimators.base import N_TARGETS, Estimator
+from tipcast.estimators.base import Estimator
+from tipcast.estimators.laws import kalman_ahead
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream
 
@@ -86,7 +87,7 @@ class KalmanBank:
         return self.x[:, 0, :]
 
 
-class _KalmanFilter(Estimator):
+class KalmanFilter(Estimator):
     order = 2
     #: tuning grid (frames, metres), half-decade steps: q spans smooth to jerky motion, r is the measurement
     #: noise from 1 µm to 1 mm std. Only q / r and the prior matter much, so the 2-D grid mostly scans q / r.
@@ -111,22 +112,31 @@ class _KalmanFilter(Estimator):
         x = self._bank.step(None if frame is None else frame[SCHEMA.psm_position])
         return self.mean_position_.copy() if x is None else x[0].copy()
 
+    @property
+    def transition(self) -> np.ndarray:
+        """F (n × n), one frame of the model (``laws.kalman_ahead`` predicts with it)."""
+        return _transition(self.order)[0]
+
+    @property
+    def posterior(self) -> np.ndarray | None:
+        """(n, 6) a copy of the filter's state after the last tick, None before the first packet: what the
+        law extrapolates from (``combined`` reads it at its shadow anchors)."""
+        self._check_fitted("reading .posterior")
+        x = self._bank.x
+        return None if x is None else x[0].copy()
+
     def peek_lost(self) -> np.ndarray:
         """The estimate ``step(None)`` would return now: the one-tick prediction, no update (O(1))."""
         self._check_fitted("peek_lost")
         bank = self._bank
-        return self.mean_position_.copy() if bank.x is None else bank.F[0] @ bank.x[0]
+        return self.mean_position_.copy() if bank.x is None else (bank.F @ bank.x[0])[0]
 
     def _lost_table(self, horizon: int) -> np.ndarray:
         """The prediction F^k·x of the posterior (a lost tick updates nothing else the output reads)."""
         bank = self._bank
         if bank.x is None:
             return np.repeat(self.mean_position_[None], horizon, axis=0)
-        x, out = bank.x[0], np.empty((horizon, N_TARGETS))
-        for i in range(horizon):
-            x = bank.F @ x
-            out[i] = x[0]
-        return out
+        return kalman_ahead(bank.F, bank.x[0], horizon)
 
     def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         if self.process_noise is not None and self.measurement_noise is not None:
@@ -160,14 +170,14 @@ class _KalmanFilter(Estimator):
         return {"process_noise": self.process_noise_, "measurement_noise": self.measurement_noise_}
 
 
-class KalmanCV(_KalmanFilter):
+class KalmanCV(KalmanFilter):
     """Constant-velocity Kalman filter (state [p, v] per coordinate, white-noise acceleration)."""
 
     name = "kalman-cv"
     order = 2
 
 
-class KalmanCA(_KalmanFilter):
+class KalmanCA(KalmanFilter):
     """Constant-acceleration Kalman filter (state [p, v, a] per coordinate, white-noise jerk)."""
 
     name = "kalman-ca"

@@ -22,10 +22,13 @@ pending runs it then (lazily), so the numbers never depend on whether ``prepare`
 model only at received ticks followed by a loss (the only forecasts ever used). Tests check both agree.
 
 Construction: the trained network (model, feature schema and statistics, prior, projection) is what
-training produces and a checkpoint stores: a ``TrainedNetwork``. ``NeuralEstimator(...)`` takes only the
-running parameters (beyond-horizon rule, threads, batch size, name); ``from_checkpoint(path)`` or
-``from_parts(network)`` gives it the network, ``with_model(model)`` a copy that runs another model (an
-exported backend) with every other field kept. Fitted attributes: ``network_`` and ``mean_position_``.
+training produces and a checkpoint stores: a ``TrainedNetwork``. It is a constructor parameter
+(``network``), as a pre-trained component is in scikit-learn, because ``fit`` cannot produce it: so
+``sklearn.base.clone`` gives an unfitted copy that runs the same network once fitted. The other parameters
+are the running ones (beyond-horizon rule, threads, batch size, name). ``from_checkpoint(path)`` or
+``from_parts(network)`` give a ready estimator (their mean position is the origin until ``fit``),
+``with_model(model)`` a copy that runs another model (an exported backend) with every other field kept.
+Fitted attributes: ``mean_position_`` and ``gate_`` (``fit``, or set by ``from_parts``).
 """
 
 from __future__ import annotations
@@ -79,8 +82,9 @@ class NeuralEstimator(Estimator):
 
     name = "neural"
 
-    def __init__(self, beyond_horizon: str = "hold", beyond_tau: float = 16.0, num_threads: int = 1,
-                 batch_size: int = INFERENCE_BATCH, name: str | None = None) -> None:
+    def __init__(self, network: TrainedNetwork | None = None, beyond_horizon: str = "hold",
+                 beyond_tau: float = 16.0, num_threads: int = 1, batch_size: int = INFERENCE_BATCH,
+                 name: str = "neural") -> None:
         if beyond_horizon not in BEYOND_RULES:
             raise ValueError(f"beyond_horizon must be one of {', '.join(map(repr, BEYOND_RULES))}, got "
                              f"{beyond_horizon!r}")
@@ -88,21 +92,22 @@ class NeuralEstimator(Estimator):
             raise ValueError(f"beyond_tau must be a finite number of frames > 0, got {beyond_tau!r}")
         if num_threads < 1 or batch_size < 1:
             raise ValueError(f"num_threads and batch_size must be >= 1, got {num_threads}, {batch_size}")
+        self.network = network
         self.beyond_horizon = beyond_horizon
         self.beyond_tau = beyond_tau
         self.num_threads = num_threads
         self.batch_size = batch_size
-        self.name = name or type(self).name
+        self.name = name  # the model's name in tables (``from_checkpoint``: the checkpoint's model)
 
     # -- construction -------------------------------------------------------------------------------------
     @classmethod
-    def from_parts(cls, network: TrainedNetwork, mean_position: np.ndarray | None = None,
+    def from_parts(cls, network: TrainedNetwork, mean_position: np.ndarray | None = None, /,
                    **params: Any) -> NeuralEstimator:
         """An estimator running ``network``, ready to estimate. ``mean_position`` is the output before the
         first packet (never scored); a checkpoint stores none, so it starts at the origin (what this code
-        always did) until ``fit`` learns it from training streams."""
-        est = cls(**params)
-        est.network_ = network
+        always did) until ``fit`` learns it from training streams. ``params``: the other constructor
+        parameters (a ``network`` among them, e.g. from another estimator's ``get_params``, is replaced)."""
+        est = cls(**{**params, "network": network})
         est.mean_position_ = np.zeros(N_TARGETS) if mean_position is None else np.array(mean_position, float)
         est._bind()
         est.reset()
@@ -132,7 +137,7 @@ class NeuralEstimator(Estimator):
         projection included), the learnt mean position and the plausibility gate."""
         self._check_fitted("with_model")
         copy = type(self).from_parts(replace(self.network_, model=model), self.mean_position_.copy(),
-                                     **{**self.get_params(), **params})
+                                     **{**self.get_params(deep=False), **params})
         return copy.set_gate(self.__dict__.get("gate_"))  # guarded as this one is (or not at all)
 
     def _bind(self) -> None:
@@ -153,6 +158,13 @@ class NeuralEstimator(Estimator):
 
     # Shortcuts into the trained network (read-only; change it with ``with_model`` / ``from_parts``).
     @property
+    def network_(self) -> TrainedNetwork:
+        """The trained network, checked (the ``network`` parameter; NotFittedError when there is none)."""
+        if self.network is None:
+            self._check_fitted("reading .network_")
+        return self.network
+
+    @property
     def model(self) -> nn.Module:
         return self.network_.model
 
@@ -172,25 +184,25 @@ class NeuralEstimator(Estimator):
     def projection(self) -> dict[str, list[float]] | None:
         return self.network_.projection
 
+    @property
+    def projector(self) -> Any:
+        """The constraint projection every forecast goes through (``make_projection``), or None."""
+        self._check_fitted("reading .projector")
+        return self._proj
+
     def _check_fitted(self, what: str) -> None:
-        if "network_" not in self.__dict__:
+        if self.__dict__.get("network") is None:
             raise NotFittedError("NeuralEstimator has no trained network: build it with NeuralEstimator."
                                  f"from_checkpoint(path) or .from_parts(network) before {what}")
         super()._check_fitted(what)
 
-    def _forget_fit(self) -> None:
-        # ``set_params`` forgets what ``fit`` learnt (the mean position), not the trained network, which
-        # ``fit`` does not produce: after it, ``fit`` again.
-        network = self.__dict__.get("network_")
-        super()._forget_fit()
-        if network is not None:
-            self.network_ = network
-
     def fit(self, streams: Sequence[ReceivedStream]) -> NeuralEstimator:
-        """The network is trained by ``tipcast.training.train`` (and loaded here); ``fit`` learns only the
-        mean position used before the first packet and the plausibility gate, from the training streams."""
-        if "network_" not in self.__dict__:
+        """The network is trained by ``tipcast.training.train`` (and given as ``network``); ``fit`` learns
+        only the mean position used before the first packet and the plausibility gate, from the training
+        streams."""
+        if self.__dict__.get("network") is None:
             self._check_fitted("fit")
+        self._bind()
         return super().fit(streams)
 
     def _fitted_params(self) -> dict[str, float]:
@@ -269,6 +281,13 @@ class NeuralEstimator(Estimator):
         if self._proj is not None:
             self._fc[:] = project_forecast_np(self._proj, self._fc[None], p[None])[0]
 
+    def anchor_forecast(self) -> np.ndarray:
+        """(H, 6) a copy of the forecast from the last received packet (running it first if pending, as
+        ``prepare`` does): what ``combined`` keeps at its shadow anchors."""
+        self._check_fitted("anchor_forecast")
+        self.prepare()
+        return self._fc.copy()
+
     def peek_lost(self) -> np.ndarray:
         """The estimate ``step(None)`` would return now, without consuming the tick: a lookup in the
         pending forecast (running it first if a received tick left it pending — ``prepare``, which changes
@@ -330,6 +349,15 @@ class NeuralEstimator(Estimator):
         fc, _ = predict_source(self.model, src, self.prior, self.stats, self.batch_size, proj=self._proj)
         return src.anchors - (self.feature_config.seq_len - 1), fc
 
+    def forecasts_at(self, stream: ReceivedStream, at: np.ndarray) -> np.ndarray:
+        """(len(at), H, 6) the forecasts from received ticks ``at``, in one batched pass (the numbers
+        ``anchor_forecast`` gives after stepping to each)."""
+        src = build_source([stream], self.prior, self.stats, self.feature_config, anchors="all")
+        keep = np.isin(src.anchors - (self.feature_config.seq_len - 1), at)
+        src = replace(src, anchors=src.anchors[keep], stream_of=src.stream_of[keep],
+                      group_of=src.group_of[keep])
+        return predict_source(self.model, src, self.prior, self.stats, self.batch_size, proj=self._proj)[0]
+
     def _all_forecasts(self, stream: ReceivedStream) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(received ticks s, forecasts (n, H, 6), the error head's s (n, H, 2) or None) at every received
         tick, batched (one window per received tick, as the step path runs one forward per packet)."""
@@ -377,7 +405,7 @@ class NeuralEstimator(Estimator):
 
     @property
     def error_head_steps(self) -> int:
-        net = self.__dict__.get("network_")
+        net = self.__dict__.get("network")
         return net.feature_config.horizon if net is not None and net.error_head else 0
 
     def _error_scales(self) -> np.ndarray | None:

@@ -3,19 +3,10 @@
 from __future__ import annotations
 
 from tipcast.estimators.base import Estimator
-from tipcast.estimators.extrapolation import (
-    DampedVelocity,
-    HoldLast,
-    LinearExtrapolation,
-    VelocityExtrapolation,
-)
-from tipcast.estimators.kalman import KalmanCA, KalmanCV
+from tipcast.estimators.classical import CLASSICAL_ESTIMATORS
 
-#: name -> class, in the order tables list them
-ESTIMATORS: dict[str, type[Estimator]] = {
-    cls.name: cls
-    for cls in (HoldLast, LinearExtrapolation, VelocityExtrapolation, DampedVelocity, KalmanCV, KalmanCA)
-}
+#: name -> class, in the order tables list them (the classical estimators, ``tipcast.estimators.classical``)
+ESTIMATORS: dict[str, type[Estimator]] = CLASSICAL_ESTIMATORS
 
 
 #: estimators built on others: ``combined`` (``tipcast.estimators.combined``, the online combination of a

@@ -2,28 +2,27 @@
 
 A classical candidate's output k ticks after its last packet is a formula on its state at that packet
 (hold-last p; linear p + k·slope; velocity / damped velocity p + c(k)·v; Kalman row 0 of F^k times the
-posterior state); the neural candidate's is its forecast from that anchor, and beyond its horizon its own
-beyond-horizon rule. ``shadow_law`` gives the formula once per candidate, ``shadow_tables`` evaluates it for
-many anchors at once, and ``kalman_run`` / ``neural_forecasts`` give the states and forecasts a whole stream
-needs (batched, so ``CombinedEstimator.estimate`` equals stepping it tick by tick); ``stream_pieces``
+posterior state: the laws of ``tipcast.estimators.laws``, read off each candidate's public state); the
+neural candidate's is its forecast from that anchor, and beyond its horizon its own beyond-horizon rule.
+``shadow_law`` gives the law once per candidate, ``shadow_tables`` evaluates it for many anchors at once, and
+``kalman_run`` / ``NeuralEstimator.forecasts_at`` give the states and forecasts a whole stream needs
+(batched, so ``CombinedEstimator.estimate`` equals stepping it tick by tick); ``stream_pieces``
 assembles them into a stream's shadow samples."""
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
-from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, _VelocityBase
+from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, VelocityBase
 from tipcast.estimators.hedge import bin_of as hedge_bin_of
-from tipcast.estimators.kalman import KalmanBank, _KalmanFilter
+from tipcast.estimators.kalman import KalmanFilter
+from tipcast.estimators.laws import kalman_ahead
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.kinematics.schema import DT, SCHEMA
+from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
-from tipcast.neural.forecast import predict_source
-from tipcast.neural.windows import build_source
 
 
 def shadow_law(est: Estimator, k: np.ndarray) -> tuple[str, Any]:
@@ -32,11 +31,10 @@ def shadow_law(est: Estimator, k: np.ndarray) -> tuple[str, Any]:
         return "hold", None
     if isinstance(est, LinearExtrapolation):
         return "linear", k.astype(float)
-    if isinstance(est, _VelocityBase):
-        return "velocity", est.gain_ * DT * est._basis(k)
-    if isinstance(est, _KalmanFilter):
-        F = KalmanBank(est.order, np.ones(1), np.ones(1), 1.0).F
-        return "kalman", np.stack([np.linalg.matrix_power(F, int(i))[0] for i in k])  # (K, n)
+    if isinstance(est, VelocityBase):
+        return "velocity", est.law.coef(k)
+    if isinstance(est, KalmanFilter):
+        return "kalman", est.transition
     if isinstance(est, NeuralEstimator):
         H = est.feature_config.horizon
         extra = np.arange(H + 1, max(int(k[-1]), H) + 1)
@@ -61,7 +59,7 @@ def shadow_tables(laws: list, K: int, P: np.ndarray, V: np.ndarray, slope: np.nd
         elif kind == "velocity":
             out[:, j] = P[:, None] + c[None, :, None] * V[:, None]
         elif kind == "kalman":
-            out[:, j] = np.einsum("kn,ind->ikd", c, kx[j])
+            out[:, j] = kalman_ahead(c, kx[j], K)
         else:
             H, extra, b_H = c
             out[:, j, :min(H, K)] = fc[:, :K]
@@ -73,10 +71,9 @@ def shadow_tables(laws: list, K: int, P: np.ndarray, V: np.ndarray, slope: np.nd
     return out
 
 
-def kalman_run(est: _KalmanFilter, stream: ReceivedStream, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def kalman_run(est: KalmanFilter, stream: ReceivedStream, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The filter's estimates (T, 6) and its posterior states (len(at), order, 6) at ticks ``at``."""
     est.reset()
-    bank = est._bank
     frames, rec = stream.trial.frames, stream.received
     out = np.empty((len(stream), N_TARGETS))
     states = np.zeros((len(at), est.order, N_TARGETS))
@@ -84,22 +81,11 @@ def kalman_run(est: _KalmanFilter, stream: ReceivedStream, at: np.ndarray) -> tu
     want[at] = True
     n = 0
     for t in range(len(stream)):
-        x = bank.step(frames[t, SCHEMA.psm_position] if rec[t] else None)
-        out[t] = est.mean_position_ if x is None else x[0]
+        out[t] = est.step(frames[t] if rec[t] else None)  # an unguarded candidate: the filter's output
         if want[t]:
-            states[n] = bank.x[0]
+            states[n] = est.posterior
             n += 1
     return out, states
-
-
-def neural_forecasts(est: NeuralEstimator, stream: ReceivedStream, at: np.ndarray) -> np.ndarray:
-    """(len(at), H, 6) the neural forecasts from anchors ``at`` (received ticks), in one batched pass."""
-    src = build_source([stream], est.prior, est.stats, est.feature_config, anchors="all")
-    keep = np.isin(src.anchors - (est.feature_config.seq_len - 1), at)
-    src = dataclasses.replace(src, anchors=src.anchors[keep], stream_of=src.stream_of[keep],
-                              group_of=src.group_of[keep])
-    fc, _ = predict_source(est.model, src, est.prior, est.stats, est.batch_size, proj=est._proj)
-    return fc
 
 
 def stream_pieces(cands: list[Estimator], laws: list, bins: list[tuple[int, int]], K: int, m: int,
@@ -117,14 +103,14 @@ def stream_pieces(cands: list[Estimator], laws: list, bins: list[tuple[int, int]
     kx: list = []
     fc = None
     for j, c in enumerate(cands):
-        if isinstance(c, _KalmanFilter):
+        if isinstance(c, KalmanFilter):
             est, states = kalman_run(c, stream, S)
             kx.append(states)
         else:
             est = c.estimate(stream)
             kx.append(None)
         if isinstance(c, NeuralEstimator):
-            fc = neural_forecasts(c, stream, S)
+            fc = c.forecasts_at(stream, S)
         outs[:, j] = est[lost]
     rx = np.flatnonzero(rec)
     prev_of = np.full(T, -1)
