@@ -47,3 +47,11 @@ def changed_after(s: ReceivedStream, cut: int, seed: int = 1) -> ReceivedStream:
     received[cut + 1:] = ~received[cut + 1:]
     return ReceivedStream(trial=Trial(name=s.trial.name, task=s.trial.task, user=s.trial.user, frames=frames),
                           received=received, features=s.features)
+
+
+def radii(bound, est, stream: ReceivedStream, estimates: np.ndarray | None = None) -> np.ndarray:
+    """``bound_stream`` of ``est`` on ``stream`` with the lost tables the online update checks."""
+    from tipcast.safety.offline import bound_stream
+
+    e = est.estimate(stream) if estimates is None else estimates
+    return bound_stream(bound, stream, e, est.lost_tables(stream, bound.reference.horizon))

@@ -12,13 +12,12 @@ from tipcast.estimators import make_estimator
 from tipcast.estimators.gate import PlausibilityGate
 from tipcast.network.stream import frames_since_received
 from tipcast.protocol.metrics import GAP_BINS
-from tipcast.safety.bounds import ConformalBound, k_bin
+from tipcast.safety.bounds import BoundConfig, ConformalBound, k_bin
 from tipcast.safety.conformal import calibrate, calibration_scores
 from tipcast.safety.evaluate import SafetyTrace, interval_metrics
-from tipcast.safety.offline import bound_stream
 from tipcast.safety.shadow import peek_lost
 
-from .helpers import changed_after, streams
+from .helpers import changed_after, radii, streams
 
 crepes = pytest.importorskip("crepes")
 
@@ -28,7 +27,7 @@ def fitted():
     rng = np.random.default_rng(0)
     train, cal, test = streams(rng, 3), streams(rng, 6), streams(rng, 6)
     dv = make_estimator("damped-velocity").fit(train)
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0, feedback="reference"), cal, dv)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, BoundConfig(gamma=0.0)), cal, dv)
     return dv, bound, cal, test
 
 
@@ -56,13 +55,12 @@ def test_mondrian_quantiles_equal_crepes(fitted):
 def test_radius_is_causal(fitted):
     """Changing the frames after t (values and losses) never changes a radius at or before t."""
     dv, bound, _, test = fitted
-    online = {**bound.to_dict(), "gamma": 0.05, "carry": False}  # the online update on
+    online = {**bound.to_dict(), "gamma": 0.05}  # the online update on (θ from 0: a fresh bound)
     s = test[0]
-    est = dv.estimate(s)
-    r = bound_stream(ConformalBound.from_dict(online), s, est)
+    r = radii(ConformalBound.from_dict(online), dv, s)
     cut = len(s) // 2
     s2 = changed_after(s, cut)
-    r2 = bound_stream(ConformalBound.from_dict(online), s2, dv.estimate(s2))
+    r2 = radii(ConformalBound.from_dict(online), dv, s2)
     np.testing.assert_array_equal(r[:cut + 1], r2[:cut + 1])
     assert not np.array_equal(r[cut + 1:], r2[cut + 1:])
 
@@ -71,14 +69,13 @@ def test_state_is_plain_data(fitted):
     dv, bound, _, test = fitted
     b = ConformalBound.from_dict(json.loads(json.dumps(bound.to_dict())))
     s = test[1]
-    est = dv.estimate(s)
-    np.testing.assert_array_equal(bound_stream(bound, s, est), bound_stream(b, s, est))
+    np.testing.assert_array_equal(radii(bound, dv, s), radii(b, dv, s))
 
 
 def test_radius_on_received_and_before_first_packet(fitted):
     dv, bound, _, test = fitted
     s = test[2]
-    r = bound_stream(bound, s, dv.estimate(s))
+    r = radii(bound, dv, s)
     first = int(np.argmax(s.received))
     assert np.all(np.isinf(r[:first]))
     assert np.all(r[first:][s.received[first:]] == 0.0)  # damped velocity outputs the packet itself
@@ -97,14 +94,14 @@ def test_coverage_near_nominal_and_online_update_restores_it():
     # the 3x faster walks would trip the plausibility gate learned on the slow ones (its job, tested in
     # tests/estimators/test_gate.py); here every packet must reach the estimator, as the bound assumes
     dv.set_gate(PlausibilityGate.learn([s.trial for s in train + cal + same + faster]))
-    static = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.0, feedback="reference"), cal, dv)
-    adaptive = ConformalBound.from_dict({**static.to_dict(), "gamma": 0.05, "carry": False})
+    static = calibrate(ConformalBound(dv.gain_, dv.tau_, BoundConfig(gamma=0.0)), cal, dv)
+    adaptive = ConformalBound.from_dict({**static.to_dict(), "gamma": 0.05})
 
     def coverage(bound, ss):
         trs = []
         for s in ss:
             e = dv.estimate(s)
-            trs.append(SafetyTrace(e, bound_stream(bound, s, e), e, np.zeros((len(s), 2))))
+            trs.append(SafetyTrace(e, radii(bound, dv, s, e), e, np.zeros((len(s), 2))))
         return interval_metrics([s.truth for s in ss], trs, [s.received for s in ss])["coverage_lost"]
 
     c_same, c_static = coverage(static, same), coverage(static, faster)
@@ -157,15 +154,15 @@ def test_radius_grows_as_k_to_the_rho_inside_a_bin(fitted):
     dv, bound, _, test = fitted
     frame = test[0].trial.frames[5]
 
-    def radii(b: ConformalBound) -> np.ndarray:
+    def outage(b: ConformalBound) -> np.ndarray:
         b.reset()
-        b.step(frame, frame[:6])  # one packet, then an outage of 130 ticks
+        b.step(frame, frame[:6], np.zeros((b.reference.horizon, 6)))  # one packet, then 130 lost ticks
         return np.stack([b.step(None, frame[:6]) for _ in range(130)])
 
-    r = radii(ConformalBound.from_dict(bound.to_dict()))
+    r = outage(ConformalBound.from_dict(bound.to_dict()))
     assert bound.k_power == pytest.approx(0.75)
     assert k_bin(40) == k_bin(120) == len(GAP_BINS) - 1
     np.testing.assert_allclose(r[119] / r[39], 3.0 ** bound.k_power, rtol=1e-12)
     old = {k: v for k, v in bound.to_dict().items() if k != "k_power"}
-    flat = radii(ConformalBound.from_dict(old))
+    flat = outage(ConformalBound.from_dict(old))
     np.testing.assert_array_equal(flat[119], flat[39])

@@ -14,7 +14,7 @@ import torch
 
 from tipcast.estimators import make_estimator
 from tipcast.network.stream import frames_since_received, last_received_index
-from tipcast.safety.bounds import ConformalBound
+from tipcast.safety.bounds import BoundConfig, ConformalBound
 from tipcast.safety.conformal import calibrate
 from tipcast.safety.offline import bound_stream, bound_stream_steps
 
@@ -36,16 +36,15 @@ def _scales(s, seed: int = 0) -> np.ndarray:
 def setup():
     rng = np.random.default_rng(5)
     dv = make_estimator("damped-velocity").fit(streams(rng, 2, T=200))
-    bound = ConformalBound(dv.gain_, dv.tau_, scale_power=0.5, scale_horizon=HS, gamma=0.05,
+    bound = ConformalBound(dv.gain_, dv.tau_, BoundConfig(scale_power=0.5, scale_horizon=HS, gamma=0.05),
                            quantiles=np.linspace(1.0, 3.0, 11), sigma_default=np.full(2, 1e-3))
     return dv, bound, streams(rng, 3, T=260)
 
 
-@pytest.mark.parametrize("at_anchor", [False, True])
-def test_vectorised_equals_steps(setup, at_anchor):
+def test_vectorised_equals_steps(setup):
     dv, bound, ss = setup
     H = bound.reference.horizon
-    d = {**bound.to_dict(), "theta_at_anchor": at_anchor}
+    d = bound.to_dict()
     for i, s in enumerate(ss):
         e, sc, tab = dv.estimate(s), _scales(s, i), dv.lost_tables(s, H)
         fast = bound_stream(ConformalBound.from_dict(d), s, e, tab, sc)
@@ -96,9 +95,10 @@ def test_clear_errors_and_round_trip(setup):
     with pytest.raises(ValueError, match="error scales of shape"):
         b.prepare()
     with pytest.raises(ValueError, match="scale_horizon"):
-        ConformalBound(dv.gain_, dv.tau_, scale_power=0.5)
+        ConformalBound(dv.gain_, dv.tau_, BoundConfig(scale_power=0.5))
     with pytest.raises(ValueError, match="has no error head"):
-        calibrate(ConformalBound(dv.gain_, dv.tau_, scale_power=0.5, scale_horizon=HS), ss[:1], dv)
+        calibrate(ConformalBound(dv.gain_, dv.tau_, BoundConfig(scale_power=0.5, scale_horizon=HS)), ss[:1],
+                  dv)
     again = ConformalBound.from_dict(bound.to_dict())
     assert again.scale_power.tolist() == [0.5] * 11 and again.scale_horizon == HS
     old = {k: v for k, v in bound.to_dict().items() if k not in ("scale_power", "scale_horizon")}

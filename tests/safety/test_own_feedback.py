@@ -1,8 +1,8 @@
-"""Feedback "own": the online update checks the bounded estimator's own shadow forecasts (its lost tables).
+"""The online update checks the bounded estimator's own shadow forecasts (its lost tables).
 
 - ``lost_table(K)`` is what stepping K lost ticks would output, for every estimator, and changes nothing;
 - the bound's vectorised ``bound_stream`` equals its tick-by-tick ``step`` (the live path) bit for bit;
-- for damped velocity, its own shadows are the reference's: the two feedbacks give the same radii;
+- for damped velocity, its own shadows are the reference's (the same errors);
 - the radius stays causal, and a received tick without a table is a clear error.
 """
 
@@ -21,11 +21,11 @@ from tipcast.estimators import make_estimator
 from tipcast.estimators.base import Estimator
 from tipcast.estimators.combined import CombinedEstimator
 from tipcast.kinematics.schema import SCHEMA
-from tipcast.safety.bounds import ConformalBound
+from tipcast.safety.bounds import BoundConfig, ConformalBound
 from tipcast.safety.conformal import calibrate
 from tipcast.safety.evaluate import run_safety
 from tipcast.safety.governor import Governor, Limits
-from tipcast.safety.offline import bound_stream, bound_stream_steps
+from tipcast.safety.offline import bound_stream, bound_stream_steps, own_shadow_errors
 
 from .helpers import changed_after, streams
 
@@ -80,18 +80,18 @@ def calibrated():
     train, cal, test = streams(rng, 3), streams(rng, 6), streams(rng, 3)
     lin = make_estimator("linear").fit(train)
     dv = make_estimator("damped-velocity").fit(train)
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, gamma=0.05, carry=False, feedback_horizon=20,
-                                     feedback="reference"),
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, BoundConfig(gamma=0.05, feedback_horizon=20)),
                       cal, lin)
     return lin, dv, bound, test
 
 
 def _own(bound: ConformalBound) -> ConformalBound:
-    return ConformalBound.from_dict({**bound.to_dict(), "feedback": "own"})
+    """A fresh copy (θ from 0)."""
+    return ConformalBound.from_dict(bound.to_dict())
 
 
 def test_offline_equals_stepping_and_differs_from_the_reference(calibrated):
-    lin, _, bound, test = calibrated
+    lin, dv, bound, test = calibrated
     H = bound.reference.horizon
     for s in test:
         est, tabs = lin.estimate(s), lin.lost_tables(s, H)
@@ -99,44 +99,20 @@ def test_offline_equals_stepping_and_differs_from_the_reference(calibrated):
         np.testing.assert_array_equal(own, bound_stream_steps(_own(bound), s, est, tabs))
         lost = ~s.received & (np.cumsum(s.received) > 0)
         # linear extrapolation is not the damped-velocity reference: its own misses move θ differently
-        assert not np.array_equal(own[lost], bound_stream(bound, s, est)[lost])
-
-
-def test_theta_at_anchor_offline_equals_stepping_is_causal_and_checks_older_theta(calibrated):
-    """With ``theta_at_anchor`` a shadow is checked against θ as it was after its anchor: the vectorised
-    and the stepped path agree, a later packet does not move an earlier radius, and θ moves otherwise
-    than when each shadow is checked against θ now."""
-    lin, _, bound, test = calibrated
-    H = bound.reference.horizon
-    anchored = ConformalBound.from_dict({**_own(bound).to_dict(), "theta_at_anchor": True})
-    assert ConformalBound.from_dict(anchored.to_dict()).theta_at_anchor
-    s = test[0]
-    est, tabs = lin.estimate(s), lin.lost_tables(s, H)
-    fast = bound_stream(ConformalBound.from_dict(anchored.to_dict()), s, est, tabs)
-    np.testing.assert_array_equal(fast, bound_stream_steps(ConformalBound.from_dict(anchored.to_dict()),
-                                                           s, est, tabs))
-    now, at = _own(bound), ConformalBound.from_dict(anchored.to_dict())
-    for x in test:
-        e, t = lin.estimate(x), lin.lost_tables(x, H)
-        bound_stream(now, x, e, t)
-        bound_stream(at, x, e, t)
-    assert not np.array_equal(now.theta, at.theta)
-    cut = len(s) // 2
-    s2 = changed_after(s, cut)
-    r2 = bound_stream(ConformalBound.from_dict(anchored.to_dict()), s2, lin.estimate(s2),
-                      lin.lost_tables(s2, H))
-    np.testing.assert_array_equal(fast[:cut + 1], r2[:cut + 1])
+        # from the reference's shadows (damped velocity's own tables)
+        ref = bound_stream(_own(bound), s, est, copy.deepcopy(dv).set_gate(None).lost_tables(s, H))
+        assert not np.array_equal(own[lost], ref[lost])
 
 
 def test_damped_velocity_own_shadows_are_the_reference(calibrated):
     _, dv, bound, test = calibrated
     dv = copy.deepcopy(dv).set_gate(None)  # the gate's box clamp is the estimator's, not the reference's
-    b = calibrate(ConformalBound.from_dict(bound.to_dict()), test, dv)  # its quantiles fitted for dv
-    H = b.reference.horizon
+    ref = bound.reference
     for s in test:
-        est = dv.estimate(s)
-        np.testing.assert_allclose(bound_stream(_own(b), s, est, dv.lost_tables(s, H)),
-                                   bound_stream(b, s, est), rtol=1e-12)
+        err, ok, _ = ref.offline(s.trial.frames, s.received)
+        own = own_shadow_errors(dv.lost_tables(s, ref.horizon), s.trial.frames[:, SCHEMA.psm_position], ok)
+        assert ok.any()
+        np.testing.assert_allclose(own, err, rtol=1e-12, atol=1e-18)
 
 
 def test_run_safety_passes_the_tables(calibrated):
@@ -176,8 +152,8 @@ def test_a_received_tick_without_its_table_is_a_clear_error(calibrated):
     b.step(s.trial.frames[t], s.truth[t], np.zeros((3, 6)))
     with pytest.raises(ValueError, match="shape"):
         b.prepare()
-    with pytest.raises(ValueError, match="feedback"):
-        ConformalBound(1.0, 8.0, feedback="mine")
+    with pytest.raises(ValueError, match="carry=False is a variant that was removed"):
+        ConformalBound.from_dict({**bound.to_dict(), "carry": False})
 
 
 def test_neural_lost_tables_batched_equal_stepping():

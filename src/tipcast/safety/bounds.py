@@ -26,45 +26,26 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
 - q_bin: the conformal quantile ⌈(n+1)(1−α)⌉-th smallest score of the bin, on calibration streams of
   validation user C only (fresh traces of all nine conditions) — ``tipcast.safety.conformal.calibrate``.
 - θ: the online adaptive update (adaptive conformal inference, Gibbs & Candès 2021, on a log-scale
-  multiplier per bin and arm rather than on α, so the lookup stays one number): at each received tick the
-  reference's forecasts from the anchors h = 1..H_fb ticks back are lost ticks at k = h that the bound would
-  have covered or missed (with the σ it had at that anchor); θ_bin ← θ_bin + γ·(miss rate − α). The
-  long-run miss rate of those checks → α whatever the user, task or network. ``gamma=0`` switches it off.
-  Defaults chosen on user C (selection 2: calibrated on Knot_Tying C's traces 100-102, scored on KT C's
-  103-104 and on Needle_Passing C's 103-104, the setting whose coverage stays nearest the bands 94-96 %
-  on KT C and 93-96 % on NP C): γ = 0.02 and ``carry`` (θ survives ``reset``: a live receiver runs on
-  from one trial to the next). Without the update (γ = 0) NP C over-covers (97-98.5 %).
-  H_fb = 60 so the open bin 31+ is checked on outages longer than its lower edge.
-  Each check uses θ *now*. Checking each shadow at θ as it was after its anchor (``theta_at_anchor``:
-  what a real outage from there used; θ now has since seen feedback about the very motion the shadow
-  scores) is the stricter reading; measured on validation user C (``benchmarks/bound_anchor_theta.py``)
-  it leaves c1..c6 within 0.05 point and widens the bursts' radii 5–18 %, lifting their coverage
-  0.2–0.85 point: b2 into the band, b1 and b3 above it (the Informer 96.2 / 96.4 % on Knot_Tying C).
-  Not the default; BENCHMARKS.md "The online update's checks at the anchor's θ".
-  The checks are the *reference's* shadow errors, so they are checked against the *reference's* own
-  calibrated radii: ``ref_quantiles``, the same conformal quantiles fitted on the damped-velocity
-  reference's errors at the calibration streams' lost ticks (``reference_errors``). θ then measures how
-  much harder this stream is than calibration, *on the reference*, and the same log-multiplier scales the
-  bounded estimator's radius. Checking the reference's errors against the estimator's radii instead (the
-  earlier version) made every estimator better than the reference miss too often, θ grew, and the
-  Informer's bound over-covered (95.0-97.9 %, radius/oracle up to 1.21). For damped velocity itself the
-  two quantile sets coincide. A calibration without ``ref_quantiles`` (older files) checks against
-  ``quantiles``, as before.
-- Feedback "own" (the default; ``feedback="reference"`` is the above): the checks are the *bounded
-  estimator's own* shadows instead — at each received tick the estimator's ``lost_table`` (what it would
-  output at k = 1..H_fb had every later packet been lost: a formula on a classical estimator's state, a
-  neural model's forecast from that anchor, the combination's weights on its candidates' tables) is kept,
-  and scored when the packet h ticks later arrives, against the bound's own ``quantiles``. The reference
-  still gives σ. Why: how much better than the reference the estimator is differs per user and per task,
-  and the reference's checks cannot see it (the Informer over-covered c1, c4 on E, I at 96.1-96.3 %, and
-  linear / Kalman over-cover c1..c4 at 97-98 %). Chosen on validation user C of both tasks
-  (Knot_Tying checkpoint seed 0, calibrated on KT C's traces 100-102, scored on KT C's and Needle_Passing
-  C's 103-104): the Informer's coverage nearer 95 % on 14 of 18 (task, condition) pairs, Σ|cov − 95| 5.7
-  → 5.0 points on KT C and 8.1 → 6.5 on NP C (c1..c4 on NP C 95.2-95.8 → 94.7-95.1 %). For damped
-  velocity the two are the same numbers (its own shadows are the reference's; tested). Live, the table
-  of a received tick is taken in ``prepare`` (after a neural forward that runs there anyway), or before
-  the estimator's next step if ``prepare`` was skipped; offline ``Estimator.lost_tables`` gives a whole
-  stream's (batched for the neural model).
+  multiplier per bin and arm rather than on α, so the lookup stays one number). At each received tick
+  the bounded estimator's *own* shadows are checked: the ``lost_table`` it had at each anchor h = 1..H_fb
+  ticks back (what it would have output at k = h had every later packet been lost: a formula on a
+  classical estimator's state, a neural model's forecast, the combination's weights on its candidates'
+  tables) is a lost tick at k = h that the bound would have covered or missed (with the σ it had at that
+  anchor, θ now), against the bound's own ``quantiles``; θ_bin ← θ_bin + γ·(miss rate − α). The long-run
+  miss rate of those checks → α whatever the user, task or network; θ survives ``reset`` (a live receiver
+  runs on from one trial to the next). ``gamma=0`` switches the update off. Defaults chosen on user C
+  (calibrated on Knot_Tying C's traces 100-102, scored on KT C's and Needle_Passing C's 103-104): γ = 0.02,
+  H_fb = 60 (so the open bin 31+ is checked on outages longer than its lower edge). Measured and not
+  shipped (removed; their numbers stay in BENCHMARKS.md and docs/results/safety): checking the
+  damped-velocity reference's shadows instead of the estimator's own (``feedback="reference"``, with the
+  reference's own quantiles: the Informer over-covered c1, c4 on E, I at 96.1-96.3 %; own feedback: the
+  Informer's coverage nearer 95 % on 14 of 18 (task, condition) pairs of user C), checking each shadow
+  at θ as it was after its anchor (``theta_at_anchor``: bursts 0.2-0.85 point above the band on KT C), and
+  restarting θ with every stream (``carry=False``: NP C over-covers).
+  For damped velocity the own shadows are the reference's. Live, the table of a received tick is taken in
+  ``prepare`` (after a neural forward that runs there anyway), or before the estimator's next step if
+  ``prepare`` was skipped; offline ``Estimator.lost_tables`` gives a whole stream's (batched for the
+  neural model).
 
 - The error head (an estimator with one, ``Estimator.error_head_steps`` = H_s > 0: the Informer, and
   ``combined`` around it; ``tipcast.neural.error_head``): the network's own Gaussian-NLL scale s(h) per
@@ -91,6 +72,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -105,10 +87,12 @@ BIN_EDGES = np.array([hi for _, _, hi in GAP_BINS[:-1]])
 DEFAULT_POWER = (0.4,) * (len(GAP_BINS) - 1) + (0.2,)
 #: ρ, the radius's growth with k inside a bin, chosen on user C (see above)
 DEFAULT_K_POWER = 0.75
-#: what the online update checks: the damped-velocity reference's shadows ("reference") or the bounded
-#: estimator's own (``Estimator.lost_table`` at each anchor, "own")
-FEEDBACKS = ("reference", "own")
+#: what the online update checks: the bounded estimator's own shadows (``Estimator.lost_table`` at each
+#: anchor); the one feedback left (``ConformalBound.feedback``, read by the live and offline drivers)
 DEFAULT_FEEDBACK = "own"
+#: calibration-file keys of the variants that were measured and removed, with the value every shipped
+#: calibration has (a file with another value is refused: its radius cannot be reproduced any more)
+REMOVED = {"carry": True, "theta_at_anchor": False}
 #: β_s per bin, the exponent of the error head's s in the radius of an estimator that has a head (see
 #: above): 0.5 in every bin (0 in the open bin 31+ was tried on user C: Σ|cov − 95| 21.4 over KT C and NP C,
 #: seeds 0-1, against 20.1; BENCHMARKS.md "A distributional head")
@@ -129,58 +113,67 @@ def conformal_quantile(scores: np.ndarray, alpha: float) -> float:
     return float(np.partition(scores, rank - 1)[rank - 1])
 
 
+@dataclass(frozen=True)
+class BoundConfig:
+    """What the bound is calibrated with, as shipped (module docstring: how each was chosen on user C).
+
+    ``power`` β and ``scale_power`` β_s: one number for every k-bin or one per bin; ``scale_horizon`` H_s,
+    the error head's steps (required with ``scale_power`` > 0)."""
+
+    alpha: float = 0.05
+    lam: float = 0.35  # the EWMA weight of σ (``ShadowReference``)
+    power: float | Sequence[float] = DEFAULT_POWER
+    k_power: float = DEFAULT_K_POWER  # ρ
+    gamma: float = 0.02  # the online update's step (0: off)
+    feedback_horizon: int = 60  # H_fb, the shadows' horizons checked by the online update
+    scale_power: float | Sequence[float] = 0.0
+    scale_horizon: int = 0
+
+
 class ConformalBound:
     """Online radius per arm: ``reset`` per stream, then ``step(frame, estimate)`` every tick (causal).
 
+    ``gain``, ``tau``: the damped-velocity reference (σ's shadows); ``config``: ``BoundConfig``;
     ``quantiles`` (one per GAP_BINS bin) and ``sigma_default`` (2,) come from ``calibrate``;
     ``sigma_default`` stands in for σ until the stream's first 1-step shadow.
     """
 
-    def __init__(self, gain: float, tau: float, alpha: float = 0.05, lam: float = 0.35,
-                 power: float | Sequence[float] = DEFAULT_POWER,
-                 gamma: float = 0.02, feedback_horizon: int = 60, quantiles: Sequence[float] | None = None,
-                 sigma_default: np.ndarray | Sequence | None = None, carry: bool = True,
-                 ref_quantiles: Sequence[float] | None = None, k_power: float = DEFAULT_K_POWER,
-                 feedback: str = DEFAULT_FEEDBACK, scale_power: float | Sequence[float] = 0.0,
-                 scale_horizon: int = 0, theta_at_anchor: bool = False) -> None:
-        if not 0.0 < alpha < 1.0:
-            raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {alpha}")
-        if gamma < 0 or feedback_horizon < 1:
-            raise ValueError(f"ConformalBound: need gamma >= 0 and feedback_horizon >= 1, got {gamma}, "
-                             f"{feedback_horizon}")
-        if feedback not in FEEDBACKS:
-            raise ValueError(f"ConformalBound: feedback must be one of {FEEDBACKS}, got {feedback!r}")
-        sp = np.broadcast_to(np.asarray(scale_power, float), (len(GAP_BINS),)).copy()
-        if np.any(sp < 0) or (np.any(sp > 0) and scale_horizon < 1):
+    #: what the online update checks (module docstring): always the bounded estimator's own shadows
+    feedback = DEFAULT_FEEDBACK
+
+    def __init__(self, gain: float, tau: float, config: BoundConfig | None = None,
+                 quantiles: Sequence[float] | None = None,
+                 sigma_default: np.ndarray | Sequence | None = None) -> None:
+        c = BoundConfig() if config is None else config
+        if not 0.0 < c.alpha < 1.0:
+            raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {c.alpha}")
+        if c.gamma < 0 or c.feedback_horizon < 1:
+            raise ValueError(f"ConformalBound: need gamma >= 0 and feedback_horizon >= 1, got {c.gamma}, "
+                             f"{c.feedback_horizon}")
+        sp = np.broadcast_to(np.asarray(c.scale_power, float), (len(GAP_BINS),)).copy()
+        if np.any(sp < 0) or (np.any(sp > 0) and c.scale_horizon < 1):
             raise ValueError(f"ConformalBound: need scale_power >= 0 and, with it, scale_horizon >= 1 (the "
-                             f"error head's steps), got {scale_power}, {scale_horizon}")
-        self.alpha, self.gamma = float(alpha), float(gamma)
-        self.feedback = feedback
+                             f"error head's steps), got {c.scale_power}, {c.scale_horizon}")
+        self.config = c
+        self.alpha, self.gamma = float(c.alpha), float(c.gamma)
         # β per k-bin (one number is every bin's): how strongly the difficulty scales the radius there
-        self.power = np.broadcast_to(np.asarray(power, float), (len(GAP_BINS),)).copy()
-        self.carry = bool(carry)
+        self.power = np.broadcast_to(np.asarray(c.power, float), (len(GAP_BINS),)).copy()
         # ρ: the radius grows as k^ρ inside each bin (the scores are err / (σ^β k^ρ)), so a wide bin's
         # radius is not one number for its short and its long outages (see the module docstring)
-        self.k_power = float(k_power)
+        self.k_power = float(c.k_power)
         # β_s and H_s: with an error head (scale_power > 0) the radius is also scaled by the head's
         # s(min(k, H_s))^β_s at the anchor, and the growth with k is max(k / H_s, 1)^ρ (s grows with k
         # up to H_s itself)
-        self.scale_power, self.scale_horizon = sp, int(scale_horizon)
+        self.scale_power, self.scale_horizon = sp, int(c.scale_horizon)
         self._scaled = bool(np.any(sp > 0))  # read per tick (``_radius``, ``owes_table``): computed once
         self._theta = np.zeros((len(GAP_BINS), 2))  # per bin, per arm: log-scale of the ACI update
-        # whether the online update checks a shadow from the anchor h ticks back against the radius with θ
-        # as it was after that anchor (what a real outage from there used) instead of θ now (the default;
-        # see the module docstring)
-        self.theta_at_anchor = bool(theta_at_anchor)
-        # a tick whose shadow work waits (``prepare``): its frame and, with feedback "own", its lost table
+        # a tick whose shadow work waits (``prepare``): its frame, its lost table and error scales
         self._pending: list | None = None
-        self.reference = ShadowReference(gain, tau, feedback_horizon, lam)
+        self.reference = ShadowReference(gain, tau, c.feedback_horizon, c.lam)
         self.quantiles = None if quantiles is None else np.asarray(quantiles, float)
-        # the reference's own quantiles, what the online update checks its shadow errors against
-        self.ref_quantiles = None if ref_quantiles is None else np.asarray(ref_quantiles, float)
         self.sigma_default = np.full(2, 1e-3) if sigma_default is None else np.asarray(sigma_default, float)
         # one-hot (bin, horizon): which Mondrian bin the shadow of each horizon h = 1..H_fb checks
-        h_bins = k_bin(np.arange(1, feedback_horizon + 1))
+        h_bins = k_bin(np.arange(1, c.feedback_horizon + 1))
         self._bin_of_h = (np.arange(len(GAP_BINS))[:, None] == h_bins[None, :]).astype(float)
         self.reset()
 
@@ -219,24 +212,18 @@ class ConformalBound:
         self._theta = np.asarray(value, float)
 
     def reset(self) -> None:
-        """Forget the stream; with ``carry`` the online update's θ is kept (a live receiver runs on)."""
+        """Forget the stream; the online update's θ is kept (a live receiver runs on)."""
         self.prepare()  # the last tick's update belongs to the stream that ends (θ carries it on)
         self.reference.reset()
         H = self.reference.horizon
-        # feedback "own": the bounded estimator's lost tables of the last H ticks, row j = j+1 ticks back
-        # feedback "own": a ring of the last H ticks' lost tables (slot ``_head`` is the newest tick's; a lost
-        # tick's slot keeps stale numbers that the reference's anchor mask never lets through)
+        # a ring of the last H ticks' lost tables (slot ``_head`` is the newest tick's; a lost tick's slot
+        # keeps stale numbers that the reference's anchor mask never lets through)
         self._tables = np.zeros((H, H, 6))
         # with an error head: the same ring of the anchors' scales, and the newest anchor's
         self._scales = np.ones((H, max(self.scale_horizon, 1), 2))
         self._s_anchor = np.ones((max(self.scale_horizon, 1), 2))
         self._head = 0
         self._steps = np.arange(H)  # column h−1 of the anchor h ticks back: its forecast for now
-        if not self.carry:
-            self._theta = np.zeros((len(GAP_BINS), 2))
-        # θ after each of the last H ticks (slot ``_theta_head`` the newest), for ``theta_at_anchor``
-        self._theta_ring = np.repeat(self._theta[None], H, axis=0)
-        self._theta_head = 0
         self._k = -1  # frames since the last packet; -1 before the first one
 
     def difficulty(self) -> np.ndarray:
@@ -258,7 +245,7 @@ class ConformalBound:
              scales: np.ndarray | None = None) -> np.ndarray:
         """Consume tick t; return the (2,) radius (metres) of ``estimate`` at t.
 
-        ``table`` (feedback "own", at a received tick): the estimator's ``lost_table(feedback_horizon)``
+        ``table`` (at a received tick): the estimator's ``lost_table(feedback_horizon)``
         after this tick, its own shadow forecasts from this anchor; it may come later, by ``supply_table``
         before ``prepare`` (a neural forecast is then off the critical path too).
 
@@ -282,8 +269,8 @@ class ConformalBound:
         return self._radius(self._k, self._sigma(), self._theta)
 
     def supply_table(self, table: np.ndarray | None, scales: np.ndarray | None = None) -> None:
-        """The last received tick's lost table (feedback "own") and error scales (with an error head), when
-        ``step`` did not get them."""
+        """The last received tick's lost table and error scales (with an error head), when ``step`` did not
+        get them."""
         pending = self.__dict__.get("_pending")
         if pending is not None and pending[0] is not None:
             if table is not None:
@@ -293,11 +280,11 @@ class ConformalBound:
 
     @property
     def owes_table(self) -> bool:
-        """Whether the last tick was received and its lost table (feedback "own") or its error scales (with
-        an error head) are not given yet."""
+        """Whether the last tick was received and its lost table or its error scales (with an error head)
+        are not given yet."""
         pending = self.__dict__.get("_pending")
         return (pending is not None and pending[0] is not None
-                and ((self.feedback == "own" and pending[1] is None) or (self.scaled and pending[2] is None)))
+                and (pending[1] is None or (self.scaled and pending[2] is None)))
 
     def prepare(self) -> None:
         """Run the last tick's deferred shadow work (see ``step``); a no-op when nothing waits."""
@@ -306,52 +293,38 @@ class ConformalBound:
             return
         self._pending = None
         frame, table, scales = pending
-        own = self.feedback == "own"
         if frame is None:
-            if own or self.scaled:  # the tick takes a slot (no anchor: the reference's mask excludes it)
-                self._head = (self._head + 1) % len(self._tables)
+            # the tick takes a slot (no anchor: the reference's mask excludes it)
+            self._head = (self._head + 1) % len(self._tables)
             self.reference.step(None)
-            self._push_theta()
             return
         table, scales = self._checked(table, scales)  # before any state moves
         # the anchor h ticks back sits h−1 slots before the newest: its step-h forecast, for h = 1..H
         slots = (self._head - self._steps) % len(self._tables)
-        if own:
-            own_err = arm_norms(self._tables[slots, self._steps] - frame[SCHEMA.psm_position])
+        own_err = arm_norms(self._tables[slots, self._steps] - frame[SCHEMA.psm_position])
         adapt = self.gamma > 0 and self.calibrated
         if adapt:  # σ (and s) as they were after each anchor: what a real outage from there would have used
             sigma = self.reference.anchor_sigma
             anchor_scales = self._scales[slots] if self.scaled else None
         self.reference.step(frame)
-        if own or self.scaled:  # the tick's slot: the anchor h ticks back sits h−1 slots before the newest
-            self._head = (self._head + 1) % len(self._tables)
-        if own:
-            self._tables[self._head] = table
+        self._head = (self._head + 1) % len(self._tables)  # the tick's slot
+        self._tables[self._head] = table
         if self.scaled:
             self._scales[self._head] = scales
             self._s_anchor = scales
         if adapt and self.reference.shadow_ok.any():
-            theta = (self._theta_ring[(self._theta_head - self._steps) % len(self._theta_ring)]
-                     if self.theta_at_anchor else None)  # θ after each anchor; None: θ now
-            self._adapt(sigma, own_err if own else self.reference.shadow_errors, anchor_scales, theta)
-        self._push_theta()
-
-    def _push_theta(self) -> None:
-        if self.theta_at_anchor:
-            self._theta_head = (self._theta_head + 1) % len(self._theta_ring)
-            self._theta_ring[self._theta_head] = self._theta
+            self._adapt(sigma, own_err, anchor_scales)
 
     def _checked(self, table: np.ndarray | None, scales: np.ndarray | None
                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """A received tick's lost table (feedback "own") and error scales (with a head), checked."""
-        if self.feedback == "own":
-            if table is None:
-                raise ValueError("ConformalBound(feedback='own'): a received tick needs the estimator's "
-                                 "lost_table (step(..., table) or supply_table before prepare)")
-            table = np.asarray(table, float)
-            if table.shape != self._tables.shape[1:]:
-                raise ValueError(f"ConformalBound: a lost table of shape {table.shape}, expected "
-                                 f"{self._tables.shape[1:]} (the estimator's lost_table(feedback_horizon))")
+        """A received tick's lost table and error scales (with a head), checked."""
+        if table is None:
+            raise ValueError("ConformalBound: a received tick needs the estimator's lost_table (step(..., "
+                             "table) or supply_table before prepare)")
+        table = np.asarray(table, float)
+        if table.shape != self._tables.shape[1:]:
+            raise ValueError(f"ConformalBound: a lost table of shape {table.shape}, expected "
+                             f"{self._tables.shape[1:]} (the estimator's lost_table(feedback_horizon))")
         if self.scaled:
             if scales is None:
                 raise ValueError("ConformalBound: a received tick needs the estimator's error_scales (its "
@@ -362,30 +335,21 @@ class ConformalBound:
                                  f"{self._s_anchor.shape} (the head's steps H_s, 2 arms)")
         return table, scales
 
-    def _check_quantiles(self) -> np.ndarray:
-        """What the online update checks its shadows against: the bound's own quantiles for feedback "own"
-        (its own shadows), else the reference's (``ref_quantiles``, where the calibration has them)."""
-        q = self.quantiles if self.feedback == "own" or self.ref_quantiles is None else self.ref_quantiles
-        assert q is not None
-        return q
-
-    def _adapt(self, sigma: np.ndarray, errors: np.ndarray, scales: np.ndarray | None = None,
-               anchor_theta: np.ndarray | None = None) -> None:
+    def _adapt(self, sigma: np.ndarray, errors: np.ndarray, scales: np.ndarray | None = None) -> None:
         """ACI per bin: each shadow forecast from h = 1..H_fb ticks back is a lost tick at k = h that the
-        bound would have covered or missed; θ_bin ← θ_bin + γ · (miss rate of the bin's shadows − α).
-        ``anchor_theta`` (H, bins, 2): θ after each anchor (``theta_at_anchor``); None: θ now."""
+        bound would have covered or missed; θ_bin ← θ_bin + γ · (miss rate of the bin's shadows − α)."""
         ref = self.reference
         ok = ref.shadow_ok
         H = len(ok)
         sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
-        q = self._check_quantiles()
+        q = self.quantiles
+        assert q is not None
         hb = k_bin(np.arange(1, H + 1))
         h = np.arange(1, H + 1)
         r = q[hb, None] * sig ** self.power[hb, None] * self.k_factor(h)[:, None]
         if scales is not None:  # (H, H_s, 2): the anchor h ticks back's scales, at its step h
             r = r * self.scale_factor(scales, h)
-        th = self._theta[hb] if anchor_theta is None else anchor_theta[np.arange(H), hb]
-        r = r * np.exp(th)  # the products in ``bound_stream``'s order: the same floats
+        r = r * np.exp(self._theta[hb])  # the products in ``bound_stream``'s order: the same floats
         miss = (errors > r) & ok[:, None]
         counts = self._bin_of_h @ ok.astype(float)  # (bins,)
         misses = self._bin_of_h @ miss.astype(float)  # (bins, 2)
@@ -393,30 +357,37 @@ class ConformalBound:
         self._theta[seen] += self.gamma * (misses[seen] / counts[seen, None] - self.alpha)
 
     def to_dict(self) -> dict[str, Any]:
-        """The calibration (not the per-stream state) as JSON-able plain data."""
-        ref = self.reference
-        return {"kind": "mondrian-normalised-conformal", "alpha": self.alpha, "gamma": self.gamma,
-                "power": self.power.tolist(), "k_power": self.k_power, "carry": self.carry,
-                "gain": ref.gain, "tau": ref.tau, "lam": ref.lam,
-                "feedback_horizon": ref.horizon, "feedback": self.feedback,
-                "scale_power": self.scale_power.tolist(), "scale_horizon": self.scale_horizon,
-                "theta_at_anchor": self.theta_at_anchor, "bins": [label for label, _, _ in GAP_BINS],
+        """The calibration (not the per-stream state) as JSON-able plain data. It also writes the removed
+        variants' keys at their shipped values (``REMOVED``, ``feedback``), so an older tipcast reads the
+        file as this one does."""
+        c = asdict(self.config)
+        return {"kind": "mondrian-normalised-conformal", **c, "power": self.power.tolist(),
+                "scale_power": self.scale_power.tolist(), "gain": self.reference.gain,
+                "tau": self.reference.tau, "feedback": self.feedback, **REMOVED,
+                "bins": [label for label, _, _ in GAP_BINS],
                 "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
-                "ref_quantiles": (None if self.ref_quantiles is None
-                                  else [float(q) for q in self.ref_quantiles]),
                 "sigma_default": self.sigma_default.tolist()}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ConformalBound:
+        """The bound of ``to_dict``'s output, or of an older file: without ``k_power`` (ρ = 0, the radius it
+        was calibrated for), ``scale_power`` (no error head), ``feedback`` (older files checked the
+        reference's shadows, a variant since removed: they load with the estimator's own, the quantiles
+        unchanged); ``ref_quantiles`` (that variant's) is ignored. A removed variant at another value than
+        the shipped one (``REMOVED``) is refused."""
         if d.get("bins") != [label for label, _, _ in GAP_BINS]:
             raise ValueError(f"ConformalBound.from_dict: bins {d.get('bins')} differ from GAP_BINS")
-        return cls(d["gain"], d["tau"], alpha=d["alpha"], lam=d["lam"],
-                   feedback_horizon=d["feedback_horizon"],
-                   power=d["power"], gamma=d["gamma"], quantiles=d["quantiles"],
-                   sigma_default=d["sigma_default"], carry=d.get("carry", True),
-                   ref_quantiles=d.get("ref_quantiles"),  # absent in older files: checks use quantiles
-                   k_power=d.get("k_power", 0.0),  # absent in older files: a radius flat in each bin
-                   feedback=d.get("feedback", "reference"),  # older files: the reference's shadows
-                   scale_power=d.get("scale_power", 0.0),  # older files: no error head
-                   scale_horizon=d.get("scale_horizon", 0),
-                   theta_at_anchor=d.get("theta_at_anchor", False))  # older files: θ now
+        for key, shipped in REMOVED.items():
+            if d.get(key, shipped) != shipped:
+                raise ValueError(f"ConformalBound.from_dict: {key}={d[key]!r} is a variant that was removed "
+                                 f"(only {key}={shipped!r} ships); calibrate the bound again")
+        config = BoundConfig(alpha=d["alpha"], lam=d["lam"], power=_as_tuple(d["power"]),
+                             k_power=d.get("k_power", 0.0), gamma=d["gamma"],
+                             feedback_horizon=d["feedback_horizon"],
+                             scale_power=_as_tuple(d.get("scale_power", 0.0)),
+                             scale_horizon=d.get("scale_horizon", 0))
+        return cls(d["gain"], d["tau"], config, quantiles=d["quantiles"], sigma_default=d["sigma_default"])
+
+
+def _as_tuple(x: float | Sequence[float]) -> float | tuple[float, ...]:
+    return x if isinstance(x, int | float) else tuple(x)

@@ -20,7 +20,7 @@ from tipcast.io import write_json
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
 from tipcast.protocol.streams import fit_streams, make_streams
-from tipcast.safety.bounds import DEFAULT_FEEDBACK, DEFAULT_SCALE_POWER, ConformalBound
+from tipcast.safety.bounds import DEFAULT_SCALE_POWER, BoundConfig, ConformalBound
 from tipcast.safety.conformal import calibrate
 from tipcast.safety.governor import Limits
 
@@ -38,7 +38,7 @@ def reference(split: Split) -> DampedVelocity:
 
 
 def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05,
-                    seeds: Sequence[int] = CAL_SEEDS, feedback: str = DEFAULT_FEEDBACK) -> ConformalBound:
+                    seeds: Sequence[int] = CAL_SEEDS) -> ConformalBound:
     """``tipcast.safety.calibrate`` of ``est`` (fitted) on the validation users' fresh traces of every
     condition (trace ``seeds``, default ``CAL_SEEDS``; the benchmark's quick profile uses fewer); never on
     the test users."""
@@ -48,8 +48,8 @@ def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05,
     cal = [s for c in CONDITIONS for s in make_streams(split.val, c, seeds)]
     # an estimator with an error head gets its scales as a second difficulty score (DEFAULT_SCALE_POWER)
     steps = est.error_head_steps
-    bound = ConformalBound(ref.gain_, ref.tau_, alpha=alpha, feedback=feedback,
-                           scale_power=DEFAULT_SCALE_POWER if steps else 0.0, scale_horizon=steps)
+    config = BoundConfig(alpha=alpha, scale_power=DEFAULT_SCALE_POWER if steps else 0.0, scale_horizon=steps)
+    bound = ConformalBound(ref.gain_, ref.tau_, config)
     return calibrate(bound, cal, est)
 
 

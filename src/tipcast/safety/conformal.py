@@ -1,8 +1,7 @@
 """Fitting the bound on calibration streams (validation user C only): the per-bin conformal quantiles of the
-normalised scores, the reference's own quantiles and σ's default (``calibrate``), and the pieces it is made of
-(``calibration_scores``, ``reference_errors``, ``head_factors``, ``fit_quantiles``), which the selection
-benchmarks reuse when only β or α changes. The bound itself and what it normalises by:
-``tipcast.safety.bounds``.
+normalised scores and σ's default (``calibrate``), and the pieces it is made of (``calibration_scores``,
+``head_factors``, ``fit_quantiles``), which the selection experiments reuse when only β or α changes. The
+bound itself and what it normalises by: ``tipcast.safety.bounds``.
 """
 
 from __future__ import annotations
@@ -12,8 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from tipcast.estimators.base import Estimator
-from tipcast.kinematics.schema import DT, SCHEMA
-from tipcast.network.stream import ReceivedStream, damped_basis, frames_since_received, last_received_index
+from tipcast.network.stream import ReceivedStream, frames_since_received, last_received_index
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.safety.bounds import ConformalBound, conformal_quantile, k_bin
 from tipcast.safety.shadow import arm_norms
@@ -37,25 +35,6 @@ def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
     return np.concatenate(ks), np.concatenate(errs), np.concatenate(sigmas), np.stack(finals)
 
 
-def reference_errors(bound: ConformalBound, streams: Sequence[ReceivedStream],
-                     estimator: Estimator | None = None) -> np.ndarray:
-    """Per (lost tick, arm), in ``calibration_scores``' order: the error of the bound's damped-velocity
-    reference itself (its forecast from the newest packet, ``ShadowReference.forecast_last``), the errors
-    its online update will meet as shadows. Vectorised: the same float expression as the shadows'."""
-    ref = bound.reference
-    out = []
-    for s in streams:
-        received = s.received if estimator is None else estimator.admitted(s)
-        last = last_received_index(received)
-        k = np.where(last >= 0, np.arange(len(s)) - last, -1)
-        lost = k >= 1
-        anchor = s.trial.frames[last[lost]]
-        coef = ref.gain * DT * damped_basis(k[lost], ref.tau)
-        fc = anchor[:, SCHEMA.psm_position] + coef[:, None] * anchor[:, SCHEMA.psm_velocity]
-        out.append(arm_norms(fc - s.truth[lost]).ravel())
-    return np.concatenate(out) if out else np.zeros(0)
-
-
 def head_factors(bound: ConformalBound, streams: Sequence[ReceivedStream], estimator: Estimator
                  ) -> np.ndarray:
     """Per (lost tick, arm), in ``calibration_scores``' order: s(min(k, H_s))^β_s, the error head's factor
@@ -76,12 +55,10 @@ def head_factors(bound: ConformalBound, streams: Sequence[ReceivedStream], estim
 
 def calibrate(bound: ConformalBound, streams: Sequence[ReceivedStream],
               estimator: Estimator) -> ConformalBound:
-    """Fit ``bound.quantiles`` (per k-bin), ``ref_quantiles`` (the same on the reference's own errors)
-    and ``sigma_default`` on calibration streams (user C only); with ``bound.scaled`` the scores are
-    normalised by the estimator's error head too."""
+    """Fit ``bound.quantiles`` (per k-bin) and ``sigma_default`` on calibration streams (user C only); with
+    ``bound.scaled`` the scores are normalised by the estimator's error head too."""
     head = head_factors(bound, streams, estimator) if bound.scaled else None
-    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator),
-                         ref_err=reference_errors(bound, streams, estimator), head=head)
+    return fit_quantiles(bound, *calibration_scores(bound, streams, estimator), head=head)
 
 
 def _bin_quantiles(scores: np.ndarray, bins: np.ndarray, alpha: float) -> np.ndarray:
@@ -94,11 +71,9 @@ def _bin_quantiles(scores: np.ndarray, bins: np.ndarray, alpha: float) -> np.nda
 
 
 def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: np.ndarray,
-                  finals: np.ndarray, ref_err: np.ndarray | None = None,
-                  head: np.ndarray | None = None) -> ConformalBound:
-    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes); ``ref_err``
-    (``reference_errors``) fits ``ref_quantiles`` too (None: left None, the checks use ``quantiles``);
-    ``head`` (``head_factors``) is the error head's factor per score (required when ``bound.scaled``)."""
+                  finals: np.ndarray, head: np.ndarray | None = None) -> ConformalBound:
+    """``calibrate`` from ``calibration_scores``' output (reused when only β or α changes); ``head``
+    (``head_factors``) is the error head's factor per score (required when ``bound.scaled``)."""
     if len(k) == 0:
         raise ValueError("calibrate: the calibration streams have no lost tick after a packet")
     with np.errstate(all="ignore"):
@@ -113,9 +88,4 @@ def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: 
             raise ValueError("fit_quantiles: a bound with an error head needs its factor per score (head)")
         scale = scale * head
     bound.quantiles = _bin_quantiles(err / scale, bins, bound.alpha)
-    bound.ref_quantiles = None
-    if ref_err is not None:
-        if len(ref_err) != len(err):
-            raise ValueError(f"fit_quantiles: {len(ref_err)} reference errors for {len(err)} scores")
-        bound.ref_quantiles = _bin_quantiles(ref_err / scale, bins, bound.alpha)
     return bound

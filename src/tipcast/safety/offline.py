@@ -16,22 +16,23 @@ from tipcast.safety.shadow import arm_norms
 def bound_stream_steps(bound: ConformalBound, stream: ReceivedStream, estimates: np.ndarray,
                        tables: np.ndarray | None = None, scales: np.ndarray | None = None) -> np.ndarray:
     """(T, 2) radii of a whole stream, one causal ``step`` per tick (the live path; ``bound_stream`` is
-    its vectorised twin). ``tables``: feedback "own", ``lost_tables`` of the estimator on the stream;
-    ``scales``: with an error head, its ``error_scale_tables``."""
+    its vectorised twin). ``tables``: ``lost_tables`` of the estimator on the stream; ``scales``: with an
+    error head, its ``error_scale_tables``."""
     bound.reset()
     frames, received = stream.trial.frames, stream.received
-    own = bound.feedback == "own"
     _check_inputs(bound, tables, scales, "bound_stream_steps")
+    assert tables is not None
     return np.stack([bound.step(frames[t] if received[t] else None, estimates[t],
-                                tables[t] if own and received[t] else None,
+                                tables[t] if received[t] else None,
                                 scales[t] if bound.scaled and received[t] else None)
                      for t in range(len(stream))])
 
 
 def _check_inputs(bound: ConformalBound, tables: np.ndarray | None, scales: np.ndarray | None,
                   where: str) -> None:
-    if bound.feedback == "own" and tables is None:
-        raise ValueError(f"{where}: feedback 'own' needs the estimator's lost tables (Estimator.lost_tables)")
+    if tables is None:
+        raise ValueError(f"{where}: the bound's online update needs the estimator's lost tables "
+                         "(Estimator.lost_tables)")
     if bound.scaled and scales is None:
         raise ValueError(f"{where}: a bound with an error head needs the estimator's error scales "
                          "(Estimator.error_scale_tables)")
@@ -44,7 +45,7 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
     reset, not advanced. Why vectorised: stepping costs ~30 small numpy calls per tick, which made the
     bound the slowest part of offline scoring. Only the online update (θ) is a tick-by-tick loop, over
     the received ticks, on precomputed arrays; the shadows and σ_1 are ``ShadowReference.offline``.
-    ``tables`` (T, H_fb, 6): feedback "own", the estimator's lost table at each received tick
+    ``tables`` (T, H_fb, 6): the estimator's lost table at each received tick
     (``Estimator.lost_tables``); its anchors' forecasts are the shadows then. ``scales`` (T, H_s, 2): with
     an error head (``bound.scaled``), the estimator's ``error_scale_tables``."""
     _check_inputs(bound, tables, scales, "bound_stream")
@@ -52,10 +53,9 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
     T = len(stream)
     received = np.asarray(stream.received, bool)
     pos = stream.trial.frames[:, SCHEMA.psm_position]
-    err, ok, sigma1 = bound.reference.offline(stream.trial.frames, received)
-    if bound.feedback == "own":
-        assert tables is not None
-        err = own_shadow_errors(tables, pos, ok)
+    _, ok, sigma1 = bound.reference.offline(stream.trial.frames, received)
+    assert tables is not None
+    err = own_shadow_errors(tables, pos, ok)
     out = np.full((T, 2), np.inf)
     out[received] = arm_norms(estimates[received] - pos[received])
     last = last_received_index(received)
@@ -99,7 +99,8 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
     arrays; fills ``theta_at`` (θ after each tick) and leaves ``bound.theta`` at the stream's end."""
     T, H = ok.shape
     hb = k_bin(np.arange(1, H + 1))
-    q = bound._check_quantiles()
+    q = bound.quantiles
+    assert q is not None
     # σ_1 right after each anchor, row h−1 for the anchor h ticks back (``anchor_sigma``), NaN → default
     src = np.arange(T)[:, None] - np.arange(1, H + 1)[None, :]
     sig = np.where((src >= 0)[:, :, None], sigma1[np.maximum(src, 0)], np.nan)
@@ -118,12 +119,9 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
     theta = bound.theta
     gamma, alpha = bound.gamma, bound.alpha
     prev = 0
-    at_anchor = bound.theta_at_anchor
     for j, t in enumerate(ticks):
         theta_at[prev:t] = theta
-        # θ after the anchor h ticks back (``theta_at_anchor``; rows before the stream are masked by ok)
-        th = theta_at[np.maximum(t - h, 0), hb] if at_anchor else theta[hb]
-        r = base[j] * np.exp(th)
+        r = base[j] * np.exp(theta[hb])
         miss = (err[t] > r) & ok[t][:, None]
         misses = bound._bin_of_h @ miss.astype(float)
         seen = counts[j] > 0

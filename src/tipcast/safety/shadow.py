@@ -5,7 +5,7 @@ the one from the previous anchor, and more generally the ones from the anchors 1
 scored for free, causally (nothing after t is touched). Those "shadow errors" grow with the surgeon, the
 task and the network, which is what a calibrated bound needs to know at run time.
 
-- ``ShadowReference``: the damped-velocity law (``tipcast.network.stream.damped_basis``) forecast from each
+- ``ShadowReference``: the damped-velocity law (``tipcast.estimators.laws.VelocityLaw``) forecast from each
   of the last H received anchors: an estimator-agnostic difficulty score at O(H) per tick (H numpy rows).
 - ``sigma_age``: how many ticks ago the reference's 1-step σ was last updated (its staleness).
 - ``peek_lost``: the estimator's *own* lost-tick estimate without consuming the tick: the estimator's
@@ -21,8 +21,9 @@ import math
 import numpy as np
 
 from tipcast.estimators.base import Estimator
-from tipcast.kinematics.schema import DT, SCHEMA
-from tipcast.network.stream import damped_basis, last_received_index
+from tipcast.estimators.laws import VelocityLaw
+from tipcast.kinematics.schema import SCHEMA
+from tipcast.network.stream import last_received_index
 
 
 def peek_lost(est: Estimator) -> np.ndarray:
@@ -66,8 +67,9 @@ class ShadowReference:
         if horizon < 1 or not 0.0 < lam <= 1.0:
             raise ValueError(f"ShadowReference: need horizon >= 1 and 0 < lam <= 1, got {horizon}, {lam}")
         self.gain, self.tau, self.horizon, self.lam = float(gain), float(tau), int(horizon), float(lam)
+        self.law = VelocityLaw(self.gain, self.tau)
         # c_h = g·Δt·b(h) for h = 1..H: the forecast from an anchor h ticks old is P + c_h·V
-        self._coef = self.gain * DT * damped_basis(np.arange(1, self.horizon + 1), self.tau)
+        self._coef = self.law.coef(np.arange(1, self.horizon + 1))
         self.reset()
 
     def reset(self) -> None:
@@ -91,7 +93,7 @@ class ShadowReference:
 
     def forecast_last(self, k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The reference forecast k ticks after an anchor (p, v)."""
-        return p + (self.gain * DT * float(damped_basis(k, self.tau))) * v
+        return self.law.at(p, v, k)
 
     def step(self, frame: np.ndarray | None) -> None:
         """Consume tick t (frame = packet t or None): score the shadows at a received tick, age anchors."""
