@@ -16,7 +16,7 @@ from tipcast.cli.main import app
 from tipcast.cli.options import load_split
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.protocol.streams import fit_streams
-from tipcast.safety import ConformalBound
+from tipcast.safety import BoundConfig, ConformalBound
 from tipcast.safety.calibration import CALIBRATION_FILE, reference, save_calibration
 
 torch.set_num_threads(1)
@@ -39,7 +39,8 @@ def test_checkpoint_calibration_file_is_used(tmp_path) -> None:
     shutil.copytree(CHECKPOINT, ck)
     split = load_split(None, "Knot_Tying")
     ref = reference(split)
-    bound = ConformalBound(ref.gain_, ref.tau_, gamma=0.0, quantiles=[0.004 * (b + 1) for b in range(7)])
+    bound = ConformalBound(ref.gain_, ref.tau_, BoundConfig(gamma=0.0),
+                           quantiles=[0.004 * (b + 1) for b in range(7)])
     save_calibration(ck / CALIBRATION_FILE, bound, "synthetic", split)
     out = _run("--checkpoint", str(ck), "--intervals", "0.95", "--governor",
                "--json", str(tmp_path / "a.json"))

@@ -12,7 +12,6 @@ from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stat
 
 from tipcast.estimators import ESTIMATORS, NAMES, make_estimator
 from tipcast.estimators.base import NotFittedError
-from tipcast.estimators import ESTIMATORS
 from tipcast.estimators.combined import DEFAULT_CLASSICAL, CombinedEstimator, combination_bins
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.schema import DT

@@ -21,7 +21,7 @@ from tipcast.protocol.streams import fit_streams
 from tipcast.runtime.session import fit_estimator, offline_safety
 from tipcast.runtime.streaming import LiveSafety
 from tipcast.safety import ConformalBound, Limits, calibrate
-from tipcast.safety.bounds import DEFAULT_SCALE_POWER
+from tipcast.safety.bounds import DEFAULT_SCALE_POWER, BoundConfig
 from tipcast.safety.calibration import calibrate_bound
 from tipcast.training.error_head import fit_checkpoint_head
 
@@ -37,8 +37,7 @@ def test_the_demo_runs_combined_around_a_checkpoint_by_default(tiny_checkpoint: 
     assert isinstance(bare, NeuralEstimator) and bare.name == "informer"
 
 
-@pytest.mark.parametrize("feedback", ["reference", "own"])
-def test_combined_safe_output_live_equals_offline(tiny_checkpoint: Path, feedback: str) -> None:
+def test_combined_safe_output_live_equals_offline(tiny_checkpoint: Path) -> None:
     train = [random_stream(seed=s) for s in (1, 2)]
     cal = [random_stream(seed=s) for s in (4, 5)]
     stream = random_stream(T=300, seed=12)
@@ -46,10 +45,10 @@ def test_combined_safe_output_live_equals_offline(tiny_checkpoint: Path, feedbac
     ce = cover(ce.fit(train, weight_streams=[random_stream(seed=3)]), *train, *cal, stream)
     dv = make_estimator("damped-velocity").fit(train)
     # the combination's own errors
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, feedback=feedback), cal, ce)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_), cal, ce)
     limits = Limits.from_trials([s.trial for s in train + cal + [stream]])
     ticks = live_run(ce, LiveSafety(bound, limits), stream, prepare=True)
-    tables = ce.lost_tables(stream, bound.reference.horizon) if feedback == "own" else None
+    tables = ce.lost_tables(stream, bound.reference.horizon)
     offline = offline_safety(stream, ce.estimate(stream), LiveSafety(bound, limits), tables)
     np.testing.assert_allclose(np.stack([x.estimate for x in ticks]), offline.estimate, rtol=0, atol=1e-9)
     radius = np.stack([x.radius for x in ticks])
@@ -75,8 +74,8 @@ def test_combined_with_an_error_head_live_equals_offline(tiny_checkpoint: Path, 
     ce = cover(ce.fit(train, weight_streams=[random_stream(seed=3)]), *train, *cal, stream)
     assert ce.error_head_steps == neural.feature_config.horizon
     dv = make_estimator("damped-velocity").fit(train)
-    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, scale_power=0.5, scale_horizon=ce.error_head_steps),
-                      cal, ce)
+    bound = calibrate(ConformalBound(dv.gain_, dv.tau_, BoundConfig(scale_power=0.5,
+                                                                 scale_horizon=ce.error_head_steps)), cal, ce)
     limits = Limits.from_trials([s.trial for s in train + cal + [stream]])
     for prepare in (True, False):
         ticks = live_run(ce, LiveSafety(bound, limits), stream, prepare=prepare)

@@ -113,7 +113,9 @@ def test_exported_estimator_keeps_the_projection_and_every_field(tmp_path: Path,
     exported = with_backend(eager, fmt)
     assert exported.model is not eager.model and exported.name == f"gru[{fmt}]"
     assert exported.projection == eager.projection
-    assert {**exported.get_params(), "name": eager.name} == eager.get_params()  # batch 3, "prior" kept
+    # batch 3, "prior" kept (the network is the exported one: another model, the same everything else)
+    assert {**exported.get_params(deep=False), "name": eager.name, "network": eager.network} == \
+        eager.get_params(deep=False)
     np.testing.assert_array_equal(exported.mean_position_, eager.mean_position_)
     np.testing.assert_allclose(exported.estimate(stream), offline, rtol=0, atol=1e-6)
     online, _ = run_streaming(exported, stream)  # the live step path projects too

@@ -99,20 +99,17 @@ def test_live_radius_and_command_equal_offline_run_safety(fitted, adaptive: bool
 
 @pytest.mark.parametrize("prepare", [False, True])
 def test_live_own_feedback_equals_offline(fitted, prepare: bool) -> None:
-    """Feedback "own": the lost table of each received tick reaches the bound live (in ``prepare``, or
+    """The lost table of each received tick reaches the bound live (in ``prepare``, or
     before the estimator's next step when ``prepare`` was skipped) and the numbers are the offline ones."""
     _, bound, limits, scored = fitted
     train = [random_stream(seed=s) for s in (1, 2, 3)]
     est = cover(make_estimator("linear").fit(train), *train, *scored)
-    own = ConformalBound.from_dict({**bound.to_dict(), "feedback": "own"})
+    own = ConformalBound.from_dict(bound.to_dict())
     for k, stream in enumerate(scored):
         live = live_run(est, LiveSafety(own, limits), stream, seed=k, prepare=prepare)
         off = run_safety(stream, est, ConformalBound.from_dict(own.to_dict()), Governor(limits))
         for name in ("estimate", "radius", "command", "state"):
             assert np.array_equal(np.stack([getattr(x, name) for x in live]), getattr(off, name)), name
-    ref = ConformalBound.from_dict({**bound.to_dict(), "feedback": "reference"})
-    assert not np.array_equal(run_safety(scored[0], est, ref).radius,
-                              run_safety(scored[0], est, ConformalBound.from_dict(own.to_dict())).radius)
 
 
 def test_command_never_breaks_a_limit_on_an_adversarial_live_stream(fitted) -> None:

@@ -8,11 +8,11 @@
 - ``evaluate``: the offline metrics of PROTOCOL.md v2 (coverage, radius, oracle; governor metrics).
 """
 
-from tipcast.safety.bounds import ConformalBound, conformal_quantile
+from tipcast.safety.bounds import BoundConfig, ConformalBound, conformal_quantile
 from tipcast.safety.conformal import calibrate
 from tipcast.safety.governor import STATES, Governor, Limits, count_violations
 from tipcast.safety.offline import bound_stream
 from tipcast.safety.shadow import ShadowReference, peek_lost
 
-__all__ = ["STATES", "ConformalBound", "Governor", "Limits", "ShadowReference", "bound_stream", "calibrate",
-           "conformal_quantile", "count_violations", "peek_lost"]
+__all__ = ["STATES", "BoundConfig", "ConformalBound", "Governor", "Limits", "ShadowReference", "bound_stream",
+           "calibrate", "conformal_quantile", "count_violations", "peek_lost"]
