@@ -47,9 +47,9 @@ from tipcast.estimators.base import N_TARGETS, Estimator, NotFittedError
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
 from tipcast.neural.checkpoint import load_checkpoint
-from tipcast.neural.error_head import ErrorHead, WithErrorHead, output_scales, split_output
+from tipcast.neural.error_head import ErrorHead, WithErrorHead, output_scales
 from tipcast.neural.features import ROW, FeatureConfig, FeatureStats, assemble, step_row
-from tipcast.neural.forecast import predict_source
+from tipcast.neural.forecast import predict_source, split_output
 from tipcast.neural.models import build_model
 from tipcast.neural.prior import DampedPrior
 from tipcast.neural.projection import make_projection, project_forecast_np

@@ -24,7 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from tipcast.neural.features import N_OUT, FeatureStats
+from tipcast.neural.features import FeatureStats
+from tipcast.neural.forecast import predict_source, split_output
 from tipcast.neural.linear_stage import WithLinearStage
 from tipcast.neural.prior import DampedPrior
 from tipcast.neural.windows import INFERENCE_BATCH, WindowSource, build_source
@@ -101,13 +102,6 @@ class WithErrorHead(nn.Module):
         return torch.cat([delta, self.head(hidden).to(delta.dtype)], dim=-1)
 
 
-def split_output(out: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """(correction [..., 6], the head's raw output [..., 2] or None) of a model's output."""
-    if out.shape[-1] == N_OUT:
-        return out, None
-    return out[..., :N_OUT], out[..., N_OUT:]
-
-
 def output_scales(head_output: np.ndarray) -> np.ndarray:
     """s in metres from the head's output (log s in millimetres)."""
     return SCALE_UNIT_M * np.exp(head_output)
@@ -119,8 +113,6 @@ def hidden_and_errors(model: nn.Module, source: WindowSource, prior: DampedPrior
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For every window of ``source``: the hidden state (N, H, d) float32, the forecast's 3-D error per arm
     (N, H, 2) metres, and which steps are inside the stream (N, H)."""
-    from tipcast.neural.forecast import predict_source  # forecast imports this module (split_output)
-
     feats: list[np.ndarray] = []
     hook = hidden_tap(model).register_forward_pre_hook(
         lambda _m, inp: feats.append(inp[0].float().numpy().copy()))

@@ -12,11 +12,18 @@ import numpy as np
 import torch
 from torch import nn
 
-from tipcast.neural.error_head import split_output
-from tipcast.neural.features import FeatureStats
+from tipcast.neural.features import N_OUT, FeatureStats
 from tipcast.neural.prior import DampedPrior
 from tipcast.neural.projection import project_forecast_np
 from tipcast.neural.windows import INFERENCE_BATCH, WindowSource
+
+
+def split_output(out: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """(correction [..., 6], an error head's raw output [..., 2] or None) of a model's output (a model with
+    an error head, ``tipcast.neural.error_head``, appends its log s to the correction)."""
+    if out.shape[-1] == N_OUT:
+        return out, None
+    return out[..., :N_OUT], out[..., N_OUT:]
 
 
 def to_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:

@@ -44,7 +44,7 @@ def fit_checkpoint_head(checkpoint: Path | str, train: Sequence[Trial], seed: in
     the checkpoint file; return it. A second call replaces the first head."""
     est = _bare(NeuralEstimator.from_checkpoint(checkpoint))
     streams = [s for c in CONDITIONS for s in make_streams(train, c, [FIT_SEED])]
-    head = error_head_for(est.model, streams, est.prior, est.stats, est.feature_config, proj=est._proj,
+    head = error_head_for(est.model, streams, est.prior, est.stats, est.feature_config, proj=est.projector,
                           seed=seed)
     path = Path(checkpoint)
     path = path / BEST if path.is_dir() else path
