@@ -18,11 +18,16 @@ models' prior (``tipcast.neural.prior.DampedPrior``, a lower layer) calls the sa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from tipcast.kinematics.schema import DT
 from tipcast.network.stream import damped_basis
+
+#: the per-tick path reads c(k) for k < TABLE_TICKS (17 s at 30 Hz) from a table computed once per law: one
+#: lookup instead of seven small numpy calls per tick (the same elementwise floats as ``coef``: tested)
+TABLE_TICKS = 512
 
 
 @dataclass(frozen=True)
@@ -38,9 +43,14 @@ class VelocityLaw:
         basis = k.astype(float) if self.tau is None else damped_basis(k, self.tau)
         return self.gain * DT * basis
 
+    @cached_property
+    def _table(self) -> np.ndarray:
+        return self.coef(np.arange(TABLE_TICKS))
+
     def at(self, p: np.ndarray, v: np.ndarray, k: int) -> np.ndarray:
         """The (6,) forecast k ticks after the anchor (p, v): the per-tick path."""
-        return p + float(self.coef(np.array(k))) * v
+        c = self._table[k] if k < TABLE_TICKS else float(self.coef(np.array(k)))
+        return p + c * v
 
     def table(self, p: np.ndarray, v: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(..., len(k), 6) forecasts at ticks ``k`` after anchors p, v of shape (..., 6)."""
