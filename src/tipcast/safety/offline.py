@@ -115,7 +115,8 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
         rows = np.where((src[ticks] >= 0)[:, :, None], scales[np.maximum(src[ticks], 0), col[None, :]], 1.0)
         base = base * np.where(np.isnan(rows), 1.0, rows) ** bound.scale_power[hb][None, :, None]
     okf = ok[ticks].astype(float)
-    counts = okf @ bound._bin_of_h.T  # (n, bins)
+    bin_of_h = (np.arange(len(GAP_BINS))[:, None] == hb[None, :]).astype(float)  # one-hot (bin, h)
+    counts = okf @ bin_of_h.T  # (n, bins)
     theta = bound.theta
     gamma, alpha = bound.gamma, bound.alpha
     prev = 0
@@ -123,7 +124,7 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
         theta_at[prev:t] = theta
         r = base[j] * np.exp(theta[hb])
         miss = (err[t] > r) & ok[t][:, None]
-        misses = bound._bin_of_h @ miss.astype(float)
+        misses = bin_of_h @ miss.astype(float)
         seen = counts[j] > 0
         theta[seen] += gamma * (misses[seen] / counts[j, seen, None] - alpha)
         prev = t
