@@ -44,11 +44,10 @@ neural candidate on an exported model; ``peek_lost`` gives the next lost tick's 
 Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every``) plus the
 candidates' own O(1) steps; a lost tick is one weighted sum. The shadow scoring and the anchor's table are
 deferred to ``prepare`` (after the tick's estimate is out), so a received tick's critical path is the
-candidates' steps alone. ``step`` is the reference; ``estimate`` gives the
-same numbers with the neural forecasts batched. Fitted attributes: ``candidates_`` (fitted estimators, the
-neural one first when given), ``names_``, ``bins_``, ``scale2_``, ``eta_``, ``discount_``,
-``bounded_``, ``ref_``, ``tuning_`` and ``mean_position_`` (``init_state_``: the starting losses, or with
-``rule="stack"`` the starting least-squares sums, ``tipcast.estimators.stacking``).
+candidates' steps alone. ``step`` is the reference; ``estimate`` gives the same numbers with the neural
+forecasts batched. Fitted attributes: ``candidates_`` (the neural one first when given), ``names_``,
+``bins_``, ``scale2_``, ``eta_``, ``discount_``, ``bounded_``, ``ref_``, ``tuning_``, ``mean_position_``
+and ``init_state_`` (the starting losses; ``rule="stack"``: least-squares sums, ``estimators.stacking``).
 """
 
 from __future__ import annotations
@@ -170,9 +169,8 @@ class CombinedEstimator(Estimator):
         self._check_fitted("fitted_params")
         etas = {} if self.rule == "stack" else {f"eta_{lo}-{hi}": float(e)
                                                  for (lo, hi), e in zip(self.bins_, self.eta_, strict=True)}
-        return {**etas,
-                **{f"discount_{lo}-{hi}": float(g) for (lo, hi), g in zip(self.bins_, self.discount_,
-                                                                           strict=True)}}
+        gammas = zip(self.bins_, self.discount_, strict=True)
+        return {**etas, **{f"discount_{lo}-{hi}": float(g) for (lo, hi), g in gammas}}
 
     def with_model(self, model: Any, **params: Any) -> CombinedEstimator:
         """A copy whose neural candidate runs ``model`` (e.g. its ONNX or TorchScript export; ``params`` go to
@@ -445,3 +443,8 @@ class CombinedEstimator(Estimator):
         P, V = frame[SCHEMA.psm_position][None].copy(), frame[SCHEMA.psm_velocity][None].copy()
         self._pending, self._pending_state = r, (P, V, slope, kx)
 
+
+
+def combined_from_checkpoint(path: str, **params: Any) -> CombinedEstimator:
+    """``combined`` around the network of a run directory (unfitted), as the experiments build it."""
+    return CombinedEstimator(neural=NeuralEstimator.from_checkpoint(path), **params)
