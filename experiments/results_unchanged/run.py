@@ -12,14 +12,21 @@ cells go through the report's own table functions (``report_tables`` / ``report_
 is compared with ``==`` to the committed ``tables/*.json``: bit-identical or not, no tolerance.
 
 Sample (``--quick`` keeps the first line of each):
-- full (Knot_Tying): all six classical estimators on c1, c5 and the burst b2 (the figure condition, whose
-  cell also sweeps the governor's r_max): lost-step RMSE (``rmse_lost_by_condition``) and the bound's
-  coverage (``safety_every_estimator``); damped velocity's coverage / radius / oracle / ratio
-  (``safety_coverage``) and governor columns (``safety_governor``).
-- cross-task (train Knot_Tying, test Needle_Passing): damped velocity and kalman-ca on c3 and b1, the same
+- full (Knot_Tying): hold-last, linear, velocity and damped velocity on c1, c5 and the burst b2 (the figure
+  condition, whose cell also sweeps the governor's r_max), the two Kalman filters on b2 (their cells cost
+  ~5 min each on the shared 2-core machine: the bound's own-feedback tables are a per-tick loop): lost-step
+  RMSE (``rmse_lost_by_condition``) and the bound's coverage (``safety_every_estimator``); damped
+  velocity's coverage / radius / oracle / ratio (``safety_coverage``) and governor columns
+  (``safety_governor``).
+- cross-task (train Knot_Tying, test Needle_Passing): damped velocity and velocity on c3 and b1, the same
   columns.
 Neural cells: the reports' checkpoints were not committed (``docs/results`` holds none), so no neural cell
-can be recomputed; the neural estimators' step/batch parity is covered by the test suite instead.
+of the reports can be recomputed. The committed neural numbers that can be are the estimates of the two
+checkpoints in ``tests/data/checkpoints`` (an Informer and a GRU with a projection, ``expected.npz``, made by
+``tests/data/make_checkpoints.py`` at commit a3a1db1). Those were not bit-identical before this refactor
+either (main at 4121862 differs from them in 20 / 12 of 1500 entries, by < 1e-11 m: older code), so they are
+compared to 1e-9 m as the test suite does, batched and tick by tick; the recomputed estimates are written to
+``--out`` so that two trees can be compared bit for bit (``--neural-only`` runs just this part).
 """
 
 from __future__ import annotations
@@ -50,9 +57,9 @@ from tipcast.safety.calibration import load_calibration
 
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = {
-    "full": [(["hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca"],
-              ["c1", "c5", "b2"])],
-    "cross-task": [(["damped-velocity", "kalman-ca"], ["c3", "b1"])],
+    "full": [(["hold-last", "linear", "velocity", "damped-velocity"], ["c1", "c5", "b2"]),
+             (["kalman-cv", "kalman-ca"], ["b2"])],
+    "cross-task": [(["damped-velocity", "velocity"], ["c3", "b1"])],
 }
 QUICK = {"full": [(["damped-velocity", "kalman-cv"], ["b2"])], "cross-task": [(["damped-velocity"], ["b1"])]}
 
@@ -136,24 +143,58 @@ def run_report(name: str, data: str, sample: list, values: dict) -> list[tuple[s
     return checks
 
 
+def neural_checks(values: dict) -> list[tuple[str, float, float]]:
+    """The committed estimates of the test checkpoints (see the module docstring), entry by entry."""
+    import numpy as np
+    import torch
+
+    from tipcast.estimators.neural import NeuralEstimator
+    from tipcast.kinematics import Trial, synthetic_task
+    from tipcast.network import transmit
+
+    torch.set_num_threads(1)
+    data = ROOT / "tests" / "data" / "checkpoints"
+    t = synthetic_task(seed=0, n_users=8, trials_per_user=1)[2]  # the stream make_checkpoints.py scored
+    stream = transmit(Trial(name=t.name, task=t.task, user=t.user, frames=t.frames[:250].copy()), "b1",
+                      seed=3)
+    checks = []
+    for name in ("informer", "gru_projection"):
+        expected = np.load(data / "expected.npz")[name]
+        est = NeuralEstimator.from_checkpoint(data / name)
+        batch = est.estimate(stream)
+        est.reset()
+        stepped = np.stack([est.step(stream.observed_frame(k), stream.features[k])
+                            for k in range(len(stream))])
+        for path, out in (("estimate", batch), ("step", stepped)):
+            worst = float(np.abs(out - expected).max())
+            checks.append((f"neural/{name}/{path}: max |diff| <= 1e-9 m", True, worst <= 1e-9))
+            values.setdefault("neural", {})[f"{name}/{path}"] = out.tolist()
+            print(f"  neural {name} {path}: {int((out != expected).sum())} of {out.size} entries differ "
+                  f"from expected.npz, max |diff| {worst:.2e} m", flush=True)
+    return checks
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="/work/shared/data/jigsaws")
     ap.add_argument("--reports", nargs="+", default=["full", "cross-task"], choices=sorted(SAMPLE))
     ap.add_argument("--quick", action="store_true", help="one small sample per report")
     ap.add_argument("--out", help="write the recomputed cell metrics here (JSON), e.g. to diff two trees")
+    ap.add_argument("--neural-only", action="store_true", help="only the test checkpoints' estimates")
     args = ap.parse_args(argv)
-    checks: list[tuple[str, float, float]] = []
     values: dict = {}
-    for name in args.reports:
+    checks = neural_checks(values)
+    for name in [] if args.neural_only else args.reports:
         checks += run_report(name, args.data, (QUICK if args.quick else SAMPLE)[name], values)
     bad = [c for c in checks if not same(c[1], c[2])]
     width = max(len(c[0]) for c in checks)
     for what, old, new in checks:
         print(f"{what:<{width}}  committed {old!r:<22} recomputed {new!r:<22} "
               f"{'identical' if same(old, new) else 'DIFFERENT'}")
-    print(f"{len(checks) - len(bad)} of {len(checks)} numbers bit-identical to the committed results"
-          + ("" if not bad else f"; {len(bad)} differ"))
+    neural = sum(c[0].startswith("neural/") for c in checks)
+    print(f"{len(checks) - len(bad)} of {len(checks)} checks pass: {len(checks) - neural} report numbers "
+          f"compared bit for bit with the committed tables, {neural} neural ones to 1e-9 m"
+          + ("" if not bad else f"; {len(bad)} FAIL"))
     if args.out:
         Path(args.out).write_text(json.dumps(values, indent=1, sort_keys=True))
     return 1 if bad else 0
