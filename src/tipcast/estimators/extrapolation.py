@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from tipcast.estimators.base import N_TARGETS, Estimator
-from tipcast.estimators.laws import VelocityLaw, linear_table
+from tipcast.estimators.laws import VelocityLaw, linear_at, linear_table
 from tipcast.kinematics.schema import DT, SCHEMA
 from tipcast.network.stream import ReceivedStream, damped_basis, last_received_index
 
@@ -80,7 +80,7 @@ class LinearExtrapolation(Estimator):
             self._k += 1
         if self._p is None:
             return self.mean_position_.copy()
-        return self._p + self._slope * self._k
+        return linear_at(self._p, self._slope, self._k)
 
     @property
     def slope(self) -> np.ndarray:
@@ -92,7 +92,7 @@ class LinearExtrapolation(Estimator):
     def peek_lost(self) -> np.ndarray:
         """The estimate ``step(None)`` would return now, without consuming the tick (O(1), no copy)."""
         self._check_fitted("peek_lost")
-        return self.mean_position_.copy() if self._p is None else self._p + self._slope * (self._k + 1)
+        return self.mean_position_.copy() if self._p is None else linear_at(self._p, self._slope, self._k + 1)
 
     def _lost_table(self, horizon: int) -> np.ndarray:
         if self._p is None:
@@ -115,7 +115,7 @@ class LinearExtrapolation(Estimator):
         slope = np.zeros((T, N_TARGETS))
         slope[has_slope] = ((pos[safe_last] - pos[np.maximum(prev, 0)])[has_slope]
                             / (safe_last - prev)[has_slope, None])
-        out = pos[safe_last] + slope * (t - safe_last)[:, None]
+        out = linear_at(pos[safe_last], slope, (t - safe_last)[:, None])
         out[last < 0] = self.mean_position_
         return out
 

@@ -54,12 +54,23 @@ class VelocityLaw:
 
     def table(self, p: np.ndarray, v: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(..., len(k), 6) forecasts at ticks ``k`` after anchors p, v of shape (..., 6)."""
-        return p[..., None, :] + self.coef(k)[:, None] * v[..., None, :]
+        return drift(p, v, self.coef(k))
+
+
+def drift(p: np.ndarray, v: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """(..., len(coef), 6): p + c · v for each c of ``coef`` (``VelocityLaw.coef``, precomputed where many
+    anchors share it) and anchors p, v of shape (..., 6)."""
+    return p[..., None, :] + coef[:, None] * v[..., None, :]
+
+
+def linear_at(p: np.ndarray, slope: np.ndarray, k: int | np.ndarray) -> np.ndarray:
+    """p + k · slope (k ticks since the anchor; an array k of shape (n, 1) for n anchors at once)."""
+    return p + slope * k
 
 
 def linear_table(p: np.ndarray, slope: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """(..., len(k), 6): p + k · slope for anchors p, slope of shape (..., 6)."""
-    return p[..., None, :] + slope[..., None, :] * np.asarray(k)[:, None]
+    """(..., len(k), 6): ``linear_at`` at ticks ``k`` for anchors p, slope of shape (..., 6)."""
+    return linear_at(p[..., None, :], slope[..., None, :], np.asarray(k)[:, None])
 
 
 def kalman_ahead(F: np.ndarray, x: np.ndarray, horizon: int) -> np.ndarray:

@@ -19,7 +19,7 @@ from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.estimators.extrapolation import HoldLast, LinearExtrapolation, VelocityBase
 from tipcast.estimators.hedge import bin_of as hedge_bin_of
 from tipcast.estimators.kalman import KalmanFilter
-from tipcast.estimators.laws import kalman_ahead
+from tipcast.estimators.laws import drift, kalman_ahead, linear_table
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
@@ -55,16 +55,16 @@ def shadow_tables(laws: list, K: int, P: np.ndarray, V: np.ndarray, slope: np.nd
         if kind == "hold":
             out[:, j] = P[:, None]
         elif kind == "linear":
-            out[:, j] = P[:, None] + c[None, :, None] * slope[:, None]
+            out[:, j] = linear_table(P, slope, c)
         elif kind == "velocity":
-            out[:, j] = P[:, None] + c[None, :, None] * V[:, None]
+            out[:, j] = drift(P, V, c)
         elif kind == "kalman":
             out[:, j] = kalman_ahead(c, kx[j], K)
         else:
             H, extra, b_H = c
             out[:, j, :min(H, K)] = fc[:, :K]
             if K > H:
-                tail = P[:, None] + extra[None, :K - H, None] * V[:, None]
+                tail = drift(P, V, extra[:K - H])
                 if far_w is not None:  # the correction of step H, carried on as the neural estimator does
                     tail += far_w[None, :K - H, None] * (fc[:, H - 1] - (P + b_H * V))[:, None]
                 out[:, j, H:] = tail
