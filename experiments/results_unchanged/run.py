@@ -26,7 +26,7 @@ checkpoints in ``tests/data/checkpoints`` (an Informer and a GRU with a projecti
 ``tests/data/make_checkpoints.py`` at commit a3a1db1). Those were not bit-identical before this refactor
 either (main at 4121862 differs from them in 20 / 12 of 1500 entries, by < 1e-11 m: older code), so they are
 compared to 1e-9 m as the test suite does, batched and tick by tick; the recomputed estimates are written to
-``--out`` so that two trees can be compared bit for bit (``--neural-only`` runs just this part).
+``--out`` so that two trees can be compared bit for bit (``--neural-only`` / ``--tiny`` runs just this part).
 """
 
 from __future__ import annotations
@@ -180,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reports", nargs="+", default=["full", "cross-task"], choices=sorted(SAMPLE))
     ap.add_argument("--quick", action="store_true", help="one small sample per report")
     ap.add_argument("--out", help="write the recomputed cell metrics here (JSON), e.g. to diff two trees")
-    ap.add_argument("--neural-only", action="store_true", help="only the test checkpoints' estimates")
+    ap.add_argument("--neural-only", "--tiny", action="store_true",
+                    help="only the test checkpoints' estimates (seconds, no JIGSAWS data: the tiny run)")
     args = ap.parse_args(argv)
     values: dict = {}
     checks = neural_checks(values)
@@ -201,4 +202,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    rc = main()
+    if rc:  # only a failure exits (the suite runs --tiny in its own process)
+        sys.exit(rc)
