@@ -31,10 +31,10 @@ run away there.
 Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``), γ = 0.999 in every bin
 (``DEFAULT_DISCOUNT``; ``discount=None``: γ per bin from the grid). With all six classical ones an outage runs
 on weights that sit partly on linear / velocity / Kalman, which run away on a long burst; hold-last
-(``LEVELING``) costs on Knot_Tying's long bursts. Chosen on user C (``benchmarks/combined.py --select`` /
-``--grid``): within −2.3 / +1.2 % of the bare model on every condition of both tasks — a safety net more than
+(``LEVELING``) costs on Knot_Tying's long bursts. Chosen on user C (``experiments/combined``,
+its selection and grid): within −2.3 / +1.2 % of the bare model on every condition of both tasks — a safety net more than
 a gain. ``rule="stack"`` (per-bin least-squares weights, ``tipcast.estimators.stacking``) and ``prior_ticks``
-(a weaker start) were measured and not chosen (``benchmarks/combined_stacking.py``, ``combined_prior.py``).
+(a weaker start) were measured and not chosen (``experiments/combined_variants``).
 
 Wiring: registry name ``combined`` (``make_estimator("combined", neural=...)``); ``tipcast evaluate
 --checkpoint`` scores it beside the bare model; the live path (``tipcast demo --checkpoint``) runs it by
@@ -74,8 +74,8 @@ from tipcast.network.stream import ReceivedStream
 #: shadow errors gave before it, and a candidate that extrapolates without bound (linear, velocity, Kalman)
 #: ruins a long burst
 LEVELING = ("hold-last", "damped-velocity")
-#: the defaults, selected on user C of Knot_Tying and Needle_Passing (``benchmarks/combined.py --select`` and
-#: ``--grid``; BENCHMARKS.md): damped velocity beside the model (hold-last cost up to 6 points on Knot_Tying's
+#: the defaults, selected on user C of Knot_Tying and Needle_Passing (``experiments/combined``,
+#: its selection and grid): damped velocity beside the model (hold-last cost up to 6 points on Knot_Tying's
 #: b3), one discount γ = 0.999 for every bin (a memory of ~1000 scored ticks; η still chosen per bin): the
 #: smallest worst-condition ratio to the bare model over both tasks' user C (1.012)
 DEFAULT_CLASSICAL = ("damped-velocity",)

@@ -1,7 +1,7 @@
 """The stacking rule of ``tipcast.estimators.combined``: per bin of k, least-squares weights on the shadows.
 
 Hedge puts a convex weight on each candidate by how small its shadow errors are. Measured on validation
-user C (``benchmarks/combined_stacking.py``), the error that matters is the *mixture's*: at k = 3..5 the
+user C (``experiments/combined_variants``), the error that matters is the *mixture's*: at k = 3..5 the
 network's correction over damped velocity is too large by a third to a half on both tasks (the
 least-squares weight on it is 0.5-0.7), at k = 8..20 on Knot_Tying too small (1.1-1.6), and the shadows
 show the same weights as the real outages. Hedge's weights follow which candidate is better, not by how

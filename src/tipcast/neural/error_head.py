@@ -7,7 +7,7 @@ scales its radius by s^β on top of the shadow EWMA σ (``tipcast.safety.bounds`
 
 Why post hoc, on a frozen network: the forecasts stay exactly the trained checkpoint's, so nothing measured
 about the estimates moves, and the head costs one small matrix product per forecast. Chosen on validation user
-C (``benchmarks/bound_head.py``, BENCHMARKS.md "A distributional head"): the head alone is a worse score than
+C (``experiments/bound_error_head``): the head alone is a worse score than
 σ (wider on c1..c4 and the bursts), σ and the head together with β = 0.5 are narrower than σ alone at the same
 coverage on 26 of 27 (seed, condition) cells.
 

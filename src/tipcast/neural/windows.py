@@ -17,7 +17,7 @@ from tipcast.neural.features import ROW, FeatureConfig, FeatureStats, assemble, 
 from tipcast.neural.prior import DampedPrior
 
 #: windows per forward pass at inference (batched estimates, lost tables, validation, the error head's fit).
-#: Measured on one CPU thread (``benchmarks/inference_batch.py``): against 1024, the attention models'
+#: Measured on one CPU thread (``experiments/neural_models``): against 1024, the attention models'
 #: lost tables take 0.56-0.67x the time (a 1024-window batch's attention scores are 38 MB a tensor, out of
 #: cache and mapped afresh by every call), the recurrent and convolutional ones' 0.9-0.95x; the forecasts are
 #: bit-identical

@@ -11,7 +11,7 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
 - σ: the EWMA (weight λ) of the damped-velocity reference's 1-step shadow error
   (``tipcast.safety.shadow.ShadowReference``), frozen at the last packet: how badly *this* surgeon's
   motion, right now, departs from the forecast. Causal (only packets ≤ t) and free. β may differ per
-  k-bin. Every choice is made on validation user C only (``benchmarks/safety_bounds.py``, selection 1:
+  k-bin. Every choice is made on validation user C only (``experiments/bound_calibration``, selection 1:
   calibrated on C's traces 100-102, scored on 103-104): λ ∈ {0.05, 0.1, 0.2, 0.35} × β ∈ {0, 0.2, …, 1}
   per bin → λ = 0.35 (the grid's largest), β = 0.4 in every bin but 31+ (0.2), mean radius/oracle over
   the bins 0.88 there (λ = 0.1, the earlier default: 0.94).
@@ -19,7 +19,7 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   for outages of 31 and of 180 frames: it over-covers the short ones and misses the long ones (damped
   velocity on user C: 79 % covered beyond 60 frames, 95 % at 31–60), and the online update, whose checks
   reach k = H_fb = 60 only, sees just the part that is covered. Chosen on validation user C of Knot_Tying
-  and of Needle_Passing (``benchmarks/bound_k_power.py``: calibrated on C's traces 100-102, scored on
+  and of Needle_Passing (``experiments/bound_calibration``: calibrated on C's traces 100-102, scored on
   103-104; ρ ∈ {0, 0.25, 0.5, 0.75, 1}): ρ = 0.75, the coverage beyond 60 frames nearest 95 % on both
   tasks (KT 94.4 %, NP 96.1 %; ρ = 0: 79.0 %, 91.8 %), every shorter band unchanged (±0.5 point). A
   calibration file without ``k_power`` (older) loads with ρ = 0, the radius it was calibrated for.
@@ -52,11 +52,11 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   forecast step and arm, read off its hidden state at the anchor, multiplies the radius as s(min(k, H_s))^β_s
   (β_s = ``scale_power``), and the growth with k becomes max(k / H_s, 1)^ρ (s itself grows with k up to
   H_s). The same factor of each anchor normalises the calibration scores and the online update's shadows.
-  Chosen on validation user C (``benchmarks/bound_head.py``, then the shipped bound with its online update):
+  Chosen on validation user C (``experiments/bound_error_head``, then the shipped bound with its online update):
   the head alone is a worse score than σ; σ and the head with β_s = 0.5 are narrower than σ alone at the
   same coverage on 26 of 27 (seed, condition) cells (static), and with the online update the Informer's
   radius is 1–4 % narrower on c1..c6 of KT C at the same Σ|cov − 95| (5.0), and on Needle_Passing C narrower
-  on every condition with Σ|cov − 95| 6.6 → 4.4 (``benchmarks/bound_head_online.py``; on the test users E, I
+  on every condition with Σ|cov − 95| 6.6 → 4.4 (``experiments/bound_error_head``; on the test users E, I
   it is about neutral, radius / oracle −0.03 to +0.05). Live, the scales come with the lost table
   (``prepare``); offline ``Estimator.lost_tables_and_scales`` gives both from one batched pass. A calibration
   without ``scale_power`` (older files) loads without the head.

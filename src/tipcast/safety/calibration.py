@@ -25,7 +25,7 @@ from tipcast.safety.conformal import calibrate
 from tipcast.safety.governor import Limits
 
 #: trace seeds of the calibration streams (user C, all nine conditions): disjoint from the test seeds 0..K-1
-#: and the fitting seed 0, as ``tipcast.safety`` calibrates (benchmarks/safety_bounds.py)
+#: and the fitting seed 0, as ``tipcast.safety`` calibrates (experiments/bound_calibration)
 CAL_SEEDS = tuple(range(100, 105))
 CALIBRATION_FORMAT = "tipcast-calibration-v1"
 CALIBRATION_FILE = "calibration.json"

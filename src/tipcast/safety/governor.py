@@ -76,7 +76,7 @@ class Limits:
 
         Why the acceleration defaults to the training maximum: it is a second difference of 30 Hz
         positions, and the surgeons break their own p99.9 once in a thousand ticks; each time the command
-        lags for several ticks more (chosen on validation user C, ``benchmarks/safety_bounds.py``
+        lags for several ticks more (chosen on validation user C, ``experiments/governor``,
         selection 3). The step (ε_sync) stays the p99.9: it is the study's own constraint, and the study
         states it as one number for both arms: ``shared_step`` (default) gives both arms the larger arm's
         p99.9 (Knot_Tying: 3.93 mm, where the left arm's own is 3.19), so neither arm is cut below what

@@ -47,7 +47,7 @@ def arm_norms(x: np.ndarray) -> np.ndarray:
 def sigma_age(received: np.ndarray) -> np.ndarray:
     """(T,) ticks since σ (``ShadowReference``'s 1-step EWMA) was last updated: 0 at a tick received right
     after a received one (the 1-step shadow is scored there), counting up after it; 10⁹ before the first
-    update. How stale the bound's difficulty score is (``benchmarks/bound_sigma_staleness.py``)."""
+    update. How stale the bound's difficulty score is (``experiments/bound_staleness``)."""
     received = np.asarray(received, bool)
     upd = np.zeros(len(received), bool)
     upd[1:] = received[1:] & received[:-1]
