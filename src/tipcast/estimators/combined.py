@@ -31,10 +31,10 @@ run away there.
 Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``), γ = 0.999 in every bin
 (``DEFAULT_DISCOUNT``; ``discount=None``: γ per bin from the grid). With all six classical ones an outage runs
 on weights that sit partly on linear / velocity / Kalman, which run away on a long burst; hold-last
-(``LEVELING``) costs on Knot_Tying's long bursts. Chosen on user C (``experiments/combined``,
-its selection and grid): within −2.3 / +1.2 % of the bare model on every condition of both tasks — a safety net more than
-a gain. ``rule="stack"`` (per-bin least-squares weights, ``tipcast.estimators.stacking``) and ``prior_ticks``
-(a weaker start) were measured and not chosen (``experiments/combined_variants``).
+(``LEVELING``) costs on Knot_Tying's long bursts. Chosen on user C (``experiments/combined``): within
+−2.3 / +1.2 % of the bare model on every condition of both tasks — a safety net more than a gain.
+``rule="stack"`` (per-bin least-squares weights, ``estimators.stacking``) and ``prior_ticks`` (a weaker
+start) were measured and not chosen (``experiments/combined_variants``).
 
 Wiring: registry name ``combined`` (``make_estimator("combined", neural=...)``); ``tipcast evaluate
 --checkpoint`` scores it beside the bare model; the live path (``tipcast demo --checkpoint``) runs it by

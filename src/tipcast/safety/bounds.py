@@ -52,7 +52,8 @@ Split conformal (Vovk et al.; Angelopoulos & Bates 2021, §2), Mondrian by k = f
   forecast step and arm, read off its hidden state at the anchor, multiplies the radius as s(min(k, H_s))^β_s
   (β_s = ``scale_power``), and the growth with k becomes max(k / H_s, 1)^ρ (s itself grows with k up to
   H_s). The same factor of each anchor normalises the calibration scores and the online update's shadows.
-  Chosen on validation user C (``experiments/bound_error_head``, then the shipped bound with its online update):
+  Chosen on validation user C (``experiments/bound_error_head``, then the shipped bound with its online
+  update):
   the head alone is a worse score than σ; σ and the head with β_s = 0.5 are narrower than σ alone at the
   same coverage on 26 of 27 (seed, condition) cells (static), and with the online update the Informer's
   radius is 1–4 % narrower on c1..c6 of KT C at the same Σ|cov − 95| (5.0), and on Needle_Passing C narrower
