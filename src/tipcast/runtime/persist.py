@@ -36,7 +36,8 @@ def _fitted(est: Estimator) -> dict[str, Any]:
 
 
 def _is_neural(est: Any) -> bool:
-    return isinstance(est, Estimator) and "network_" in vars(est)
+    # a neural estimator holds its trained network as a constructor parameter (fit cannot produce it)
+    return isinstance(est, Estimator) and vars(est).get("network") is not None
 
 
 class Encoder:
@@ -66,8 +67,9 @@ class Encoder:
         if _is_neural(v):
             self.neural += 1
             return {"__neural__": {"checkpoint": self.model_ref, "backend": self.backend,
-                                   "params": self(v.get_params()),
-                                   "fitted": self({k: x for k, x in _fitted(v).items() if k != "network_"})}}
+                                   "params": self({k: x for k, x in v.get_params(deep=False).items()
+                                                   if k != "network"}),
+                                   "fitted": self(_fitted(v))}}
         if isinstance(v, Estimator):
             return {"__estimator__": encode_estimator(v, self)}
         raise PersistError(f"cannot save a value of type {type(v).__name__}")
@@ -77,7 +79,7 @@ def encode_estimator(est: Estimator, enc: Encoder) -> dict[str, Any]:
     """``{"name", "params", "fitted"}`` of a fitted estimator (a neural one as a reference, see module)."""
     if _is_neural(est):
         return enc(est)
-    return {"name": est.name, "params": enc(est.get_params()), "fitted": enc(_fitted(est))}
+    return {"name": est.name, "params": enc(est.get_params(deep=False)), "fitted": enc(_fitted(est))}
 
 
 class Decoder:
