@@ -1,8 +1,14 @@
-"""Atomic file writes: the one way tipcast writes a result, a checkpoint, a figure or a trace.
+"""Atomic, private file writes: the one way tipcast writes a result, a checkpoint, a calibration, a key, a
+figure or a trace.
 
-Everything is written to a temporary file in the target's own folder and moved over the target with
-``os.replace`` (atomic on POSIX within one file system), so a reader — or a run resumed after kill -9 —
-sees the old file or the new one, never half of one; a failure removes the temporary. Standard library and
+Everything is written to a temporary file in the target's own folder, flushed to the disk (``fsync``) and
+moved over the target with ``os.replace`` (atomic on POSIX within one file system; the folder is synced
+too, so the rename survives a power cut), so a reader — or a run resumed after kill -9 — sees the old
+file or the new one, never half of one; a failure removes the temporary.
+
+Private: every file is written mode 0600 (``mkstemp`` creates the temporary so, and ``os.replace`` keeps
+it: no other user can read a key, a checkpoint or a calibration, whatever the umask), and every folder
+this module creates is 0700 (``private_dir``; an existing folder is left as it is). Standard library and
 numpy only (matplotlib figures are passed in, torch objects go through ``atomic_path``), so any layer may
 import it.
 """
@@ -30,15 +36,52 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
     The temporary keeps ``path``'s suffix (some writers, e.g. matplotlib, pick the format from it).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    private_dir(path.parent)
     fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
     os.close(fd)
     tmp = Path(name)
     try:
         yield tmp
+        os.chmod(tmp, PRIVATE_FILE)  # a writer that replaced the temporary (e.g. by its own rename) too
+        _fsync(tmp)
         os.replace(tmp, path)
+        _fsync(path.parent)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+#: the modes of what tipcast writes: files only their owner reads, folders only their owner enters
+PRIVATE_FILE, PRIVATE_DIR = 0o600, 0o700
+
+
+def private_dir(folder: Path | str) -> Path:
+    """``folder`` and its missing parents, created 0700 (an existing folder keeps its mode)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        missing = [p for p in (folder, *folder.parents) if not p.exists()]
+        for p in reversed(missing):
+            try:
+                p.mkdir(mode=PRIVATE_DIR)
+            except FileExistsError:  # another process made it in between
+                pass
+        folder.mkdir(parents=True, exist_ok=True)  # raises as mkdir does when the path is a file
+    return folder
+
+
+def _fsync(path: Path) -> None:
+    """Flush a file's (or a folder's: the entry of a rename) data to the disk; a file system that cannot
+    sync a folder (some network ones) is not an error."""
+    flags = os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def write_bytes(data: bytes, path: Path | str) -> Path:
@@ -88,14 +131,13 @@ def run_lock(folder: Path | str) -> Iterator[Path]:
     exists on this host (killed with -9) is stale: it is taken over, with no error. ``O_EXCL`` creation makes
     taking the lock atomic, so two processes starting together cannot both get it.
     """
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = private_dir(folder)
     path = folder / ".lock"
     me = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(sys.argv),
           "started": time.strftime("%Y-%m-%d %H:%M:%S")}
     for _ in range(2):
         try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)  # who holds it: no secret
         except FileExistsError:
             holder = _read_lock(path)
             if holder is not None and not _stale(holder):

@@ -48,7 +48,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tipcast.io import write_bytes
 from tipcast.kinematics.schema import N_COLUMNS
+from tipcast.validation import read_capped
 
 MAGIC = b"TPC1"
 VERSION = 1
@@ -94,16 +96,37 @@ class Packet:
     authenticated: bool = False  # True when the tag was verified with a key
 
 
+#: A key file holds 16..64 raw bytes (HMAC-SHA256 hashes a longer key down to 32 first: more adds nothing),
+#: plus at most one trailing newline; it is read with this cap, so /dev/zero or a huge file cannot fill memory
+KEY_MIN_BYTES, KEY_MAX_BYTES = 16, 64
+
+
 def load_key(path: Path | str) -> bytes:
-    """Read a shared HMAC key file (raw bytes; a trailing newline is stripped). At least 16 bytes."""
+    """Read a shared HMAC key file: 16..64 raw bytes (one trailing newline is stripped).
+
+    Refused at once, with one line naming the file (a ``ValueError``): anything but a regular file (a FIFO
+    would hang the read, ``/dev/zero`` fill the memory; ``tipcast.validation.read_capped``), a key of the
+    wrong size, and a file that others than its owner may read or write, as ssh refuses an unprotected
+    private key (the line gives the fix, ``chmod 600``)."""
     path = Path(path)
-    try:
-        key = path.read_bytes().rstrip(b"\r\n")
-    except OSError as exc:
-        raise ValueError(f"cannot read key file {path}: {exc}") from exc
-    if len(key) < 16:
-        raise ValueError(f"key file {path}: key is {len(key)} bytes, need at least 16")
+    data, st = read_capped(path, KEY_MAX_BYTES + 2, "key file")
+    key = data[:-2] if data.endswith(b"\r\n") else data[:-1] if data.endswith(b"\n") else data
+    if len(key) > KEY_MAX_BYTES:
+        more = "more than " if len(data) > KEY_MAX_BYTES + 2 else ""
+        raise ValueError(f"key file {path}: key is {more}{len(key)} bytes, at most {KEY_MAX_BYTES}")
+    if len(key) < KEY_MIN_BYTES:
+        raise ValueError(f"key file {path}: key is {len(key)} bytes, need at least {KEY_MIN_BYTES}")
+    if st.st_mode & 0o077:
+        raise ValueError(f"key file {path} is accessible by others (mode {st.st_mode & 0o777:04o}); "
+                         f"run: chmod 600 {path}")
     return key
+
+
+def save_key(path: Path | str, key: bytes) -> Path:
+    """Write a key file as ``load_key`` reads it: private (0600, a new folder 0700), atomically."""
+    if not KEY_MIN_BYTES <= len(key) <= KEY_MAX_BYTES:
+        raise ValueError(f"a key is {KEY_MIN_BYTES}..{KEY_MAX_BYTES} bytes, got {len(key)}")
+    return write_bytes(key, path)
 
 
 def encode(seq: int, send_time_ns: int, values: np.ndarray, key: bytes | None = None) -> bytes:
@@ -206,5 +229,6 @@ class ReplayWindow:
 __all__ = [
     "FLAG_HMAC", "HEADER_SIZE", "MAGIC", "MAX_PACKET_SIZE", "MAX_SEQ", "PACKET_SIZE", "REASONS", "TAG_SIZE",
     "VERSION",
-    "Packet", "PacketError", "ReplayWindow", "decode", "encode", "load_key",
+    "KEY_MAX_BYTES", "KEY_MIN_BYTES", "Packet", "PacketError", "ReplayWindow", "decode", "encode", "load_key",
+    "save_key",
 ]
