@@ -33,6 +33,8 @@ NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Fraction = Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]
 
 S = TypeVar("S", bound=BaseModel)
+#: bad fields named in the one line (a file with every number NaN has hundreds)
+MAX_FIELDS = 3
 
 
 class FileSchema(BaseModel):
@@ -49,7 +51,9 @@ def checked(schema: type[S], data: Any, source: str, what: str) -> S:
     try:
         return schema.model_validate(data)
     except ValidationError as exc:
-        raise ValueError(f"{source}: not a usable {what}: {describe(exc)}") from None
+        parts = describe(exc).split("; ")  # one line, and a short one: the first few fields
+        more = f"; and {len(parts) - MAX_FIELDS} more" if len(parts) > MAX_FIELDS else ""
+        raise ValueError(f"{source}: not a usable {what}: {'; '.join(parts[:MAX_FIELDS])}{more}") from None
 
 
 def read_capped(path: Path | str, max_bytes: int, what: str) -> tuple[bytes, os.stat_result]:

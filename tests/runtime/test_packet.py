@@ -115,6 +115,7 @@ def test_sequence_numbers_beyond_int64_are_a_counted_drop() -> None:
 
 def test_key_file(tmp_path) -> None:
     (tmp_path / "k").write_bytes(KEY + b"\n")
+    (tmp_path / "k").chmod(0o600)  # a key others can read is refused (tests/runtime/test_key_file.py)
     assert load_key(tmp_path / "k") == KEY
     (tmp_path / "short").write_bytes(b"abc")
     with pytest.raises(ValueError, match="at least 16"):

@@ -43,7 +43,7 @@ from torch import nn
 from tipcast.estimators.base import N_TARGETS, Estimator, NotFittedError
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
-from tipcast.neural.checkpoint import load_checkpoint
+from tipcast.neural.checkpoint import load_checkpoint, load_weights
 from tipcast.neural.error_head import ErrorHead, WithErrorHead, output_scales, split_output
 from tipcast.neural.features import ROW, FeatureConfig, FeatureStats, assemble, step_row
 from tipcast.neural.forecast import predict_source
@@ -117,7 +117,7 @@ class NeuralEstimator(Estimator):
         # checkpoints from before the linear stage (or its options) existed have no such key: they were
         # trained without one
         model = build_model(ck["model_name"], fcfg, {**STAGE_OFF, **ck["model_params"]}, source=str(path))
-        model.load_state_dict(ck["model_state"])
+        load_weights(model, ck["model_state"], path)  # a mismatch names the file and the first weight
         head = ck.get("error_head")  # absent in checkpoints written before the head existed
         if head is not None:
             model = WithErrorHead(model, ErrorHead.from_dict(head, source=str(path)))

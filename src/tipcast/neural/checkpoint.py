@@ -2,7 +2,12 @@
 
 Everything needed to rebuild the estimator (model name + constructor parameters, feature config,
 normalisation stats, prior) is stored as plain data, never as pickled objects, so loading uses
-``torch.load(weights_only=True)``: a checkpoint cannot run code.
+``torch.load(weights_only=True)``: a checkpoint cannot run code. What it loads is then validated by
+pydantic against ``CheckpointFile`` (``tipcast.validation``): the keys every reader needs, the weights
+finite, the normalisation statistics finite and of their shapes; a checkpoint that fails is one
+``CheckpointError`` line naming the file and the field (exit code 2 in the CLI), never a ``KeyError``
+deep in a reader. The weights' shapes are checked against the model the config builds
+(``load_weights``).
 """
 
 from __future__ import annotations
@@ -10,11 +15,15 @@ from __future__ import annotations
 import pickle
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import torch
+from pydantic import Field, field_validator
+from torch import nn
 
 from tipcast.io import atomic_path
+from tipcast.neural.registry import MODEL_NAMES
+from tipcast.validation import FileSchema, Finite, NonNegative, Positive, checked
 
 FORMAT = "tipcast-neural-v1"
 BEST, LAST = "best.pt", "last.pt"
@@ -23,6 +32,85 @@ ZIP_MAGIC = b"PK\x03\x04"  # torch.save writes a zip archive (since torch 1.6)
 
 class CheckpointError(ValueError):
     """A checkpoint file that cannot be used; the message names the file and what is wrong with it."""
+
+
+Six = Annotated[list[Finite], Field(min_length=6, max_length=6)]
+SixPositive = Annotated[list[Positive], Field(min_length=6, max_length=6)]
+Three = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+
+
+class StatsSchema(FileSchema):
+    """``FeatureStats.to_dict``: what the network's inputs are divided by must be finite and > 0 (the
+    network channels' spreads may be ~0: they are floored where used, ``NET_STD_FLOOR``). Fields absent
+    from older checkpoints take ``FeatureStats``' defaults."""
+
+    pos_scale: SixPositive
+    vel_mean: Six
+    vel_std: SixPositive
+    net_mean: Three | None = None
+    net_std: Annotated[list[NonNegative], Field(min_length=3, max_length=3)] | None = None
+    err_sigma: SixPositive | None = None
+    target_scale: list[SixPositive] | None = None
+    mpos_scale: SixPositive | None = None
+    mvel_mean: Six | None = None
+    mvel_std: SixPositive | None = None
+    pdiff_scale: SixPositive | None = None
+    mdiff_scale: SixPositive | None = None
+
+
+class PriorSchema(FileSchema):
+    """``DampedPrior.to_dict``."""
+
+    gain: NonNegative
+    tau: Positive
+
+
+class CheckpointFile(FileSchema):
+    """What every reader of a checkpoint needs (``NeuralEstimator.from_checkpoint``, export, the trainer's
+    resume reads more: ``RESUME_KEYS``). The model's parameters and the config are validated by their own
+    schemas where the model is built (``build_model``, ``FeatureConfig.from_checkpoint_dict``)."""
+
+    format: Literal["tipcast-neural-v1"]
+    model_name: str
+    model_params: dict[str, Any]
+    model_state: dict[str, torch.Tensor]
+    config: dict[str, Any]
+    stats: StatsSchema
+    prior: PriorSchema
+    tasks: list[str] | None = None
+    error_head: dict[str, Any] | None = None
+    projection: dict[str, Any] | None = None
+
+    @field_validator("model_name")
+    @classmethod
+    def _known(cls, v: str) -> str:
+        if v not in MODEL_NAMES:
+            raise ValueError(f"unknown model {v!r}; expected one of {', '.join(MODEL_NAMES)}")
+        return v
+
+    @field_validator("model_state")
+    @classmethod
+    def _finite(cls, v: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        for name, t in v.items():
+            if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                raise ValueError(f"weight {name!r} has NaN or infinite values")
+        return v
+
+
+#: what ``last.pt`` must hold besides ``CheckpointFile`` for a run to resume from it
+RESUME_KEYS = ("optim_state", "sched_state", "step", "epoch", "elapsed_s", "best_score", "best_step",
+               "bad_evals", "history")
+
+
+def load_weights(model: nn.Module, state: dict[str, torch.Tensor], path: Path | str) -> None:
+    """``model.load_state_dict(state)``; weights of other names or shapes than the model the checkpoint's
+    config builds are a ``CheckpointError`` naming the first mismatch (torch's own message is a paragraph)."""
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        lines = [" ".join(x.split()) for x in str(exc).splitlines()[1:] if x.strip()]
+        raise CheckpointError(f"{path}: the weights do not fit the model its config builds "
+                              f"({lines[0] if lines else 'state_dict mismatch'})") from None
 
 
 def save_checkpoint(path: Path | str, payload: dict[str, Any]) -> None:
@@ -82,5 +170,19 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
     except Exception as exc:  # torch raises any of EOFError, RuntimeError, OSError, KeyError, IndexError, ...
         raise _unreadable(path, exc) from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
+        found = f"format {payload.get('format')!r}" if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint ({found})")
+    try:
+        checked(CheckpointFile, payload, str(path), "checkpoint")
+    except ValueError as exc:
+        raise CheckpointError(str(exc)) from None
+    return payload
+
+
+def check_resumable(payload: dict[str, Any], path: Path | str) -> dict[str, Any]:
+    """``payload`` (a loaded ``last.pt``) if it holds what resuming reads, else a ``CheckpointError``."""
+    missing = [k for k in RESUME_KEYS if k not in payload]
+    if missing:
+        raise CheckpointError(f"{path}: not a resumable checkpoint: missing {', '.join(missing)} (train "
+                              f"into a fresh --out directory, or --force-new to start this one over)")
     return payload
