@@ -15,6 +15,7 @@ import it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -60,10 +61,8 @@ def private_dir(folder: Path | str) -> Path:
     if not folder.is_dir():
         missing = [p for p in (folder, *folder.parents) if not p.exists()]
         for p in reversed(missing):
-            try:
+            with contextlib.suppress(FileExistsError):  # another process made it in between
                 p.mkdir(mode=PRIVATE_DIR)
-            except FileExistsError:  # another process made it in between
-                pass
         folder.mkdir(parents=True, exist_ok=True)  # raises as mkdir does when the path is a file
     return folder
 

@@ -39,7 +39,7 @@ MAX_FIELDS = 3
 
 class FileSchema(BaseModel):
     """Base of the schemas of files read back: strict types (a string is not a number, 1 is not True);
-    keys the schema does not name are kept and passed on (a newer writer may add fields the reader ignores)."""
+    keys the schema does not name are kept and passed on (a newer writer may add fields a reader ignores)."""
 
     model_config = ConfigDict(strict=True, extra="allow", arbitrary_types_allowed=True)
 
@@ -47,7 +47,8 @@ class FileSchema(BaseModel):
 def checked(schema: type[S], data: Any, source: str, what: str) -> S:
     """``schema`` validated from ``data``, or a ``ValueError``: ``SOURCE: not a usable WHAT: field: why``."""
     if not isinstance(data, dict):
-        raise ValueError(f"{source}: not a usable {what}: expected a table of fields, got {type(data).__name__}")
+        raise ValueError(f"{source}: not a usable {what}: expected a table of fields, got "
+                         f"{type(data).__name__}")
     try:
         return schema.model_validate(data)
     except ValidationError as exc:

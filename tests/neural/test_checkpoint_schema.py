@@ -38,8 +38,8 @@ CASES = {
     "short_scale": (lambda ck: ck["stats"].update(vel_std=[1.0] * 5), "stats.vel_std"),
     "zero_tau": (lambda ck: ck.update(prior={"gain": 1.0, "tau": 0.0}), "prior.tau"),
     "unknown_model": (lambda ck: ck.update(model_name="bert"), "unknown model 'bert'"),
-    "nan_weight": (lambda ck: ck["model_state"].update({_first(ck): ck["model_state"][_first(ck)] * float("nan")}),
-                   "NaN or infinite"),
+    "nan_weight": (lambda ck: ck["model_state"].update(
+        {_first(ck): ck["model_state"][_first(ck)] * float("nan")}), "NaN or infinite"),
     "bad_shape": (lambda ck: ck["model_state"].update({_first(ck): torch.zeros(3)}), "size mismatch"),
 }
 

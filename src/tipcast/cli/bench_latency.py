@@ -14,8 +14,8 @@ import typer
 from tqdm import tqdm
 
 from tipcast.cli.app import app
+from tipcast.cli.options import MAX_THREADS, MAX_TICKS, bounded, estimator_list, load_split, name_list
 from tipcast.cli.options import condition as channel_condition
-from tipcast.cli.options import estimator_list, load_split, name_list
 from tipcast.estimators import make_estimator
 from tipcast.io import write_json
 from tipcast.protocol.streams import fit_streams
@@ -50,6 +50,8 @@ def bench_latency_command(
     """Per-tick p50 / p99 / max (µs) of the live receive path, batch 1: the estimate latency (tick ->
     estimate, the critical path) and the tick work (estimate + prepare, all compute of a tick); with
     --safety (default) each estimator also with the error bound (online update on) and the governor."""
+    bounded(threads, "--threads", 1, MAX_THREADS)
+    bounded(ticks, "--ticks", 1, MAX_TICKS)
     names = estimator_list(estimators, allow_empty=True)
     wanted = name_list(backends, BACKENDS, "--backends", "backend", allow_empty=True)
     if not names and not wanted:

@@ -6,7 +6,6 @@ Thin layer over ``tipcast.benchmark.run.run_benchmark`` (grid, cache and report 
 from __future__ import annotations
 
 import dataclasses
-import os
 import shlex
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ from tipcast.benchmark.grid import BenchmarkConfig
 from tipcast.benchmark.profiles import PROFILES, get_profile
 from tipcast.benchmark.run import run_benchmark
 from tipcast.cli.app import app
-from tipcast.cli.options import one_of
+from tipcast.cli.options import MAX_SEEDS, bounded, capped_workers, one_of
 
 
 @app.command("benchmark")
@@ -69,7 +68,11 @@ def benchmark_command(
     # a bad option (profile, tasks) is a ValueError naming it, and a --out holding another config's
     # benchmark a BenchmarkConfigError: one line, exit code 2 (cli.errors)
     prof = get_profile(one_of(profile, PROFILES, "--profile", "profile"))
+    # a local cluster gets at most one worker per usable core (said on stderr when capped); a scheduler's
+    # workers are its own
+    n_workers = capped_workers(workers) if scheduler is None else (workers or 1)
     if seeds is not None:
+        bounded(seeds, "--seeds", 1, MAX_SEEDS)
         prof = dataclasses.replace(prof, seeds=seeds)
     if not ablations:
         prof = dataclasses.replace(prof, ablations=())
@@ -83,7 +86,7 @@ def benchmark_command(
     )
     command = "tipcast " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     run, path = run_benchmark(cfg, out, command=command, report_only=report_only,
-                              workers=workers or os.cpu_count() or 1, scheduler=scheduler)
+                              workers=n_workers, scheduler=scheduler)
     if run is not None:
         typer.echo(
             f"{len(run.computed)} cell(s) computed, {len(run.cells) - len(run.computed)} cached; "

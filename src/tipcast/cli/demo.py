@@ -10,7 +10,16 @@ from typing import Annotated
 import typer
 
 from tipcast.cli.app import app
-from tipcast.cli.options import condition, estimator_name, one_of, positive
+from tipcast.cli.options import (
+    MAX_RATE,
+    MAX_SECONDS,
+    MAX_SEED,
+    bounded,
+    condition,
+    estimator_name,
+    one_of,
+    positive,
+)
 from tipcast.cli.options import netem as netem_channel
 from tipcast.io import write_json
 from tipcast.runtime.demo import DemoConfig, format_summary, loopback_session, plot_summary
@@ -43,6 +52,8 @@ def _config(seconds: float, port: int, key: Path | None, insecure: bool, garbage
     if insecure and key is not None:
         raise ValueError("give --key or --insecure, not both")
     positive(seconds, "--seconds")
+    bounded(seconds, "--seconds", 0, MAX_SECONDS, lo_open=True)
+    bounded(garbage_rate, "--garbage-rate", 0, MAX_RATE)
     try:
         key_bytes = None if key is None else load_key(key)
     except ValueError as exc:
@@ -100,6 +111,8 @@ def demo_command(
     config = _config(seconds, port, key, insecure, garbage_rate)
     if r_max is not None:
         positive(r_max, "--r-max")
+        bounded(r_max, "--r-max", 0, 1000.0, lo_open=True)
+    bounded(seed, "--seed", 0, MAX_SEED)
 
     def on_listen(address: tuple[str, int], cfg: DemoConfig) -> None:
         # One line on stderr so a companion process (e.g. an injector test) can find the port.

@@ -12,7 +12,7 @@ import typer
 from tipcast.benchmark.evaluate import Safety, iter_cells, report_markdown
 from tipcast.benchmark.evaluate import save_predictions as save_cell_predictions
 from tipcast.cli.app import app
-from tipcast.cli.options import condition_list, estimator_list, load_split, positive
+from tipcast.cli.options import MAX_TRACES, bounded, condition_list, estimator_list, load_split
 from tipcast.estimators import make_estimator
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import write_json, write_text
@@ -59,7 +59,8 @@ def evaluate_command(
     conds = condition_list(conditions)
     if intervals is not None and not 0.0 < intervals < 1.0:
         raise typer.BadParameter(f"must be in (0, 1), e.g. 0.95; got {intervals:g}", param_hint="--intervals")
-    positive(r_max, "--r-max")
+    bounded(r_max, "--r-max", 0, 1000.0, lo_open=True)  # mm: a hold threshold of a metre is none
+    bounded(traces, "--traces", 1, MAX_TRACES)
     neural = [NeuralEstimator.from_checkpoint(c) for c in checkpoint or []]
     split = load_split(data, task)
     safety = None

@@ -9,7 +9,7 @@ import torch
 import typer
 
 from tipcast.cli.app import app
-from tipcast.cli.options import one_of
+from tipcast.cli.options import bounded, one_of
 from tipcast.runtime.export import FORMATS, export_checkpoint
 
 
@@ -25,6 +25,7 @@ def export_command(
 ) -> None:
     """Export the model and report its parity with the PyTorch model on random inputs."""
     one_of(format, FORMATS, "--format", "format")
+    bounded(tolerance, "--tolerance", 0, 1.0)
     torch.set_num_threads(1)
     report = export_checkpoint(checkpoint, format, out)
     typer.echo(f"wrote {report['out']} ({report['bytes']} bytes, {report['format']}, "

@@ -3,6 +3,8 @@ option (one line, exit code 2, under ``cli.errors``), raised before any work sta
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -80,6 +82,52 @@ def positive(value: float, option: str) -> float:
     if not value > 0:
         raise typer.BadParameter(f"must be > 0, got {value:g}", param_hint=option)
     return value
+
+
+# The largest counts and durations a command takes: far above any real use, below what would exhaust the
+# memory or run for weeks (a count is also what arrays are sized by). Checked with ``bounded``.
+MAX_STEPS = 10_000_000  # optimisation steps (the protocol's runs: 3,000) or simulated packets (93 h at 30 Hz)
+MAX_MINUTES = 7 * 24 * 60.0  # a wall-clock cap of a week
+MAX_SECONDS = 3600.0  # a demo streams at most an hour (a trial is minutes)
+MAX_TRACES = 1000  # loss traces per trial (the protocol: 5)
+MAX_TRIALS = 10_000  # Optuna trials
+MAX_SEEDS = 100  # training seeds per model
+MAX_TICKS = 10_000_000  # timed ticks of the latency benchmark
+MAX_THREADS = 256
+MAX_RATE = 100_000.0  # garbage datagrams per second (the injector's own cap is 50,000)
+MAX_SEED = 2**32 - 1  # numpy's seeds are 32-bit words; torch takes 64 bits
+
+
+def bounded(value: float, option: str, lo: float, hi: float, lo_open: bool = False) -> float:
+    """``value`` if finite and in [lo, hi] ((lo, hi] with ``lo_open``), else a usage error naming it."""
+    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise typer.BadParameter(f"must be in {interval}, got {value:g}", param_hint=option)
+    return value
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask: a container's or ``taskset``'s share), not
+    the machine's count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
+def capped_workers(workers: int | None, option: str = "--workers") -> int:
+    """Worker processes: at most the usable cores (each is one single-threaded process: more only share
+    the same cores, and each holds its own copy of the data and models, see docs/HARDENING.md); saying so
+    on stderr when capped. None: the usable cores."""
+    cores = usable_cores()
+    if workers is None:
+        return cores
+    bounded(workers, option, 1, 1 << 20)
+    if workers > cores:
+        typer.echo(f"note: {option} {workers} capped at {cores}, the usable cores of this process", err=True)
+        return cores
+    return workers
 
 
 def load_trials(data: Path | None, task: str) -> list[Trial]:

@@ -10,8 +10,8 @@ from typing import Annotated
 import typer
 
 from tipcast.cli.app import app
+from tipcast.cli.options import MAX_SEED, MAX_STEPS, bounded, load_trials
 from tipcast.cli.options import condition as preset_condition
-from tipcast.cli.options import load_trials
 from tipcast.cli.options import netem as netem_channel
 from tipcast.io import write_text
 from tipcast.network import ChannelConfig, simulate_trace, transmit
@@ -98,6 +98,8 @@ def simulate_command(
     task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
 ) -> None:
     """Simulate one channel trace and print its measured statistics next to the analytic ones."""
+    bounded(steps, "--steps", 1, MAX_STEPS)
+    bounded(seed, "--seed", 0, MAX_SEED)
     cfg = _channel(condition, netem, matrix)
     trial = None if plot is None else load_trials(data, task)[0]  # fail on bad --data before any work
     trace = simulate_trace(cfg, steps, seed)

@@ -8,9 +8,9 @@ from typing import Annotated
 import typer
 
 from tipcast.cli.app import app
-from tipcast.cli.options import load_split, model_name
+from tipcast.cli.options import MAX_MINUTES, MAX_SEED, MAX_STEPS, MAX_THREADS, bounded, load_split, model_name
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.io import write_json
+from tipcast.io import private_dir, run_lock, write_json
 from tipcast.kinematics import KinematicsError
 from tipcast.protocol.streams import fit_streams
 from tipcast.runtime.pipeline import Pipeline
@@ -18,6 +18,7 @@ from tipcast.safety.calibration import CALIBRATION_FILE, calibrate_bound, save_c
 from tipcast.training import TrainConfig, train
 from tipcast.training.data import load_tasks, parse_tasks
 from tipcast.training.error_head import fit_checkpoint_head, supports_error_head
+from tipcast.training.resume import clear_run, data_fingerprint, resume_checkpoint
 
 
 @app.command("train")
@@ -41,6 +42,9 @@ def train_command(
     error_head: Annotated[bool, typer.Option(help="fit the error head (the bound's second difficulty score) "
                                              "after training, when the network has one (the Informer)")
                           ] = True,
+    force_new: Annotated[bool, typer.Option("--force-new", help="start OUT over: remove the run files of "
+                                            "an earlier run there (last.pt, best.pt, ...) instead of "
+                                            "resuming it")] = False,
 ) -> None:
     """Train on users B, D, F, G, H; early stopping and model choice on user C; test users are not touched."""
     # a bad config file, option or task raises a ValueError naming it (one line, exit code 2: cli.errors),
@@ -54,13 +58,22 @@ def train_command(
         train_trials, val_trials = load_tasks(data, tasks)
     except KinematicsError as exc:  # a data folder that is not JIGSAWS: name the option, like every command
         raise typer.BadParameter(str(exc), param_hint="--data") from None
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(cfg.to_dict(), out / "config.json")
-    res = train(cfg, train_trials, val_trials, out, resume=resume)
-    write_json(res.history, out / "history.json")
-    if error_head and supports_error_head(out):
-        fit_checkpoint_head(out, train_trials, seed=cfg.seed)
-    _calibrate(out, data, tasks[0])
+    bounded(cfg.max_steps, "--max-steps", 1, MAX_STEPS)
+    bounded(cfg.max_minutes, "--max-minutes", 0, MAX_MINUTES, lo_open=True)
+    bounded(cfg.num_threads, "--threads", 1, MAX_THREADS)
+    bounded(cfg.seed, "--seed", 0, MAX_SEED)
+    # one run at a time in OUT (the benchmark's lock), and only the same run resumed (exit 2 otherwise)
+    with run_lock(private_dir(out)):
+        if force_new:
+            clear_run(out)
+        elif resume:  # before config.json is written: a refused resume leaves OUT as it was
+            resume_checkpoint(out, cfg, data_fingerprint(train_trials, val_trials))
+        write_json(cfg.to_dict(), out / "config.json")
+        res = train(cfg, train_trials, val_trials, out, resume=resume and not force_new)
+        write_json(res.history, out / "history.json")
+        if error_head and supports_error_head(out):
+            fit_checkpoint_head(out, train_trials, seed=cfg.seed)
+        _calibrate(out, data, tasks[0])
     capped = " (stopped by the wall-clock cap: not reproducible)" if res.stopped_by == "time" else ""
     head = " with its error head" if error_head and supports_error_head(out) else ""
     typer.echo(f"{model}: best validation score {res.best_score:.4f} (model RMSE / prior RMSE on lost "
@@ -103,7 +116,8 @@ def fit_head_command(
         train_trials, _ = load_tasks(data, tasks)
     except KinematicsError as exc:
         raise typer.BadParameter(str(exc), param_hint="--data") from None
-    fit_checkpoint_head(checkpoint, train_trials, seed=seed)
-    _calibrate(checkpoint, data, tasks[0])
+    with run_lock(checkpoint):  # not while a `train` writes the same run
+        fit_checkpoint_head(checkpoint, train_trials, seed=seed)
+        _calibrate(checkpoint, data, tasks[0])
     typer.echo(f"{checkpoint}: error head fitted on {len(train_trials)} training trials; error bound "
                f"recalibrated -> {checkpoint / CALIBRATION_FILE}")

@@ -10,7 +10,16 @@ from sqlalchemy.engine import make_url  # optuna's own storage layer (a dependen
 from sqlalchemy.exc import ArgumentError
 
 from tipcast.cli.app import app
-from tipcast.cli.options import load_split, model_name
+from tipcast.cli.options import (
+    MAX_MINUTES,
+    MAX_SEED,
+    MAX_STEPS,
+    MAX_THREADS,
+    MAX_TRIALS,
+    bounded,
+    load_split,
+    model_name,
+)
 from tipcast.training.config import TrainConfig
 from tipcast.training.tune import tune
 
@@ -46,10 +55,19 @@ def tune_command(
                                          "run one process per core)")] = 1,
     max_minutes: Annotated[float, typer.Option(min=0.1, help="wall-clock safety cap per trial; the step "
                                                "budget should end every trial")] = 120.0,
+    force_new: Annotated[bool, typer.Option("--force-new", help="delete the study (and OUT/trials) and "
+                                            "start it over, instead of continuing it")] = False,
 ) -> None:
     """Each trial trains on users B, D, F, G, H and is scored on user C only (test users untouched); the
     best trial's config is written as a file `tipcast train --config` takes."""
     model_name(model)
+    bounded(trials, "--trials", 1, MAX_TRIALS)
+    if timeout is not None:
+        bounded(timeout, "--timeout", 0, MAX_MINUTES * 60, lo_open=True)
+    bounded(max_steps, "--max-steps", 1, MAX_STEPS)
+    bounded(seed, "--seed", 0, MAX_SEED)
+    bounded(threads, "--threads", 1, MAX_THREADS)
+    bounded(max_minutes, "--max-minutes", 0, MAX_MINUTES, lo_open=True)
     if storage is not None:
         _check_storage(storage)
     base = TrainConfig.load(config) if config is not None else TrainConfig()
@@ -58,7 +76,7 @@ def tune_command(
                                max_minutes=max_minutes)
     split = load_split(data, task)
     st = tune(model, split, out, trials, base=base, storage=storage, study_name=study, timeout_s=timeout,
-              seed=seed)
+              seed=seed, force_new=force_new)
     done = [t for t in st.trials if t.value is not None]
     if done:
         typer.echo(f"{model}: best validation score {st.best_value:.4f} (trial {st.best_trial.number} of "

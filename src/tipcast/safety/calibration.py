@@ -82,8 +82,8 @@ class BoundSchema(FileSchema):
 
     @model_validator(mode="after")
     def _head(self) -> BoundSchema:
-        if any(x > 0 for x in ([self.scale_power] if isinstance(self.scale_power, float) else self.scale_power)
-               ) and self.scale_horizon < 1:
+        sp = [self.scale_power] if isinstance(self.scale_power, float) else self.scale_power
+        if any(x > 0 for x in sp) and self.scale_horizon < 1:
             raise ValueError("scale_power > 0 needs scale_horizon >= 1 (the error head's steps)")
         return self
 

@@ -53,9 +53,10 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from tipcast.io import private_dir
 from tipcast.kinematics.augment import speed_augmented
 from tipcast.kinematics.trial import Trial
-from tipcast.neural.checkpoint import BEST, LAST, load_checkpoint, save_checkpoint
+from tipcast.neural.checkpoint import BEST, LAST, save_checkpoint
 from tipcast.neural.features import FeatureStats
 from tipcast.neural.forecast import forward, predict_source, to_tensors
 from tipcast.neural.linear_stage import LinearStage, WithLinearStage
@@ -68,6 +69,7 @@ from tipcast.training.config import TrainConfig
 from tipcast.training.data import by_task, clean_rows, clean_windows, epoch_seed, prepare, send, task_names
 from tipcast.training.linear_stage import fit_linear_stage
 from tipcast.training.objective_terms import ExtraTerms, project_delta, projection_params
+from tipcast.training.resume import data_fingerprint, resume_checkpoint, rng_state, set_rng_state
 
 
 def seed_everything(seed: int) -> None:
@@ -236,18 +238,6 @@ class _Progress:
                    history=list(ck["history"]))  # stopped_by stays None: a resume may extend the budget
 
 
-def rng_state() -> dict[str, Any]:
-    """torch's and numpy's global RNG states as plain data (a tensor and lists: weights_only loading)."""
-    kind, keys, pos, has_gauss, cached = np.random.get_state()
-    return {"torch": torch.get_rng_state(), "numpy": [kind, keys.tolist(), pos, has_gauss, cached]}
-
-
-def set_rng_state(state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
-    kind, keys, pos, has_gauss, cached = state["numpy"]
-    np.random.set_state((kind, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached))
-
-
 @dataclass
 class _Setup:
     """What a run is trained with besides its weights: fitted once, or read back from ``last.pt``."""
@@ -325,8 +315,9 @@ class _Run:
     """One training run: the model, its optimiser and schedule, the validation windows and the progress."""
 
     def __init__(self, cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[Trial],
-                 out_dir: Path, ck: dict[str, Any] | None, prior: DampedPrior | None, progress: bool) -> None:
-        self.cfg, self.train_trials, self.out_dir = cfg, train_trials, out_dir
+                 out_dir: Path, ck: dict[str, Any] | None, prior: DampedPrior | None, progress: bool,
+                 data: dict[str, Any] | None = None) -> None:
+        self.cfg, self.train_trials, self.out_dir, self.data = cfg, train_trials, out_dir, data
         self.params = model_params(cfg.model, cfg.model_params)
         self.setup = _Setup.from_checkpoint(ck) if ck is not None else _Setup.fit(cfg, train_trials, prior)
         self.proj = make_projection(self.setup.proj_params)
@@ -367,7 +358,8 @@ class _Run:
             "model_name": self.cfg.model, "model_params": self.params, "model_state": self.model.state_dict(),
             "optim_state": self.opt.state_dict(), "sched_state": self.sched.state_dict(),
             **self.run.to_dict(),
-            "rng": rng_state(), "config": self.cfg.to_dict(), "tasks": self.tasks, "stats": s.stats.to_dict(),
+            "rng": rng_state(), "config": self.cfg.to_dict(), "data": self.data, "tasks": self.tasks,
+            "stats": s.stats.to_dict(),
             "prior": s.prior.to_dict(), "projection": s.proj_params, "linear_stage": s.linear_report})
 
     def evaluate(self, loss: torch.Tensor) -> None:
@@ -426,13 +418,13 @@ def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[
     evaluation's validation score: tests stop a run there to resume it, ``tipcast tune`` prunes a trial
     there (an exception it raises leaves a resumable run behind).
     """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = private_dir(out_dir)
+    data = data_fingerprint(train_trials, val_trials)  # resumed only by a run of the same config and data
+    ck = resume_checkpoint(out_dir, cfg, data) if resume else None
     train_trials = speed_augmented(train_trials, cfg.speed_augment)  # the trials themselves when empty
     torch.set_num_threads(cfg.num_threads)
     seed_everything(cfg.seed)
-    ck = load_checkpoint(out_dir / LAST) if resume and (out_dir / LAST).is_file() else None
-    r = _Run(cfg, train_trials, val_trials, out_dir, ck, prior, progress)
+    r = _Run(cfg, train_trials, val_trials, out_dir, ck, prior, progress, data)
     run = r.run
     t0, start_step, session_t0 = time.perf_counter() - run.elapsed, run.step, time.perf_counter()
     r.model.train()

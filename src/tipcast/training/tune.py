@@ -19,7 +19,9 @@ a PostgreSQL URL (``postgresql+psycopg://user:pw@host/db``, needs ``pip install 
 
 from __future__ import annotations
 
+import contextlib
 import math
+import shutil
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,17 +34,23 @@ from optuna.trial import TrialState
 
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.estimators.neural import NeuralEstimator
-from tipcast.io import save_figure, write_json
+from tipcast.io import private_dir, run_lock, save_figure, write_json
 from tipcast.kinematics.splits import Split
 from tipcast.models.params import PARAMS
 from tipcast.network.stream import ReceivedStream
 from tipcast.protocol.metrics import compute_metrics
 from tipcast.protocol.streams import fit_streams, make_streams, training_stats
 from tipcast.training.config import ALL_CONDITIONS, TrainConfig
+from tipcast.training.resume import data_fingerprint, resume_mismatch
 from tipcast.training.trainer import train
 
 #: validation trace seeds of the tuning objective: apart from the trainer's (0..val_traces-1) and the tests'
 VAL_SEEDS = (200,)
+#: a study continued by another ``tipcast tune`` may change only these of its base config (trials are
+#: comparable only under one step budget and objective); the sampler's seed is not the study's either:
+#: each process of a shared study has its own
+STUDY_MAY_CHANGE = frozenset({"num_threads", "max_minutes"})
+STUDY_ATTR = "tipcast_run"
 
 
 def suggest(trial: optuna.Trial, model: str) -> dict[str, Any]:
@@ -122,17 +130,50 @@ def objective_streams(split: Split, conditions: Sequence[str] = ALL_CONDITIONS
 
 def tune(model: str, split: Split, out: Path | str, trials: int, base: TrainConfig | None = None,
          storage: str | None = None, study_name: str | None = None, timeout_s: float | None = None,
-         seed: int = 0, conditions: Sequence[str] = ALL_CONDITIONS, progress: bool = True) -> optuna.Study:
+         seed: int = 0, conditions: Sequence[str] = ALL_CONDITIONS, progress: bool = True,
+         force_new: bool = False) -> optuna.Study:
     """Run (or continue) the study; write ``best_config.json`` (for ``tipcast train --config``),
-    ``trials.json`` and ``optimization_history.png`` into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = base or TrainConfig(model=model)
-    storage = storage or f"sqlite:///{(out / 'study.db').resolve()}"
-    study = optuna.create_study(study_name=study_name or f"tipcast-{model}", storage=storage,
+    ``trials.json`` and ``optimization_history.png`` into ``out``.
+
+    ``out`` is held by one process at a time (``tipcast.io.run_lock``; processes sharing a study each have
+    their own ``out`` and one ``storage``), and a study is continued only with the base config and data
+    it was started with (``check_study``): otherwise a ``ValueError`` naming the first difference.
+    ``force_new``: delete the study (in ``storage``: a shared one for every process) and ``out/trials``
+    first."""
+    out = private_dir(out)
+    with run_lock(out):
+        storage = storage or f"sqlite:///{(out / 'study.db').resolve()}"
+        study_name = study_name or f"tipcast-{model}"
+        if force_new:
+            with contextlib.suppress(KeyError):  # KeyError: no such study yet
+                optuna.delete_study(study_name=study_name, storage=storage)
+            shutil.rmtree(out / "trials", ignore_errors=True)
+        return _tune(model, split, out, trials, base or TrainConfig(model=model), storage, study_name,
+                     timeout_s, seed, conditions, progress)
+
+
+def check_study(study: optuna.Study, base: TrainConfig, data: dict[str, Any]) -> None:
+    """Record the study's base config and data on its first run; refuse to continue it with others."""
+    stored = study.user_attrs.get(STUDY_ATTR)
+    if stored is None:
+        if not study.trials:  # a study begun before the record existed is continued as it is
+            study.set_user_attr(STUDY_ATTR, {"config": base.to_dict(), "data": data})
+        return
+    diff = resume_mismatch(stored, base, data, may_change=STUDY_MAY_CHANGE)
+    if diff is not None:
+        raise ValueError(f"study {study.study_name!r} was started with another configuration ({diff}); "
+                         f"continuing it would mix trials that cannot be compared: give another --out (or "
+                         f"--study), or --force-new to start it over")
+
+
+def _tune(model: str, split: Split, out: Path, trials: int, base: TrainConfig, storage: str,
+          study_name: str, timeout_s: float | None, seed: int, conditions: Sequence[str],
+          progress: bool) -> optuna.Study:
+    study = optuna.create_study(study_name=study_name, storage=storage,
                                 direction="minimize", load_if_exists=True,
                                 sampler=optuna.samplers.TPESampler(seed=seed),
                                 pruner=optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=1))
+    check_study(study, base.with_overrides(model=model), data_fingerprint(split.train, split.val))
     val_streams, prior_rmse = objective_streams(split, conditions)
 
     def objective(trial: optuna.Trial) -> float:
