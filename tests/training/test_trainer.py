@@ -84,8 +84,9 @@ def test_load_rejects_foreign_files(tmp_path) -> None:
         load_checkpoint(tmp_path / "x.pt")
     with pytest.raises(FileNotFoundError):
         load_checkpoint(tmp_path / "missing")
-    save_checkpoint(tmp_path / "ok.pt", {"a": 1})
-    assert load_checkpoint(tmp_path / "ok.pt")["a"] == 1
+    save_checkpoint(tmp_path / "partial.pt", {"a": 1})  # the format alone is not a checkpoint any more:
+    with pytest.raises(ValueError, match="partial.pt: not a usable checkpoint: model_name: Field required"):
+        load_checkpoint(tmp_path / "partial.pt")  # the keys every reader needs are validated (pydantic)
 
 
 def test_config_files(tmp_path) -> None:
