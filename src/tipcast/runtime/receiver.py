@@ -15,6 +15,13 @@ Order of checks (each one before anything trusts the packet):
    absurd copy cannot take a sequence number from the genuine packet;
 4. the replay window (duplicates, too old);
 5. the streaming buffer: on time (stored) or late (its tick has passed).
+
+So each sequence number is estimated from at most once, whoever sends it: the first valid copy takes the
+number (on time, or late when it comes after its tick: a genuine packet after its playout deadline is
+``late``, never used), and every later copy — a network duplicate, or a genuine datagram replayed by
+someone who captured it, even one the channel had dropped — is ``replayed`` (or ``too_old`` once the window
+has moved past it). Each kind has its own counter (``ReceiverStats.as_dict()["rejected_by_kind"]``, every
+reason of ``REASONS`` with its count, 0 included).
 At its tick, the gate may still refuse a stored packet that jumps too far from the last accepted one
 (``step``): it is then moved from ``on_time`` to ``rejected["implausible"]``; ``stats.implausible`` has
 every implausible packet by the gate's reason, ``stats.clamped`` the estimates clipped to the box.
@@ -37,7 +44,7 @@ import numpy as np
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.network.channel import LOSS_RATE_WINDOW
 from tipcast.network.stream import FEATURE_NAMES
-from tipcast.runtime.packet import Packet, PacketError, ReplayWindow, decode
+from tipcast.runtime.packet import REASONS, Packet, PacketError, ReplayWindow, decode
 from tipcast.runtime.streaming import LATE, STORED, StreamingEstimator
 
 log = logging.getLogger(__name__)
@@ -78,6 +85,7 @@ class ReceiverStats:
     def as_dict(self) -> dict:
         return {"datagrams": self.datagrams, "on_time": self.on_time, "late": self.late,
                 "rejected": self.n_rejected, "rejected_by_reason": dict(sorted(self.rejected.items())),
+                "rejected_by_kind": {reason: self.rejected.get(reason, 0) for reason in REASONS},
                 "sequence_gaps": self.sequence_gaps, "kernel_drops": self.kernel_drops,
                 "implausible_by_reason": dict(sorted(self.implausible.items())), "clamped": self.clamped,
                 "insane_send_times": self.insane_send_times}

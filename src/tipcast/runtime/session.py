@@ -17,8 +17,14 @@ the command stream's max step and limit violations (a violation is a failure).
 
 ``invariants`` are the bookkeeping identities of one run; they hold with foreign traffic on the port
 (anyone on the host may send to it): such datagrams are counted by reason and inferred as
-``foreign = datagrams read + kernel drops - genuine delivered - own garbage``. ``failures`` is what went
-wrong for the surgeon (deadline misses, a crashed process, a miscount), the demo's exit status.
+``foreign = datagrams read + kernel drops - genuine delivered - own garbage``. Foreign datagrams may be
+genuine too (replays of captured ones, with a key the only way to be accepted): a replay of a packet the
+channel dropped may be the first copy the patient gets and be used (once), and one that comes first
+displaces the network's own copy (then ``replayed``), so the identities bound the accepted count by the
+delivered plus the foreign datagrams, and the delivered by the accepted plus the displaced ones: replays
+are counted, and change neither the identities nor the exit status. ``failures`` is what went wrong for
+the patient and its surgeon (deadline misses, a broken limit, a crashed process, a miscount of its own
+counters), the demo's exit status; nothing another process sends can add to it.
 """
 
 from __future__ import annotations
@@ -172,7 +178,11 @@ def invariants(live: dict) -> dict[str, bool]:
     # packets the plausibility gate refused: with a key, only genuine packets get that far (a sender bug,
     # a corrupt sensor, or an attacker holding the key), so they are part of what was delivered (a replay of
     # one, e.g. the demo's own garbage, is refused again, so they bound the delivered count from above only)
-    implausible = rx.get("rejected_by_reason", {}).get("implausible", 0)
+    by_reason = rx.get("rejected_by_reason", {})
+    implausible = by_reason.get("implausible", 0)
+    # genuine copies a foreign copy of the same number came before (or that the window had left behind)
+    displaced = sum(by_reason.get(k, 0) for k in ("replayed", "too_old", "too_early"))
+    foreign = max(0, foreign_datagrams(live))
     checks = {
         "sent == lost in channel + delivered + undelivered":
             s.get("sent") == net.get("dropped", 0) + _genuine(net) + net.get("undelivered_at_shutdown", 0),
@@ -183,8 +193,9 @@ def invariants(live: dict) -> dict[str, bool]:
     }
     if live["authenticated"]:  # only genuine packets can be accepted: each one is accounted for
         checks["sequence gaps == ticks - accepted"] = rx["sequence_gaps"] == live["n_ticks"] - accepted
-        checks["accepted <= delivered <= accepted + implausible + kernel drops"] = (
-            accepted <= _genuine(net) <= accepted + implausible + drops)
+        checks["accepted <= delivered + foreign"] = accepted <= _genuine(net) + foreign
+        checks["delivered <= accepted + implausible + displaced + kernel drops"] = (
+            _genuine(net) <= accepted + implausible + displaced + drops)
         checks["ticks with their packet == on time"] = int(live["received"].sum()) == rx["on_time"]
     return checks
 
@@ -223,8 +234,11 @@ def _packets(live: dict) -> dict:
         "clamped_estimates": rx["clamped"], "insane_send_times": rx["insane_send_times"],
         "garbage_sent": net.get("garbage_sent", 0),
         "garbage_by_kind": net.get("garbage_by_kind", {}), "foreign": foreign_datagrams(live),
+        "replayed": rx["rejected_by_reason"].get("replayed", 0), "too_old": rx["rejected_by_reason"].get(
+            "too_old", 0), "rejected_by_kind": rx.get("rejected_by_kind", {}),
         "sequence_gaps": rx["sequence_gaps"], "kernel_drops": rx["kernel_drops"],
-        "genuine_lost_on_host": (max(0, _genuine(net) - accepted - implausible)
+        "genuine_lost_on_host": (max(0, _genuine(net) - accepted - implausible
+                                        - rx["rejected_by_reason"].get("replayed", 0))
                                  if live["authenticated"] else None),
     }
 
