@@ -57,7 +57,7 @@ def test_a_late_genuine_datagram_is_late_and_every_second_copy_a_replay() -> Non
     assert s["datagrams"] == s["on_time"] + s["late"] + s["rejected"]
     same = np.ones(40, bool)
     same[[11, 12]] = False  # the receive pattern: 10 came in time, 11 and 12 did not
-    np.testing.assert_array_equal(est[same], np.array([stream.trial.psm_position[t] for t in range(40)])[same])
+    np.testing.assert_array_equal(est[same], stream.trial.psm_position[:40][same])
     assert np.array_equal(est[:10], plain[:10])  # the copies of used packets changed nothing
 
 

@@ -43,7 +43,7 @@ from torch import nn
 from tipcast.estimators.base import N_TARGETS, Estimator, NotFittedError
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
-from tipcast.neural.checkpoint import load_checkpoint, load_weights
+from tipcast.neural.checkpoint import build_with_weights, load_checkpoint
 from tipcast.neural.error_head import ErrorHead, WithErrorHead, output_scales, split_output
 from tipcast.neural.features import ROW, FeatureConfig, FeatureStats, assemble, step_row
 from tipcast.neural.forecast import predict_source
@@ -115,9 +115,10 @@ class NeuralEstimator(Estimator):
         ck = load_checkpoint(path)
         fcfg = FeatureConfig.from_checkpoint_dict(ck["config"].get("features"), source=str(path))
         # checkpoints from before the linear stage (or its options) existed have no such key: they were
-        # trained without one
-        model = build_model(ck["model_name"], fcfg, {**STAGE_OFF, **ck["model_params"]}, source=str(path))
-        load_weights(model, ck["model_state"], path)  # a mismatch names the file and the first weight
+        # trained without one. Built on the meta device first: weights unlike the file's refused unallocated
+        arch = {**STAGE_OFF, **ck["model_params"]}
+        model = build_with_weights(lambda: build_model(ck["model_name"], fcfg, arch, source=str(path)),
+                                   ck["model_state"], path)
         head = ck.get("error_head")  # absent in checkpoints written before the head existed
         if head is not None:
             model = WithErrorHead(model, ErrorHead.from_dict(head, source=str(path)))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import pickle
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -28,6 +29,8 @@ from tipcast.validation import FileSchema, Finite, NonNegative, Positive, checke
 FORMAT = "tipcast-neural-v1"
 BEST, LAST = "best.pt", "last.pt"
 ZIP_MAGIC = b"PK\x03\x04"  # torch.save writes a zip archive (since torch 1.6)
+#: the study's checkpoints are ~1 MB (optimiser state included); one over this is not one
+MAX_CHECKPOINT_BYTES = 512 << 20
 
 
 class CheckpointError(ValueError):
@@ -102,6 +105,26 @@ RESUME_KEYS = ("optim_state", "sched_state", "step", "epoch", "elapsed_s", "best
                "bad_evals", "history")
 
 
+def build_with_weights(build: Callable[[], nn.Module], state: dict[str, torch.Tensor], path: Path | str
+                       ) -> nn.Module:
+    """``build()`` with ``state`` loaded. The model is built first on torch's meta device (shapes only, no
+    memory): a config whose model has other weights than the file (a forged ``d_model`` of a million would
+    otherwise allocate terabytes before any check) is a ``CheckpointError`` naming the first difference
+    before a byte is allocated; the model then takes as much memory as its weights in the file."""
+    with torch.device("meta"):
+        probe = build()
+    expected = {k: tuple(v.shape) for k, v in probe.state_dict().items()}
+    found = {k: tuple(v.shape) for k, v in state.items()}
+    if expected != found:
+        name = next(k for k in sorted(set(expected) | set(found)) if expected.get(k) != found.get(k))
+        raise CheckpointError(f"{path}: the weights do not fit the model its config builds (first: {name!r} "
+                              f"is {found.get(name, 'missing')} in the file, {expected.get(name, 'absent')} "
+                              f"in the model)")
+    model = build()
+    load_weights(model, state, path)
+    return model
+
+
 def load_weights(model: nn.Module, state: dict[str, torch.Tensor], path: Path | str) -> None:
     """``model.load_state_dict(state)``; weights of other names or shapes than the model the checkpoint's
     config builds are a ``CheckpointError`` naming the first mismatch (torch's own message is a paragraph)."""
@@ -160,6 +183,9 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
         raise CheckpointError(f"{path}: cannot read the checkpoint: {exc.strerror}") from exc
     if size == 0:
         raise CheckpointError(f"{path}: empty file, not a checkpoint (an interrupted copy?)")
+    if size > MAX_CHECKPOINT_BYTES:
+        raise CheckpointError(f"{path}: {size} bytes, larger than any tipcast checkpoint "
+                              f"({MAX_CHECKPOINT_BYTES} at most)")
     try:
         with warnings.catch_warnings():
             # torch warns about any pickle protocol but its own before refusing or reading the file

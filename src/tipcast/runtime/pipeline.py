@@ -54,7 +54,14 @@ from tipcast.runtime.persist import Decoder, Encoder, PersistError, decode_estim
 from tipcast.runtime.receiver import Receiver
 from tipcast.runtime.streaming import LiveSafety, StreamingEstimator
 from tipcast.safety import STATES, ConformalBound, Limits
-from tipcast.safety.calibration import calibrate_bound, calibration_limits, calibration_path, load_calibration
+from tipcast.safety.calibration import (
+    bound_from_dict,
+    calibrate_bound,
+    calibration_limits,
+    calibration_path,
+    limits_from_dict,
+    load_calibration,
+)
 
 PIPELINE_FORMAT = "tipcast-pipeline-v1"
 PIPELINE_FILE = "pipeline.json"
@@ -260,9 +267,9 @@ class Pipeline:
 
         try:
             est = decode_estimator(doc["estimator"], Decoder(path.parent, load_neural))
-            bound = ConformalBound.from_dict(doc["bound"])
+            bound = bound_from_dict(doc["bound"], "bound")  # validated: tipcast.safety.calibration
             bound.theta = np.asarray(doc["theta"], float)
-            pipe = cls(est, bound, Limits.from_dict(doc["limits"]), adaptive=doc["adaptive"],
+            pipe = cls(est, bound, limits_from_dict(doc["limits"], "limits"), adaptive=doc["adaptive"],
                        r_max=doc["r_max"], key=key, rate_hz=doc["rate_hz"], capacity=doc["capacity"])
         except (KeyError, TypeError, ValueError) as exc:
             raise PersistError(f"{path}: {type(exc).__name__}: {exc}") from None

@@ -168,10 +168,23 @@ def load_calibration(path: Path | str) -> tuple[ConformalBound, dict[str, Any]]:
         raise ValueError(f"{path}: not a usable calibration file: not JSON ({' '.join(str(e).split())})"
                          ) from None
     checked(CalibrationFile, doc, str(path), "calibration file")
+    return bound_from_dict(doc["bound"], str(path)), doc
+
+
+def bound_from_dict(d: Any, source: str) -> ConformalBound:
+    """``ConformalBound.from_dict`` of a bound read back from ``source`` (a calibration or a pipeline file),
+    validated first (``BoundSchema``): one ``ValueError`` line naming the source and the field."""
+    checked(BoundSchema, d, source, "bound")
     try:  # what the schema cannot see (e.g. a combination the constructor refuses) is still one line
-        return ConformalBound.from_dict(doc["bound"]), doc
+        return ConformalBound.from_dict(d)
     except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{path}: not a usable calibration file: bound: {e}") from None
+        raise ValueError(f"{source}: not a usable bound: {e}") from None
+
+
+def limits_from_dict(d: Any, source: str) -> Limits:
+    """``Limits.from_dict`` of limits read back from ``source``, validated first (``LimitsSchema``)."""
+    checked(LimitsSchema, d, source, "set of governor limits")
+    return Limits.from_dict(d)
 
 
 def checkpoint_calibration(checkpoint: Path | str) -> ConformalBound | None:
@@ -194,4 +207,4 @@ def calibration_path(checkpoint: Path | str) -> Path:
 
 def calibration_limits(doc: dict[str, Any]) -> Limits | None:
     """The governor's limits a calibration file carries, if any (else they come from the training users)."""
-    return Limits.from_dict(doc["limits"]) if doc.get("limits") is not None else None
+    return limits_from_dict(doc["limits"], "calibration file") if doc.get("limits") is not None else None

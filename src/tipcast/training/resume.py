@@ -34,7 +34,7 @@ RESUME_FIELDS = ("seed", "data", "model", "model_params", "features", "objective
 #: what a resumed run may change: its budget and pace, not what it trains
 MAY_CHANGE = frozenset({"max_steps", "max_minutes", "num_threads", "eval_every", "patience"})
 #: what ``tipcast train --force-new`` removes before starting over
-RUN_FILES = (LAST, BEST, "config.json", "history.json", "calibration.json")
+RUN_FILES = (LAST, BEST, "config.json", "history.json", "calibration.json", "pipeline.json")
 
 
 def data_fingerprint(train_trials: Sequence[Trial], val_trials: Sequence[Trial]) -> dict[str, Any]:
