@@ -113,10 +113,11 @@ class CalibrationFile(FileSchema):
     """A ``calibration.json`` (``save_calibration``); ``limits`` only where the governor's were stored."""
 
     format: Literal["tipcast-calibration-v1"]
-    task: str
-    calibration_users: list[str]
-    conditions: list[str]
-    seeds: list[int]
+    # where it was calibrated: documentation, not read (a hand-made calibration may leave it out)
+    task: str | None = None
+    calibration_users: list[str] | None = None
+    conditions: list[str] | None = None
+    seeds: list[int] | None = None
     bound: BoundSchema
     limits: LimitsSchema | None = None
 
