@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import torch
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from torch import nn
 
 from tipcast.io import atomic_path
@@ -68,6 +68,20 @@ class PriorSchema(FileSchema):
     tau: Positive
 
 
+class ProjectionSchema(FileSchema):
+    """``projection_params``: the constraint projection's workspace box (hi > lo) and per-tick step."""
+
+    box_lo: Six
+    box_hi: Six
+    eps_sync: SixPositive
+
+    @model_validator(mode="after")
+    def _box(self) -> ProjectionSchema:
+        if not all(b > a for a, b in zip(self.box_lo, self.box_hi, strict=True)):
+            raise ValueError("box_hi must exceed box_lo in every coordinate")
+        return self
+
+
 class CheckpointFile(FileSchema):
     """What every reader of a checkpoint needs (``NeuralEstimator.from_checkpoint``, export, the trainer's
     resume reads more: ``RESUME_KEYS``). The model's parameters and the config are validated by their own
@@ -82,7 +96,7 @@ class CheckpointFile(FileSchema):
     prior: PriorSchema
     tasks: list[str] | None = None
     error_head: dict[str, Any] | None = None
-    projection: dict[str, Any] | None = None
+    projection: ProjectionSchema | None = None
 
     @field_validator("model_name")
     @classmethod
@@ -111,8 +125,12 @@ def build_with_weights(build: Callable[[], nn.Module], state: dict[str, torch.Te
     memory): a config whose model has other weights than the file (a forged ``d_model`` of a million would
     otherwise allocate terabytes before any check) is a ``CheckpointError`` naming the first difference
     before a byte is allocated; the model then takes as much memory as its weights in the file."""
-    with torch.device("meta"):
-        probe = build()
+    try:
+        with torch.device("meta"):
+            probe = build()
+    except (TypeError, RuntimeError, OverflowError) as exc:  # a size torch cannot even describe (2^70)
+        raise CheckpointError(f"{path}: its config describes no buildable model ({type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())[:200]})") from None
     expected = {k: tuple(v.shape) for k, v in probe.state_dict().items()}
     found = {k: tuple(v.shape) for k, v in state.items()}
     if expected != found:
