@@ -61,6 +61,9 @@ def evaluate_command(
         raise typer.BadParameter(f"must be in (0, 1), e.g. 0.95; got {intervals:g}", param_hint="--intervals")
     bounded(r_max, "--r-max", 0, 1000.0, lo_open=True)  # mm: a hold threshold of a metre is none
     bounded(traces, "--traces", 1, MAX_TRACES)
+    # the checkpoints' calibrations first: a damaged one is refused (exit 2) before any data or model loads
+    wants_bound = intervals is not None or governor
+    bounds = [checkpoint_calibration(c) for c in checkpoint or []] if wants_bound else []
     neural = [NeuralEstimator.from_checkpoint(c) for c in checkpoint or []]
     split = load_split(data, task)
     safety = None
@@ -68,8 +71,7 @@ def evaluate_command(
         level = 0.95 if intervals is None else intervals
         safety = Safety(alpha=1.0 - level, intervals=intervals is not None, governor=governor,
                         r_max=r_max / 1e3)
-        for est, ck in zip(neural, checkpoint or [], strict=True):
-            bound = checkpoint_calibration(ck)
+        for est, bound in zip(neural, bounds, strict=True):
             if bound is not None:
                 safety.preset[id(est)] = bound
     if neural:
