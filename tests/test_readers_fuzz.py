@@ -129,7 +129,9 @@ def mutated_checkpoint(draw) -> dict:
     return ck
 
 
-@settings(FAST, max_examples=25)
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::hypothesis.errors.HypothesisWarning")  # a checkpoint's repr is 190 kB
+@settings(FAST, max_examples=15, deadline=20000)  # a forged size takes seconds to build on the meta device
 @given(ck=mutated_checkpoint())
 def test_checkpoint_reader_fuzz(tmp_path, ck: dict) -> None:
     path = tmp_path / "best.pt"

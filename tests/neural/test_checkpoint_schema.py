@@ -40,8 +40,10 @@ CASES = {
     "unknown_model": (lambda ck: ck.update(model_name="bert"), "unknown model 'bert'"),
     "nan_weight": (lambda ck: ck["model_state"].update(
         {_first(ck): ck["model_state"][_first(ck)] * float("nan")}), "NaN or infinite"),
-    "bad_shape": (lambda ck: ck["model_state"].update({_first(ck): torch.zeros(3)}), "is \\(3,\\) in the file"),
-    "extra_weight": (lambda ck: ck["model_state"].update(bogus=torch.zeros(3)), "'bogus' is \\(3,\\) in the file"),
+    "bad_shape": (lambda ck: ck["model_state"].update({_first(ck): torch.zeros(3)}),
+                  r"is \(3,\) in the file"),
+    "extra_weight": (lambda ck: ck["model_state"].update(bogus=torch.zeros(3)),
+                     r"'bogus' is \(3,\) in the file"),
     # a forged size would allocate terabytes: refused from the meta-device build, before any allocation
     "huge_model": (lambda ck: ck.update(model_params={**ck["model_params"], "d_model": 10**5, "d_ff": 10**5}),
                    "do not fit the model its config builds"),
