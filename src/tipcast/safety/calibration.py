@@ -150,9 +150,9 @@ def save_calibration(path: Path | str, bound: ConformalBound, task: str, split: 
     calibration streams' trace seeds, as given to ``calibrate_bound``)."""
     doc = {"format": CALIBRATION_FORMAT, "task": task, "calibration_users": list(split.users.val),
            "conditions": list(CONDITIONS), "seeds": [int(s) for s in seeds], "bound": bound.to_dict()}
-    # the schema the file will be read back with: a bound that could not be used (a bin with too few
-    # calibration scores has an infinite quantile) fails here, naming the bin, not at the next evaluate
-    checked(CalibrationFile, doc, str(path), "calibration (not written)")
+    # written as calibrated, even where ``load_calibration`` will refuse it (a bin with too few calibration
+    # scores has an infinite quantile): the benchmark's cache then calibrates again, a checkpoint's
+    # calibration.json is refused by name at its first use
     return write_json(doc, path)
 
 
