@@ -123,7 +123,7 @@ def mutated_checkpoint(draw) -> dict:
         elif where == "state":
             name = draw(st.sampled_from(sorted(ck["model_state"])))
             shape = draw(st.lists(st.integers(0, 6), max_size=3))
-            ck["model_state"][name] = torch.full(shape, draw(st.floats(allow_nan=True)))
+            ck["model_state"][name] = torch.full(shape, draw(st.floats(width=32, allow_nan=True)))
         else:
             ck["prior"] = {"gain": draw(values), "tau": draw(values)}
     return ck

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import torch
-from pydantic import Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 from torch import nn
 
 from tipcast.io import atomic_path
@@ -47,18 +47,22 @@ class StatsSchema(FileSchema):
     network channels' spreads may be ~0: they are floored where used, ``NET_STD_FLOOR``). Fields absent
     from older checkpoints take ``FeatureStats``' defaults."""
 
+    # exactly FeatureStats' fields (it is built from them); an absent one takes FeatureStats' default, an
+    # explicit null is refused (the None defaults are not validated, a given value is)
+    model_config = ConfigDict(strict=True, extra="forbid")
+
     pos_scale: SixPositive
     vel_mean: Six
     vel_std: SixPositive
-    net_mean: Three | None = None
-    net_std: Annotated[list[NonNegative], Field(min_length=3, max_length=3)] | None = None
-    err_sigma: SixPositive | None = None
-    target_scale: list[SixPositive] | None = None
-    mpos_scale: SixPositive | None = None
-    mvel_mean: Six | None = None
-    mvel_std: SixPositive | None = None
-    pdiff_scale: SixPositive | None = None
-    mdiff_scale: SixPositive | None = None
+    net_mean: Three = None  # type: ignore[assignment]
+    net_std: Annotated[list[NonNegative], Field(min_length=3, max_length=3)] = None  # type: ignore[assignment]
+    err_sigma: SixPositive = None  # type: ignore[assignment]
+    target_scale: list[SixPositive] = None  # type: ignore[assignment]
+    mpos_scale: SixPositive = None  # type: ignore[assignment]
+    mvel_mean: Six = None  # type: ignore[assignment]
+    mvel_std: SixPositive = None  # type: ignore[assignment]
+    pdiff_scale: SixPositive = None  # type: ignore[assignment]
+    mdiff_scale: SixPositive = None  # type: ignore[assignment]
 
 
 class PriorSchema(FileSchema):
