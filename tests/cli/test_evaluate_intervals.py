@@ -39,7 +39,8 @@ def test_checkpoint_calibration_file_is_used(tmp_path) -> None:
     shutil.copytree(CHECKPOINT, ck)
     split = load_split(None, "Knot_Tying")
     ref = reference(split)
-    bound = ConformalBound(ref.gain_, ref.tau_, gamma=0.0, quantiles=[0.004 * (b + 1) for b in range(7)])
+    # one quantile per GAP_BINS bin (the file's schema refuses a list of another length)
+    bound = ConformalBound(ref.gain_, ref.tau_, gamma=0.0, quantiles=[0.004 * (b + 1) for b in range(11)])
     save_calibration(ck / CALIBRATION_FILE, bound, "synthetic", split)
     out = _run("--checkpoint", str(ck), "--intervals", "0.95", "--governor",
                "--json", str(tmp_path / "a.json"))
