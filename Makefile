@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= runs/quick
 
-.PHONY: run test lint env clean
+.PHONY: run test lint env clean readme readme-check
 
 env: $(STAMP)
 
@@ -26,6 +26,13 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
+
+# A maintainer's step (not a `tipcast` command): README's results blocks re-rendered from docs/results/.
+readme: $(STAMP)
+	$(PY) -m tipcast.benchmark.readme README.md
+
+readme-check: $(STAMP)
+	$(PY) -m tipcast.benchmark.readme --check README.md
 
 clean:
 	rm -rf $(VENV) runs

@@ -1,15 +1,17 @@
 """README's results tables, rendered from committed result files — never typed by hand.
 
 README.md marks each generated block with ``<!-- results:NAME -->`` … ``<!-- /results:NAME -->``; NAME says
-which renderer fills it and from which file under ``docs/results/``. ``tipcast readme`` (or
-``render_readme``) rewrites every block; ``tests/test_readme.py`` fails when README differs from what the
-committed files render, so a number in a results table can only change by committing the result behind it.
+which renderer fills it and from which file under ``docs/results/``. ``make readme`` (``python -m
+tipcast.benchmark.readme``, or ``render_readme``) rewrites every block; ``tests/test_readme.py`` fails when
+README differs from what the committed files render, so a number in a results table can only change by
+committing the result behind it.
 """
 
 from __future__ import annotations
 
 import json
 import re
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -179,3 +181,35 @@ def render_readme(readme: Path, root: Path | None = None) -> str:
         return m.group(1) + render(root / "docs" / "results" / rel).rstrip() + "\n" + m.group(4)
 
     return BLOCK.sub(fill, text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tipcast.benchmark.readme [--check] [README]`` (``make readme``, ``make readme-check``):
+    a maintainer's step, so a script of the repository rather than a ``tipcast`` command."""
+    import argparse
+
+    from tipcast.io import write_text
+
+    ap = argparse.ArgumentParser(prog="python -m tipcast.benchmark.readme",
+                                 description="Re-render README's results blocks from docs/results/.")
+    ap.add_argument("readme", nargs="?", type=Path, default=Path("README.md"))
+    ap.add_argument("--check", action="store_true", help="only check: exit 1 if README is out of date")
+    a = ap.parse_args(argv)
+    if not a.readme.is_file():
+        print(f"error: {a.readme}: no such file", file=sys.stderr)
+        return 2
+    new = render_readme(a.readme)
+    if a.check:
+        if new != a.readme.read_text():
+            print(f"error: {a.readme} differs from what docs/results/ renders; run `make readme`",
+                  file=sys.stderr)
+            return 1
+        print(f"{a.readme} is up to date")
+        return 0
+    write_text(new, a.readme)
+    print(f"wrote {a.readme}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -10,11 +10,14 @@ import typer
 
 from tipcast.cli.errors import TipcastGroup
 
-HELP = """The ``tipcast`` command: a thin layer over the packages (no logic of its own).
+# What a user reads (``tipcast --help``): plain text, no RST; each command's help is one line saying what it
+# does, then an "Example:" line (tests/cli/test_help.py holds every command to that).
+HELP = """Estimate a surgical robot's tool-tip position while the network loses the packets that carry it.
 
-Each sub-command lives in its own module under ``tipcast.cli``. Exit status: 0 on success, 2 for a bad
-option, file or value (one ``error:`` line on stderr), 1 when a run could not go on (TIPCAST_DEBUG=1 shows
-the traceback).
+Exit status: 0 on success; 2 for a bad option, file or value (one 'error:' line on stderr); 1 when a run
+could not go on (TIPCAST_DEBUG=1 shows the traceback).
+
+Example: tipcast evaluate --estimators hold-last,damped-velocity --conditions c3,b2
 """
 
 app = typer.Typer(cls=TipcastGroup, add_completion=False, no_args_is_help=True, help=HELP)

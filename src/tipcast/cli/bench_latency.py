@@ -47,9 +47,14 @@ def bench_latency_command(
                                            "the neural model on each backend (every candidate stepped at "
                                            "every tick)")] = True,
 ) -> None:
-    """Per-tick p50 / p99 / max (µs) of the live receive path, batch 1: the estimate latency (tick ->
-    estimate, the critical path) and the tick work (estimate + prepare, all compute of a tick); with
-    --safety (default) each estimator also with the error bound (online update on) and the governor."""
+    """Time each estimator's live path one tick at a time: p50 / p99 / max in microseconds.
+
+    Two numbers per row: the estimate latency (tick to estimate, the critical path) and the tick work
+    (estimate + prepare, all compute of a tick). With --safety (default) each estimator is timed also with
+    the error bound (online update on) and the governor.
+
+    Example: tipcast bench-latency --estimators damped-velocity --backends eager --ticks 2000
+    """
     names = estimator_list(estimators, allow_empty=True)
     wanted = name_list(backends, BACKENDS, "--backends", "backend", allow_empty=True)
     if not names and not wanted:

@@ -64,7 +64,12 @@ def benchmark_command(
                                  "`dask worker`); --data must be the path as the workers see it")
     ] = None,
 ) -> None:
-    """Trains and evaluates every estimator (classical and deep, Informer included) on all conditions."""
+    """Train and score every estimator (classical and neural) on every loss condition, and write a report.
+
+    Cells are cached under --out, so a rerun resumes; the quick profile is what `make run` runs.
+
+    Example: tipcast benchmark --profile quick --out runs/quick
+    """
     torch.set_num_threads(1)  # the machine is shared; the trainer sets its own count from the profile
     # a bad option (profile, tasks) is a ValueError naming it, and a --out holding another config's
     # benchmark a BenchmarkConfigError: one line, exit code 2 (cli.errors)

@@ -19,6 +19,8 @@ from tipcast.runtime.packet import load_key
 
 _HELP = """Stream a trial over UDP through a lossy channel and estimate it live on a 30 Hz clock.
 
+Example: tipcast demo --condition c3 --seconds 10
+
 Exit status: 0 when every tick met its deadline, no demo process crashed and every counter adds up; 1
 otherwise. Datagrams from other senders are counted (by reason) and do not change the exit status.
 

@@ -53,7 +53,10 @@ def evaluate_command(
                                          "combination of the model and damped velocity; its "
                                          "weights' settings fitted on the validation user)")] = True,
 ) -> None:
-    """Fit each estimator on the training users, score it on the test users under each condition."""
+    """Fit each estimator on the training users and score it on the test users under each loss condition.
+
+    Example: tipcast evaluate --data ../shared/data/jigsaws --estimators linear,damped-velocity
+    """
     # every option is checked before any work: a typo fails at once, in one line
     names = estimator_list(estimators, allow_empty=bool(checkpoint))
     conds = condition_list(conditions)

@@ -23,7 +23,10 @@ def export_command(
     # PyTorch's by ~1e-5 on the trained 2-layer Informer (runs/kt_s0: 1.0e-5, which the earlier 1e-5 failed)
     tolerance: Annotated[float, typer.Option(min=0, help="max |exported - PyTorch| allowed")] = 1e-4,
 ) -> None:
-    """Export the model and report its parity with the PyTorch model on random inputs."""
+    """Export a trained model as ONNX or TorchScript and check it against PyTorch on random inputs.
+
+    Example: tipcast export --checkpoint runs/informer --format onnx --out informer.onnx
+    """
     one_of(format, FORMATS, "--format", "format")
     torch.set_num_threads(1)
     report = export_checkpoint(checkpoint, format, out)

@@ -11,7 +11,6 @@ from tipcast.cli import (  # noqa: F401  (imported for their @app.command side e
     demo,
     evaluate,
     export,
-    readme,
     simulate,
     train,
     tune,

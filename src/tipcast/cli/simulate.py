@@ -97,7 +97,10 @@ def simulate_command(
     = None,
     task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
 ) -> None:
-    """Simulate one channel trace and print its measured statistics next to the analytic ones."""
+    """Simulate one loss trace of a channel and print its measured statistics beside the analytic ones.
+
+    Example: tipcast simulate --netem 'loss gemodel 5% 30% 80% 1%' --steps 10000
+    """
     cfg = _channel(condition, netem, matrix)
     trial = None if plot is None else load_trials(data, task)[0]  # fail on bad --data before any work
     trace = simulate_trace(cfg, steps, seed)

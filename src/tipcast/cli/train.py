@@ -35,13 +35,17 @@ def train_command(
     max_minutes: Annotated[float | None, typer.Option(help="wall-clock safety cap of the run (the budget is "
                                                        "--max-steps)")] = None,
     max_steps: Annotated[int | None, typer.Option(help="optimisation steps")] = None,
-    threads: Annotated[int | None, typer.Option(help="torch threads while training")] = None,
+    threads: Annotated[int | None, typer.Option(min=1, help="torch intra-op threads (at most the cores this "
+                                                "process may use); default: those cores but one")] = None,
     resume: Annotated[bool, typer.Option(help="continue from OUT/last.pt when it exists")] = True,
     error_head: Annotated[bool, typer.Option(help="fit the error head (the bound's second difficulty score) "
                                              "after training, when the network has one (the Informer)")
                           ] = True,
 ) -> None:
-    """Train on users B, D, F, G, H; early stopping and model choice on user C; test users are not touched."""
+    """Train a neural estimator on users B, D, F, G, H and choose it on user C (test users E, I untouched).
+
+    Example: tipcast train --out runs/informer --data ../shared/data/jigsaws --task Knot_Tying
+    """
     # a bad config file, option or task raises a ValueError naming it (one line, exit code 2: cli.errors),
     # before the run directory is touched
     model_name(model)
@@ -86,8 +90,12 @@ def fit_head_command(
                     ] = "Knot_Tying",
     seed: Annotated[int, typer.Option(help="the head's seed")] = 0,
 ) -> None:
-    """Fit an existing checkpoint's error head on the training users (replacing any head it has) and
-    recalibrate its error bound on the first task's user C."""
+    """Fit a trained checkpoint's error head on the training users and recalibrate its bound on user C.
+
+    The new head replaces any head the checkpoint had; the bound is recalibrated on the first task's user C.
+
+    Example: tipcast fit-head --checkpoint runs/informer --data ../shared/data/jigsaws
+    """
     if not (checkpoint / "best.pt").is_file():
         raise typer.BadParameter(f"{checkpoint}: no best.pt (not a `tipcast train` run directory)",
                                  param_hint="--checkpoint")

@@ -47,8 +47,13 @@ def tune_command(
     max_minutes: Annotated[float, typer.Option(min=0.1, help="wall-clock safety cap per trial; the step "
                                                "budget should end every trial")] = 120.0,
 ) -> None:
-    """Each trial trains on users B, D, F, G, H and is scored on user C only (test users untouched); the
-    best trial's config is written as a file `tipcast train --config` takes."""
+    """Search a neural estimator's hyper-parameters with Optuna, scoring each trial on user C only.
+
+    Each trial trains on users B, D, F, G, H (test users untouched); the best trial's config is written as
+    a file that `tipcast train --config` takes.
+
+    Example: tipcast tune --out runs/tune --model informer --trials 20
+    """
     model_name(model)
     if storage is not None:
         _check_storage(storage)

@@ -61,7 +61,9 @@ class TrainConfig(Params):
     linear_traces: int = Field(3, ge=1)
     #: replay speeds of extra copies of every training trial (``tipcast.kinematics.augment``; empty: none)
     speed_augment: tuple[float, ...] = ()
-    num_threads: int = Field(2, ge=1)
+    #: torch intra-op threads (at most the usable cores); None: the cores this process may use but one
+    #: (``tipcast.training.threads``)
+    num_threads: int | None = Field(None, ge=1)
 
     @field_validator("model")
     @classmethod

@@ -22,9 +22,8 @@ the sampled trace (the run of losses right after the anchor — the steps this f
 Extra objective terms come from ``tipcast.objectives`` when the config names them; the study's encoder
 loss (``{"mode": "split", "w_enc": w}``) gets the Informer's encoder output on the lossy window (with
 gradient) and on the same window with every packet received (no gradient, the same random numbers:
-``forward_with_latents``). A model with a linear
-stage (the default, ``linear_ticks``) gets it fitted in closed form before the first step
-(``tipcast.training.linear_stage``, a few seconds); a resumed run keeps the fitted stage from ``last.pt``.
+``forward_with_latents``). A model with a linear stage (the default, ``linear_ticks``) gets it fitted in
+closed form first (``tipcast.training.linear_stage``, seconds); a resumed run keeps it from ``last.pt``.
 
 Validation metric (documented choice): per condition, RMSE in mm over the lost steps within the horizon
 of the validation windows — the same numbers the estimator produces at those ticks, since a lost tick uses
@@ -68,6 +67,7 @@ from tipcast.training.config import TrainConfig
 from tipcast.training.data import by_task, clean_rows, clean_windows, epoch_seed, prepare, send, task_names
 from tipcast.training.linear_stage import fit_linear_stage
 from tipcast.training.objective_terms import ExtraTerms, project_delta, projection_params
+from tipcast.training.threads import configure_threads
 
 
 def seed_everything(seed: int) -> None:
@@ -429,7 +429,7 @@ def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     train_trials = speed_augmented(train_trials, cfg.speed_augment)  # the trials themselves when empty
-    torch.set_num_threads(cfg.num_threads)
+    configure_threads(cfg.num_threads)
     seed_everything(cfg.seed)
     ck = load_checkpoint(out_dir / LAST) if resume and (out_dir / LAST).is_file() else None
     r = _Run(cfg, train_trials, val_trials, out_dir, ck, prior, progress)
