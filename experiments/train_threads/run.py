@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -23,11 +24,12 @@ from pathlib import Path
 
 # name -> (extra environment, num_threads given to the trainer or None for its default)
 SETTINGS: dict[str, tuple[dict[str, str], int | None]] = {
-    # what main did before: 2 intra-op threads (TrainConfig's old default) and torch's own inter-op pool
-    "old-2": ({"TIPCAST_OLD_THREADS": "1"}, 2),
-    "passive-2": ({"TIPCAST_OLD_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}, 2),
     # what `tipcast train` does now when --threads is not given (tipcast.training.threads)
     "new": ({}, None),
+    # the old default with libgomp's threads sleeping instead of spinning while they wait
+    "passive-2": ({"TIPCAST_OLD_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}, 2),
+    # what main did before: 2 intra-op threads (TrainConfig's old default) and torch's own inter-op pool
+    "old-2": ({"TIPCAST_OLD_THREADS": "1"}, 2),
 }
 
 CHILD = r"""
@@ -78,6 +80,17 @@ def load() -> str:
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
 
+def save(path: Path | None, steps: int, rows: list[dict]) -> None:
+    """Written after every row, so a run stopped early keeps what it measured."""
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"command": "python " + " ".join(sys.argv), "steps": steps, "cores": len(os.sched_getaffinity(0)),
+           "note": "the machine was shared with other jobs while measuring: see uptime_before/after",
+           "results": rows}
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=150)
@@ -110,15 +123,9 @@ def main() -> None:
                   f"{busy['steps_per_s']:6.2f} steps/s  ({100 * row['ratio']:5.1f} %)  "
                   f"[{alone['intra_op']} intra / {alone['inter_op']} inter]  {row['uptime_after']}",
                   flush=True)
-    if a.out is not None:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        doc = {"command": "python " + " ".join(sys.argv), "steps": steps,
-               "cores": len(os.sched_getaffinity(0)),
-               "note": "the machine was shared with other jobs while measuring: see uptime_before/after",
-               "results": rows}
-        a.out.write_text(json.dumps(doc, indent=1) + "\n")
-        print(f"wrote {a.out}")
+            save(a.out, steps, rows)
 
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # unwind: the busy process is killed in `finally`
     main()

@@ -287,7 +287,7 @@ def test_cross_task_needs_both_tasks_and_data():
 
 
 def test_readme_renders_a_report_table(done):
-    """``tipcast readme``'s renderers for a committed benchmark report: every row, mean ± std, the command
+    """``make readme``'s renderers for a committed benchmark report: every row, mean ± std, the command
     of the run that computed it."""
     from tipcast.benchmark.readme import benchmark_table, coverage_table
 

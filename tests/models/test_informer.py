@@ -53,20 +53,37 @@ def test_shapes_for_every_length(attention: str, L: int, label_len: int, horizon
     y = model(x, x_dec, err if lam else None)
     assert y.shape == (2, horizon, 3)
     assert torch.isfinite(y).all()
+    _assert_newest_tick_reaches_output(model, x, x_dec, err if lam else None, y)
+
+
+def _assert_newest_tick_reaches_output(model, x, x_dec, err, y) -> None:
+    """A right-shaped output is not yet a forecast: the newest encoder tick (the last packet) must reach
+    every sample's output, through however many encoder layers and distilling steps."""
+    x2 = x.clone()
+    x2[:, -1] += 1.0
+    y2 = model(x2, x_dec, err)
+    assert all(not torch.allclose(y[b], y2[b]) for b in range(len(y)))
 
 
 @pytest.mark.parametrize("distil", [True, False])
 def test_shapes_without_distilling_and_deeper(distil: bool) -> None:
     model = make_model(small_cfg(e_layers=3, d_layers=2, distil=distil, pos_aware_lambda=1.0))
     x, x_dec, err = inputs(1, 47, 48)
-    assert model(x, x_dec, err).shape == (1, 32, 3)
+    y = model(x, x_dec, err)
+    assert y.shape == (1, 32, 3)
+    _assert_newest_tick_reaches_output(model, x, x_dec, err, y)
+    memory = model.encoder(model.enc_embedding(x), err)
+    assert memory.shape == (1, 12 if distil else 47, 16)  # distilling halves 47 -> 24 -> 12; off: kept
 
 
 @pytest.mark.parametrize("L", [1, 2, 3, 4, 5, 10, 47, 48])
 def test_distilling_halves_length(L: int) -> None:
     x = torch.randn(2, L, 16)
     assert DistilLayer(16)(x).shape == (2, math.ceil(L / 2), 16)
-    assert distil_pool(torch.randn(2, L, 6)).shape == (2, math.ceil(L / 2), 6)  # err follows the sequence
+    # err follows the sequence: output i is the max over input ticks 2i-1, 2i, 2i+1 (k 3, stride 2, pad 1)
+    e = torch.randn(2, L, 6)
+    want = torch.stack([e[:, max(2 * i - 1, 0): 2 * i + 2].amax(dim=1) for i in range(math.ceil(L / 2))], 1)
+    torch.testing.assert_close(distil_pool(e), want, rtol=0, atol=0)
 
 
 @pytest.mark.parametrize(("L", "e_layers", "expected"), [(48, 3, 12), (47, 3, 12), (48, 1, 48), (1, 3, 1)])
@@ -75,6 +92,9 @@ def test_encoder_output_length(L: int, e_layers: int, expected: int) -> None:
     x, _, err = inputs(2, L, 1)
     memory = model.encoder(model.enc_embedding(x), err)
     assert memory.shape == (2, expected, 16)
+    x2 = x.clone()
+    x2[:, -1] += 1.0  # the newest tick reaches the (shortened) memory
+    assert not torch.allclose(model.encoder(model.enc_embedding(x2), err), memory)
 
 
 def test_untrained_model_outputs_no_correction() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -29,17 +30,31 @@ def test_json_and_trace_out(tmp_path):
     assert doc["measured"]["loss_rate"] == pytest.approx(1 - expected.mean())
 
 
+def _number(text: str, label: str) -> float:
+    """The first number after ``label`` at the start of a line of the printed statistics."""
+    m = re.search(rf"^{re.escape(label)}\s+([\d.]+)", text, re.M)
+    assert m, f"no {label!r} line in:\n{text}"
+    return float(m[1])
+
+
 def test_matrix_warns_about_50_percent():
     r = runner.invoke(app, ["simulate", "--matrix", "0.1", "0.3", "--steps", "5000"])
     assert r.exit_code == 0, r.output
-    assert "exactly 50 %" in r.output and "loss rate" in r.output
+    assert "exactly 50 %" in r.output
+    assert _number(r.output, "loss rate") == pytest.approx(50.0, abs=3.0)  # what the warning says
 
 
 def test_netem_with_delay_prints_jitter():
     r = runner.invoke(app, ["simulate", "--netem", "loss random 5% delay 50ms 10ms deadline 55ms",
                             "--steps", "3000"])
     assert r.exit_code == 0, r.output
-    assert "RFC 3550 jitter" in r.output and "late (> 55 ms)" in r.output
+    # delay 50 ms +- 10 ms uniform: std 10/sqrt(3) ms; RFC 3550 jitter estimates E|D_i - D_i-1| = 20/3 ms;
+    # P(delay > 55 ms) = 1/4 of the received packets arrive after the deadline
+    assert _number(r.output, "delay mean") == pytest.approx(50.0, abs=1.0)
+    assert _number(r.output, "delay std") == pytest.approx(10 / 3**0.5, abs=0.6)
+    assert _number(r.output, "RFC 3550 jitter") == pytest.approx(20 / 3, abs=2.0)
+    received = 3000 * (1 - _number(r.output, "loss rate") / 100)
+    assert _number(r.output, "late (> 55 ms)") / received == pytest.approx(0.25, abs=0.04)
 
 
 @pytest.mark.parametrize(("args", "message"), [

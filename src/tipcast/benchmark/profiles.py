@@ -152,6 +152,12 @@ LOUO = Profile(name="louo", traces=5, seeds=1, neural=(PROPOSED,), ablations=(),
 
 PROFILES: dict[str, Profile] = {p.name: p for p in (QUICK, MEDIUM, FULL, LOUO)}
 
+#: seconds of a reference ``tipcast benchmark`` run on the synthetic data (``make run``: 2 workers on the
+#: 2-core dev machine): (classical part, the rest). Only for the "about N min" a run prints after its first
+#: table, scaled by this run's own classical part; no result depends on it. Not part of the profile, so
+#: remeasuring it does not change any benchmark folder's config.
+REFERENCE_S: dict[str, tuple[float, float]] = {}
+
 
 def get_profile(name: str) -> Profile:
     try:

@@ -8,6 +8,7 @@ prose around them, one function per section, each returning its Markdown lines.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -16,7 +17,7 @@ from tipcast.benchmark import figures
 from tipcast.benchmark.grid import BenchmarkConfig, calibration_seeds, load_cells, plan
 from tipcast.benchmark.profiles import ALL_ABLATIONS, PROPOSED
 from tipcast.benchmark.report_safety import safety_rows
-from tipcast.benchmark.report_tables import ReportTables, compute_tables
+from tipcast.benchmark.report_tables import ReportTables, compute_tables, table_per_condition
 from tipcast.benchmark.results import Results, Row
 from tipcast.benchmark.tables import Table, fmt
 from tipcast.io import write_text
@@ -279,6 +280,14 @@ def section_missing(res: Results) -> list[str]:
     if len(res.missing) > 50:
         L.append(f"- … and {len(res.missing) - 50} more")
     return [*L, ""]
+
+
+def classical_table(cfg: BenchmarkConfig, out: Path | str, folds: dict[str, Split]) -> Table:
+    """The classical estimators' lost-step RMSE per condition from the finished cells: the first result a
+    run shows (``run_benchmark``), before any model is trained."""
+    classical = dataclasses.replace(cfg, profile=dataclasses.replace(cfg.profile, neural=(), ablations=()))
+    planned = plan(classical, list(folds))
+    return table_per_condition(Results(classical, load_cells(out, planned), planned))
 
 
 def write_report(

@@ -187,8 +187,10 @@ def run_grid(
     folds: dict[str, Split] | None = None,
     workers: int = 1,
     scheduler: str | None = None,
+    select: Callable[[CellKey], bool] | None = None,
 ) -> GridRun:
-    """Compute every missing cell of ``cfg`` in ``out`` (finished cells and trainings are skipped).
+    """Compute every missing cell of ``cfg`` in ``out`` (finished cells and trainings are skipped); with
+    ``select``, only the missing cells it accepts (``run_benchmark``'s classical part first).
 
     ``folds``: data already loaded (sent to the workers once); ``None``: every process loads ``cfg.data``
     itself (a remote cluster's workers read the data at that path, as mounted on them).
@@ -201,7 +203,8 @@ def run_grid(
     check_config(out, cfg, data_fingerprint(loaded))
     cache = CellCache(out / "cells", cfg.profile)
     cells = plan(cfg, list(loaded))
-    todo = [k for k in cells if not cache.done(k)]
+    wanted = cells if select is None else [k for k in cells if select(k)]
+    todo = [k for k in wanted if not cache.done(k)]
     run = GridRun(out=out, cells=cells)
     by_id = {f"cell:{k.id}": k for k in todo}
 
@@ -218,7 +221,7 @@ def run_grid(
     inline = scheduler is None and workers <= 1  # the trainer's own bar only when it runs here
     tasks = grid_tasks(cfg, out, todo, progress and inline)
     run.records = run_tasks(tasks, workers=workers, scheduler=scheduler, progress=progress, on_done=done,
-                            context=context, cached=len(cells) - len(todo))
+                            context=context, cached=len(wanted) - len(todo))
     _log_records(out, run.records)
     run.elapsed_s = time.perf_counter() - t0
     return run

@@ -88,7 +88,8 @@ def benchmark_command(
     )
     command = "tipcast " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     run, path = run_benchmark(cfg, out, command=command, report_only=report_only,
-                              workers=workers or os.cpu_count() or 1, scheduler=scheduler)
+                              workers=workers or os.cpu_count() or 1, scheduler=scheduler,
+                              announce=typer.echo)  # the classical table first, then the neural part
     if run is not None:
         typer.echo(
             f"{len(run.computed)} cell(s) computed, {len(run.cells) - len(run.computed)} cached; "
