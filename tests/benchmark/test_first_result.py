@@ -48,3 +48,16 @@ def test_the_classical_table_comes_before_any_training_and_matches_the_report(tm
     assert len(run.computed) == 6 and run.trained == [run.trained[0]] and "informer" in run.trained[0]
     assert json.loads((tmp_path / "runs.json").read_text())[-1]["cells_computed"] == 6
 
+
+
+def test_the_estimate_of_the_rest_scales_the_reference_by_this_runs_pace() -> None:
+    from tipcast.benchmark.profiles import QUICK, REFERENCE_S
+    from tipcast.benchmark.run import eta
+
+    ref_classical, ref_rest = REFERENCE_S["quick"]
+    quick = BenchmarkConfig(QUICK)
+    assert f"about {ref_rest / 60:.0f} min" in eta(quick, ref_classical)
+    assert f"about {ref_rest / 2 / 60:.0f} min" in eta(quick, ref_classical / 2)  # a machine twice as fast
+    assert f"about {ref_rest / 2 / 60:.0f} min" in eta(quick, ref_classical, left=0.5)  # half already done
+    assert "unscaled" in eta(quick, None)
+    assert eta(BenchmarkConfig(QUICK, data="/some/jigsaws"), ref_classical) == ""  # measured on synthetic

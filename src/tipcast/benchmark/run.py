@@ -77,25 +77,31 @@ def _classical_first(cfg: BenchmarkConfig, out: Path, folds: dict[str, Split], t
     first = run_grid(cfg, out, folds=folds, select=lambda k: not k.neural, **grid)
     took = time.perf_counter() - t0
     cache = CellCache(out / "cells", cfg.profile)
-    todo = [k for k in plan(cfg, list(folds)) if not cache.done(k)]
+    planned = plan(cfg, list(folds))
+    todo = [k for k in planned if not cache.done(k)]
     trainings = sum(t.kind == "train" for t in grid_tasks(cfg, out, todo))
     table = classical_table(cfg, out, folds)
     text = [f"Classical estimators after {took:.0f} s — {table.title}:", "", table.markdown(), ""]
     if todo:
-        text.append(f"Next: {trainings} training(s), then {len(todo)} cell(s){_eta(cfg, first.elapsed_s)}.")
+        left = len(todo) / max(1, sum(k.neural for k in planned))
+        pace = took if first.computed else None  # all cached: nothing to measure this machine's pace on
+        text.append(f"Next: {trainings} training(s), then {len(todo)} cell(s){eta(cfg, pace, left)}.")
     return first, "\n".join(text)
 
 
-def _eta(cfg: BenchmarkConfig, classical_s: float) -> str:
-    """", about N min": the profile's reference run (``profiles.REFERENCE_S``) scaled by how long this
-    run's classical part took against the reference's; "" for a profile without one."""
+def eta(cfg: BenchmarkConfig, classical_s: float | None, left: float = 1.0) -> str:
+    """", about N min (...)": the profile's reference run (``profiles.REFERENCE_S``), its rest scaled by how
+    long this run's classical part took against the reference's (``None``: unscaled) and by the share
+    ``left`` of the neural cells still to compute; "" for a profile or data without a reference."""
     ref = REFERENCE_S.get(cfg.profile.name)
-    if ref is None or cfg.data is not None:
+    if ref is None or cfg.data is not None or cfg.louo:
         return ""
     ref_classical, ref_rest = ref
-    scale = min(max(classical_s / ref_classical, 0.5), 10.0)  # one slow start must not promise hours
-    return (f": about {ref_rest * scale / 60:.0f} min (the reference run's {ref_rest / 60:.0f} min, scaled "
-            f"by this run's pace on the classical part)")
+    # clipped: a classical part slowed by one hiccup must not promise hours, nor a quick one seconds
+    scale = 1.0 if classical_s is None else min(max(classical_s / ref_classical, 0.25), 4.0)
+    how = "at this run's pace on the classical part" if classical_s is not None else "unscaled"
+    return (f": about {ref_rest * scale * left / 60:.0f} min (a reference run's {ref_rest / 60:.0f} min, "
+            f"{how})")
 
 
 def _run(cfg: BenchmarkConfig, out: Path, progress: bool, command: str,

@@ -159,14 +159,25 @@ def _training_keys(key: CellKey) -> list[CellKey]:
 #: other workers ran out of cells; no number depends on it, an unknown model counts as 1.
 TRAIN_COST = {"transformer": 2.8, "informer": 1.7, "gru": 1.2, "tcn": 1.1, "lstm": 1.0, "rnn": 1.0}
 
+#: classical estimators whose fit (a grid search over the filter's noises) costs far more than scoring a
+#: cell: ~90 s against ~2.5 s in ``make run`` on the loaded 2-core box. Their first cell starts before the
+#: other cells, and the rest depend on it, so Dask runs them on the worker that fitted it (a task goes where
+#: its dependencies are) instead of every worker fitting its own copy at the same time. Scheduling only:
+#: the cells are the same.
+FIT_ONCE = ("kalman-cv", "kalman-ca")
+
 
 def grid_tasks(cfg: BenchmarkConfig, out: Path, todo: list[CellKey], progress: bool = False) -> list[Task]:
-    """Trainings (not yet finished) first, the longest first (``TRAIN_COST``), then every cell still to
-    compute, in plan order."""
+    """Trainings (not yet finished) first, the longest first (``TRAIN_COST``), then the first cell of each
+    ``FIT_ONCE`` estimator, then every other cell still to compute, in plan order."""
     trainings: dict[str, Task] = {}
-    cells = []
+    cells, fits = [], {}  # fits: the first cell of each FIT_ONCE estimator, by (estimator, variant, fold)
     for key in todo:
         deps = []
+        group = (key.estimator, key.variant, key.fold)
+        fit_once = not key.neural and key.estimator in FIT_ONCE
+        if fit_once and group in fits:
+            deps.append(fits[group].id)
         for tk in _training_keys(key):
             tid = f"train:{tk.model_id}"
             finished = (out / "checkpoints" / tk.model_id / "train_result.json").is_file()
@@ -174,9 +185,13 @@ def grid_tasks(cfg: BenchmarkConfig, out: Path, todo: list[CellKey], progress: b
                 trainings[tid] = Task(tid, train_task, (cfg, str(out), asdict(tk), progress), kind="train")
             if tid in trainings:
                 deps.append(tid)
-        cells.append(Task(f"cell:{key.id}", cell_task, (cfg, str(out), asdict(key)), deps=tuple(deps)))
+        task = Task(f"cell:{key.id}", cell_task, (cfg, str(out), asdict(key)), deps=tuple(deps))
+        if fit_once and group not in fits:
+            fits[group] = task
+        else:
+            cells.append(task)
     first = sorted(trainings.values(), key=lambda t: -TRAIN_COST.get(t.args[2]["estimator"], 1.0))  # stable
-    return first + cells
+    return first + list(fits.values()) + cells
 
 
 def run_grid(
