@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= runs/quick
 
-.PHONY: run test lint env clean readme readme-check
+.PHONY: run test lint env clean readme
 
 env: $(STAMP)
 
@@ -21,18 +21,16 @@ run: $(STAMP)
 	$(VENV)/bin/tipcast benchmark --profile quick --out $(OUT)
 
 test: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests experiments
 	$(PY) -m pytest
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests experiments
 
-# A maintainer's step (not a `tipcast` command): README's results blocks re-rendered from docs/results/.
+# A maintainer's step (not a `tipcast` command): the documents' results blocks re-rendered from docs/results/
+# (tests/test_readme.py fails while one is out of date).
 readme: $(STAMP)
-	$(PY) -m tipcast.benchmark.readme README.md
-
-readme-check: $(STAMP)
-	$(PY) -m tipcast.benchmark.readme --check README.md
+	$(PY) -m tipcast.benchmark.readme .
 
 clean:
 	rm -rf $(VENV) runs
