@@ -124,6 +124,11 @@ def main() -> None:
                   f"[{alone['intra_op']} intra / {alone['inter_op']} inter]  {row['uptime_after']}",
                   flush=True)
             save(a.out, steps, rows)
+    print("\n| setting | rep | alone steps/s | beside busy steps/s | kept % | load before |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['setting']} | {r['rep']} | {r['alone_steps_per_s']:.2f} | {r['busy_steps_per_s']:.2f} | "
+              f"{100 * r['ratio']:.0f} | {r['uptime_before'].split('load average: ')[-1]} |")
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ TINY = {
     "long_bursts": "| stage_long | 128 | 128 |",
     "trace_noise": "| estimator | condition |",
     "training_data": "| NP combined, speed augment |",
+    "train_threads": "| setting | rep | alone steps/s |",
     "tune": "importance (fANOVA):",
 }
 
