@@ -2,12 +2,13 @@
 
 torch's defaults count the machine's cores (``std::thread::hardware_concurrency``), not the ones this
 process is allowed to run on (a ``taskset`` / cgroup / Slurm allocation), and add an inter-op pool of as
-many threads again. Every intra-op op is a fork-join over all its threads, so when another process holds
-one of the cores, each op waits for the thread that shares a core with it to be scheduled: on 2 cores
-beside one busy loop, training with 2 threads fell to a few percent of its speed (OMP_WAIT_POLICY=PASSIVE
-does not help: the wait is for the scheduler, not the spinning). So by default training leaves one usable
-core (``os.sched_getaffinity``) to the rest of the machine, and the inter-op pool has one thread (training
-runs one op at a time). ``experiments/train_threads`` has the numbers; ``--threads`` overrides.
+many threads again. Every intra-op op is a fork-join over all its threads, and libgomp's threads spin while
+they wait: when another process holds one of the cores, each op waits for the thread that shares a core
+with it. On the shared 2-core machine, 2 threads trained at ~0.3 steps/s where 1 thread did ~3.8
+(``experiments/train_threads``). So by default training leaves one usable core (``os.sched_getaffinity``)
+to the rest of the machine, and the inter-op pool has one thread (training runs one op at a time).
+``--threads`` overrides; with 2 or more on a shared machine, ``OMP_WAIT_POLICY=PASSIVE`` in the environment
+(it must be set before torch is imported, which a library cannot promise) avoids most of the spinning.
 """
 
 from __future__ import annotations
