@@ -154,11 +154,12 @@ PROFILES: dict[str, Profile] = {p.name: p for p in (QUICK, MEDIUM, FULL, LOUO)}
 
 #: seconds of a reference ``make run`` (the quick profile on the synthetic data, 2 workers on the 2-core dev
 #: machine, load average 8-13 from other sessions): (classical part, the rest). The classical part is
-#: measured (181 s, 22 Dec 2026); the rest is an estimate from that day's first training (the transformer,
-#: 474 s for 200 steps) times the trainings' ``schedule.TRAIN_COST`` sum (12.2) over 2 workers, plus ~5 s a
-#: neural cell: ~1300 s. Replace both with a full run's numbers (``runs.json``) on a quiet machine. Only for
-#: the "about N min" a run prints after its first table, scaled by its own classical part; no result
-#: depends on it, and it is not part of the profile, so changing it changes no benchmark folder's config.
+#: measured (181 s, 22 Dec 2026; 106 s at load 4-5); the rest is an estimate from that day's first
+#: training (the transformer, 474 s for 200 steps) times the trainings' ``schedule.TRAIN_COST`` sum (12.2)
+#: over 2 workers, plus ~5 s a neural cell: ~1300 s. Replace both with a full run's numbers (``runs.json``)
+#: on a quiet machine. Only for the "about N min" a run prints after its first table, scaled by its own
+#: classical part; no result depends on it, and it is not part of the profile, so changing it changes no
+#: benchmark folder's config.
 REFERENCE_S: dict[str, tuple[float, float]] = {"quick": (181.0, 1300.0)}
 
 
