@@ -155,10 +155,3 @@ def test_a_costly_fit_starts_first_and_its_cells_follow_its_first_cell(tmp_path,
     assert all(deps == () for tid, deps in rest.items() if "hold-last" in tid)
     assert sorted(t.id for t in tasks) == sorted(f"cell:{k.id}" for k in keys)  # every cell, once
 
-
-@pytest.mark.slow  # a 2-worker LocalCluster
-def test_on_two_workers_one_worker_fits_the_kalman_filter_and_scores_all_its_cells(tmp_path, folds) -> None:
-    cfg = BenchmarkConfig(micro_profile(classical=("hold-last", "kalman-cv"), neural=(), ablations=()))
-    run = run_grid(cfg, tmp_path, progress=False, folds=folds, workers=2)
-    workers = {r.worker for r in run.records if "kalman-cv" in r.id}
-    assert len(workers) == 1 and len(run.computed) == 4

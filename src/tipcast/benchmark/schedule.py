@@ -161,9 +161,9 @@ TRAIN_COST = {"transformer": 2.8, "informer": 1.7, "gru": 1.2, "tcn": 1.1, "lstm
 
 #: classical estimators whose fit (a grid search over the filter's noises) costs far more than scoring a
 #: cell: ~90 s against ~2.5 s in ``make run`` on the loaded 2-core box. Their first cell starts before the
-#: other cells, and the rest depend on it, so Dask runs them on the worker that fitted it (a task goes where
-#: its dependencies are) instead of every worker fitting its own copy at the same time. Scheduling only:
-#: the cells are the same.
+#: other cells, and the rest depend on it, so Dask sends them to the worker that fitted it (a task goes where
+#: its dependencies are; work stealing may still move one to an idle worker, which then fits its own copy)
+#: instead of every worker fitting a copy at the same time. Scheduling only: the cells are the same.
 FIT_ONCE = ("kalman-cv", "kalman-ca")
 
 
