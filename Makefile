@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= runs/quick
 
-.PHONY: run test lint env clean
+.PHONY: run test lint env clean readme
 
 env: $(STAMP)
 
@@ -26,6 +26,11 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests experiments
+
+# A maintainer's step (not a `tipcast` command): the documents' results blocks re-rendered from docs/results/
+# (tests/test_readme.py fails while one is out of date).
+readme: $(STAMP)
+	$(PY) -m tipcast.benchmark.readme .
 
 clean:
 	rm -rf $(VENV) runs

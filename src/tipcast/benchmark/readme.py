@@ -1,7 +1,7 @@
 """README's results tables, rendered from committed result files — never typed by hand.
 
 README.md marks each generated block with ``<!-- results:NAME -->`` … ``<!-- /results:NAME -->``; NAME says
-which renderer fills it and from which file under ``docs/results/``. ``tipcast readme`` (or
+which renderer fills it and from which file under ``docs/results/``. ``make readme`` (or
 ``render_readme``) rewrites every block; ``tests/test_readme.py`` fails when README differs from what the
 committed files render, so a number in a results table can only change by committing the result behind it.
 """

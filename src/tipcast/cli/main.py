@@ -13,7 +13,6 @@ from tipcast.cli import (  # noqa: F401  (imported for their @app.command side e
     export,
     import_data,
     patient,
-    readme,
     simulate,
     surgeon,
     train,

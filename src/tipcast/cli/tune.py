@@ -58,8 +58,13 @@ def tune_command(
     force_new: Annotated[bool, typer.Option("--force-new", help="delete the study (and OUT/trials) and "
                                             "start it over, instead of continuing it")] = False,
 ) -> None:
-    """Each trial trains on users B, D, F, G, H and is scored on user C only (test users untouched); the
-    best trial's config is written as a file `tipcast train --config` takes."""
+    """Search a neural estimator's hyper-parameters with Optuna, scoring each trial on user C only.
+
+    Each trial trains on users B, D, F, G, H (test users untouched); the best trial's config is written as
+    a file that `tipcast train --config` takes.
+
+    Example: tipcast tune --out runs/tune --model informer --trials 20
+    """
     model_name(model)
     bounded(trials, "--trials", 1, MAX_TRIALS)
     if timeout is not None:

@@ -22,9 +22,8 @@ the sampled trace (the run of losses right after the anchor — the steps this f
 Extra objective terms come from ``tipcast.objectives`` when the config names them; the study's encoder
 loss (``{"mode": "split", "w_enc": w}``) gets the Informer's encoder output on the lossy window (with
 gradient) and on the same window with every packet received (no gradient, the same random numbers:
-``forward_with_latents``). A model with a linear
-stage (the default, ``linear_ticks``) gets it fitted in closed form before the first step
-(``tipcast.training.linear_stage``, a few seconds); a resumed run keeps the fitted stage from ``last.pt``.
+``forward_with_latents``). A model with a linear stage (the default, ``linear_ticks``) gets it fitted in
+closed form first (``tipcast.training.linear_stage``, seconds); a resumed run keeps it from ``last.pt``.
 
 Validation metric (documented choice): per condition, RMSE in mm over the lost steps within the horizon
 of the validation windows — the same numbers the estimator produces at those ticks, since a lost tick uses
@@ -70,6 +69,7 @@ from tipcast.training.data import by_task, clean_rows, clean_windows, epoch_seed
 from tipcast.training.linear_stage import fit_linear_stage
 from tipcast.training.objective_terms import ExtraTerms, project_delta, projection_params
 from tipcast.training.resume import data_fingerprint, resume_checkpoint, rng_state, set_rng_state
+from tipcast.training.threads import configure_threads
 
 
 def seed_everything(seed: int) -> None:
@@ -422,7 +422,7 @@ def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[
     data = data_fingerprint(train_trials, val_trials)  # resumed only by a run of the same config and data
     ck = resume_checkpoint(out_dir, cfg, data) if resume else None
     train_trials = speed_augmented(train_trials, cfg.speed_augment)  # the trials themselves when empty
-    torch.set_num_threads(cfg.num_threads)
+    configure_threads(cfg.num_threads)
     seed_everything(cfg.seed)
     r = _Run(cfg, train_trials, val_trials, out_dir, ck, prior, progress, data)
     run = r.run
