@@ -114,7 +114,10 @@ def import_command(
     rate: Annotated[float | None, MAPPING_OPTS["rate"]] = None,
     pause: Annotated[float | None, MAPPING_OPTS["pause"]] = None,
 ) -> None:
-    """Import a recording (CSV/TSV/text, Parquet, ROS bags, JIGSAWS) onto the tick grid as a dataset."""
+    """Import a recording (CSV/TSV/text, Parquet, ROS bags, JIGSAWS) onto the tick grid as a dataset.
+
+    Example: tipcast import run.csv --out data/mine
+    """
     m = build_mapping(mapping, time, time_unit, unit, arm, velocity, orientation, position, delimiter, header,
                       files, names)
     opts = _options(task, user, rate, pause, m)
@@ -150,7 +153,10 @@ def inspect_command(
     rate: Annotated[float | None, MAPPING_OPTS["rate"]] = None,
     pause: Annotated[float | None, MAPPING_OPTS["pause"]] = None,
 ) -> None:
-    """Summarise a recording or a dataset: trials, users, duration, rate, jitter, pauses, ranges, problems."""
+    """Summarise a recording or a dataset: trials, users, duration, rate, jitter, pauses, ranges, problems.
+
+    Example: tipcast inspect data/mine --plot trial.png
+    """
     if is_dataset(src):
         manifest = read_manifest(src)
         positions = dataset_positions(src, manifest)

@@ -33,6 +33,8 @@ loaded on the next (no refit), and the last command sent is kept in DIR/last_com
 restarted after a crash (kill -9 included) resumes from it with a governed rejoin (estimator and bound
 start afresh).
 Exit status: 0; 1 if a deadline was missed or a command broke a limit; 2 for a bad option.
+
+Example: tipcast patient --listen 127.0.0.1:47000 --key tipcast.key --rate 100 --seconds 25
 """
 
 

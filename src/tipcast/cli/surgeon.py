@@ -25,6 +25,8 @@ _HELP = """Send a recording's frames to a patient at the recording's rate, as HM
 before sending; --condition none: nothing is dropped here (the network itself loses packets). The
 surgeon never waits for the patient; a restarted surgeon continues with --first-seq (the patient refuses
 sequence numbers it has seen).
+
+Example: tipcast surgeon --to 127.0.0.1:47000 --key tipcast.key --condition c3 --seconds 20
 """
 
 
