@@ -20,6 +20,7 @@ LAYERS = {
     "benchmark": 8,
     "training": 7, "runtime": 7,
     "safety": 6.5,  # bounds and governor sit on an estimator's output
+    "peers": 6.2,  # the optional peers (tipcast[peers]) are estimators; nothing in the core imports them
     "estimators": 6,
     "neural": 5,
     "objectives": 4.5,  # the objective reads the models' parameter schema (tipcast.models.params)

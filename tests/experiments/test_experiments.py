@@ -35,7 +35,7 @@ TINY = {
 
 #: folders other engineers own; their run.py may follow other conventions, so only a ``--tiny`` they declare
 #: is run here
-OTHERS = ("rates", "bridge_1khz", "results_unchanged")
+OTHERS = ("rates", "bridge_1khz", "results_unchanged", "peers")
 
 
 def _run(script: Path, capsys) -> str:
