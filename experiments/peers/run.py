@@ -77,6 +77,28 @@ def peer(name: str, tiny: bool, max_steps: int):
     return make_peer(name, max_steps=3 if tiny else max_steps)
 
 
+#: validation user C's conditions (trace seed 0) that choose a forecasting peer's gap fill
+FILL_CONDITIONS = ("c1", "c4", "b1")
+
+
+def choose_fill(est, split, tiny: bool) -> dict:
+    """Set ``est.fill`` to the fill with the lowest lost-step RMSE on validation user C (pooled over
+    ``FILL_CONDITIONS``, one trace): the one choice made after training, never on a test user. The fill is
+    how the window is read at inference, not what ``fit`` learnt, so it is set without refitting."""
+    from tipcast.peers.forecast import FILLS
+
+    conds = FILL_CONDITIONS[:1] if tiny else FILL_CONDITIONS
+    scores = {}
+    for fill in FILLS:
+        est.fill = fill
+        cells = list(iter_cells(est, split, conds, 1, fit=False, eval_set="val", progress=False))
+        sq = sum(c.metrics["rmse_lost_mm"] ** 2 * c.metrics["lost_steps"] for c in cells)
+        scores[fill] = float(np.sqrt(sq / sum(c.metrics["lost_steps"] for c in cells)))
+        print(f"  {est.name} fill {fill}: validation user C lost-step RMSE {scores[fill]:.3f} mm", flush=True)
+    est.fill = min(scores, key=scores.get)
+    return {"fill": est.fill, "fill_val_rmse_mm": scores, "fill_conditions": list(conds)}
+
+
 def run(args: argparse.Namespace) -> list[dict]:
     if args.tiny:  # 3 users' worth of short synthetic trials: the whole run in seconds
         split = split_by_user(synthetic_task(0, trials_per_user=1,
@@ -93,6 +115,7 @@ def run(args: argparse.Namespace) -> list[dict]:
         t0 = time.perf_counter()
         fit_estimator(est, fit_streams(split.train), split)
         fit_s = time.perf_counter() - t0
+        chosen = choose_fill(est, split, args.tiny) if hasattr(est, "fill") else {}
         safety = None
         if name in args.coverage:
             seeds = CAL_SEEDS[:1] if args.tiny else CAL_SEEDS[:args.cal_seeds]
@@ -109,7 +132,7 @@ def run(args: argparse.Namespace) -> list[dict]:
                    "rmse_lost_mm": m["rmse_lost_mm"], "rmse_all_mm": m["rmse_all_mm"],
                    "lost_steps": m["lost_steps"], "coverage_lost": m.get("coverage_lost"),
                    "radius_mean_mm": m.get("radius_mean_mm"), "traces": m["traces"],
-                   "test_trials": len(m["trials"]), "fit_s": fit_s, **timing,
+                   "test_trials": len(m["trials"]), "fit_s": fit_s, **timing, **chosen,
                    "bound": cal if safety else None, "cal_s": cal_s if safety else None,
                    "params": m["params"] if "gate" not in m["params"] else
                    {k: v for k, v in m["params"].items() if k != "gate"},

@@ -38,6 +38,8 @@ def split():
 
 
 class Drift(ForecastPeer):
+    fill = "anchor"
+
     """A forecaster with a visible use of its whole window: anchor + k × (mean 1-step motion of the
     received pairs in the window)."""
 
@@ -59,10 +61,17 @@ def test_window_gaps_hold_the_anchor_with_mask_zero() -> None:
     vals, mask = anchor_windows(pos, rec, np.array([1, 7]), 4)
     assert mask.tolist() == [[0, 0, 1, 1], [1, 0, 1, 1]]  # ticks -2, -1 (before the stream) and 5 (lost)
     assert vals[0, :, 0].tolist() == [1, 1, 0, 1] and vals[1, :, 0].tolist() == [4, 7, 6, 7]
+    vals, mask = anchor_windows(pos, rec, np.array([4, 7]), 5, "hold")
+    # tick 3 of the second window: no received tick before it inside the window, so the next one's (4)
+    assert mask.min() == 1 and vals[:, :, 0].tolist() == [[0, 1, 1, 1, 4], [4, 4, 4, 6, 7]]
+    vals, _ = anchor_windows(pos, rec, np.array([4, 7]), 5, "interp")
+    assert np.allclose(vals[:, :, 0], [[0, 1, 2, 3, 4], [4, 4, 5, 6, 7]])
 
 
-def test_forecast_peer_step_equals_estimate_and_is_causal(split) -> None:
+@pytest.mark.parametrize("fill", ["anchor", "hold", "interp"])
+def test_forecast_peer_step_equals_estimate_and_is_causal(split, fill) -> None:
     est = Drift().fit(fit_streams(split.train, ["c3"]))
+    est.fill = fill
     for cond in ("c3", "b2"):
         s = make_streams(split.test[:1], cond, [0])[0]
         batched = est.estimate(s)
@@ -75,7 +84,7 @@ def test_forecast_peer_step_equals_estimate_and_is_causal(split) -> None:
         t = int(np.flatnonzero(lost)[0])
         anchor = int(last_received_index(s.received)[t])
         vals, mask = anchor_windows(s.trial.frames[:, SCHEMA.psm_position], s.received, np.array([anchor]),
-                                    est.input_size)
+                                    est.input_size, fill)
         k = min(t - anchor, est.horizon)
         np.testing.assert_allclose(batched[t], est._forecast_windows(vals, mask)[0, k - 1], atol=1e-15)
         # causality: scrambling every frame after t changes nothing up to t

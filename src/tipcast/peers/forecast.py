@@ -28,17 +28,34 @@ from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
 
+#: how a window's own gaps reach the forecaster (module docstring)
+FILLS = ("anchor", "hold", "interp")
 
-def anchor_windows(pos: np.ndarray, received: np.ndarray, anchors: np.ndarray, L: int
+
+def anchor_windows(pos: np.ndarray, received: np.ndarray, anchors: np.ndarray, L: int, fill: str = "anchor"
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """(n, L, 6) input windows ending at each anchor (a received tick) and their (n, L) masks: a lost or
-    pre-stream tick holds the anchor's position with mask 0 (module docstring)."""
+    """(n, L, 6) input windows ending at each anchor (a received tick) and their (n, L) masks.
+
+    A lost or pre-stream tick of the window: ``"anchor"`` the anchor's position with mask 0 (tipcast's
+    encoding); ``"hold"`` the window's last received position before it (the first received one before
+    any) with mask 1; ``"interp"`` linear in time between the window's received ticks around it, mask 1.
+    Every value comes from a received tick <= the anchor: causal."""
     idx = anchors[:, None] + np.arange(-L + 1, 1)[None, :]  # (n, L)
     inside = idx >= 0
     safe = np.where(inside, idx, 0)
-    mask = inside & received[safe]
-    vals = np.where(mask[..., None], pos[safe], pos[anchors][:, None, :])
-    return vals, mask.astype(float)
+    got = inside & received[safe]
+    if fill == "anchor":
+        return np.where(got[..., None], pos[safe], pos[anchors][:, None, :]), got.astype(float)
+    j = np.arange(L)[None, :]
+    prev = np.maximum.accumulate(np.where(got, j, -1), axis=1)  # last received slot <= j (-1: none)
+    nxt = np.minimum.accumulate(np.where(got, j, L)[:, ::-1], axis=1)[:, ::-1]  # first received >= j
+    prev_ok = prev >= 0
+    lo = np.where(prev_ok, prev, nxt)  # before the first received slot: that slot (held backwards)
+    hi = nxt if fill == "interp" else lo
+    rows = np.arange(len(anchors))[:, None]
+    p_lo, p_hi = pos[safe[rows, lo]], pos[safe[rows, hi]]
+    w = np.where(prev_ok & (hi > lo), (j - lo) / np.maximum(hi - lo, 1), 0.0)[..., None]
+    return p_lo + w * (p_hi - p_lo), np.ones((len(anchors), L))
 
 
 class ForecastPeer(Estimator):
@@ -47,6 +64,7 @@ class ForecastPeer(Estimator):
     name = "forecast-peer"
     input_size: int = 48
     horizon: int = 32
+    fill: str = "anchor"  # FILLS; a forecaster trained on whole recordings may prefer "hold" / "interp"
 
     # -- to implement ------------------------------------------------------------------------------------
     def _forecast_windows(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -56,7 +74,8 @@ class ForecastPeer(Estimator):
     def _reset(self) -> None:
         L = self.input_size
         self._vals = np.zeros((L, N_TARGETS))  # the last L ticks' positions (ring, oldest at _head)
-        self._mask = np.zeros(L)
+        self._mask = np.zeros(L)  # 1: received
+        self._n = 0  # ticks pushed (the ring holds min(n, L) of them)
         self._head = 0
         self._anchor: np.ndarray | None = None  # last received position
         self._k = 0  # frames since it
@@ -67,6 +86,7 @@ class ForecastPeer(Estimator):
         self._vals[self._head] = value
         self._mask[self._head] = float(received)
         self._head = (self._head + 1) % self.input_size
+        self._n += 1
 
     def _step(self, frame: np.ndarray | None, features: np.ndarray | None) -> np.ndarray:
         if frame is not None:
@@ -85,11 +105,14 @@ class ForecastPeer(Estimator):
 
     def _anchor_forecast(self) -> np.ndarray:
         """The forecast from the window ending at the anchor (the ring before this lost tick is pushed)."""
-        order = (self._head + np.arange(self.input_size)) % self.input_size
-        m = self._mask[order]
-        v = np.where(m[:, None] > 0, self._vals[order], self._anchor[None, :])
+        L = self.input_size
+        order = (self._head + np.arange(L)) % L
+        # the window as a stream of its own (ticks before the stream start are not received)
+        pos, rec = self._vals[order], self._mask[order] > 0
+        rec[: max(L - self._n, 0)] = False
+        v, m = anchor_windows(pos, rec, np.array([L - 1]), L, self.fill)
         self.forwards += 1
-        return self._forecast_windows(v[None], m[None])[0]
+        return self._forecast_windows(v, m)[0]
 
     def _lost_table(self, horizon: int) -> np.ndarray:
         if self._anchor is None:
@@ -104,7 +127,8 @@ class ForecastPeer(Estimator):
         pos = stream.trial.frames[:, SCHEMA.psm_position]
         if not len(anchors):
             return np.zeros((0, self.horizon, N_TARGETS))
-        vals, mask = anchor_windows(pos, np.asarray(stream.received, bool), anchors, self.input_size)
+        vals, mask = anchor_windows(pos, np.asarray(stream.received, bool), anchors, self.input_size,
+                                    self.fill)
         return self._forecast_windows(vals, mask)
 
     def _estimate(self, stream: ReceivedStream) -> np.ndarray:

@@ -29,7 +29,7 @@ import torch
 
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream
-from tipcast.peers.forecast import ForecastPeer
+from tipcast.peers.forecast import FILLS, ForecastPeer
 
 #: registry name -> neuralforecast model class name
 MODELS = {"peer-informer": "Informer", "peer-nhits": "NHITS", "peer-patchtst": "PatchTST",
@@ -63,10 +63,12 @@ class NFPeer(ForecastPeer):
     name = "peer-nf"
 
     def __init__(self, model: str = "NHITS", input_size: int = 48, horizon: int = 32, max_steps: int = 800,
-                 windows_batch_size: int = 64, seed: int = 0, num_threads: int = 1,
+                 windows_batch_size: int = 64, seed: int = 0, num_threads: int = 1, fill: str = "anchor",
                  name: str | None = None) -> None:
         if model not in MODELS.values():
             raise ValueError(f"model must be one of {', '.join(MODELS.values())}, got {model!r}")
+        if fill not in FILLS:
+            raise ValueError(f"fill must be one of {', '.join(FILLS)}, got {fill!r}")
         if min(input_size, horizon, max_steps, windows_batch_size, num_threads) < 1:
             raise ValueError("input_size, horizon, max_steps, windows_batch_size, num_threads must be >= 1")
         self.model = model
@@ -76,6 +78,7 @@ class NFPeer(ForecastPeer):
         self.windows_batch_size = windows_batch_size
         self.seed = seed
         self.num_threads = num_threads
+        self.fill = fill
         self.name = name or {v: k for k, v in MODELS.items()}[model]
 
     def build(self) -> Any:
@@ -88,7 +91,9 @@ class NFPeer(ForecastPeer):
             kw["n_series"] = 1
         return getattr(nfm, self.model)(
             h=self.horizon, input_size=self.input_size, loss=MSE(), scaler_type="standard",
-            max_steps=self.max_steps, batch_size=32, windows_batch_size=self.windows_batch_size,
+            # 8 series a step: neuralforecast builds every window of a step's series before it samples the
+            # 64 it trains on, which costs more than the step itself on one thread (32: ~4x slower)
+            max_steps=self.max_steps, batch_size=8, windows_batch_size=self.windows_batch_size,
             inference_windows_batch_size=1024, random_seed=self.seed, accelerator="cpu", devices=1,
             enable_progress_bar=False, logger=False, enable_checkpointing=False, enable_model_summary=False,
             **kw)
@@ -109,8 +114,8 @@ class NFPeer(ForecastPeer):
                 "nf_": nf}
 
     def _fitted_params(self) -> dict[str, Any]:
-        return {"model": self.model, "max_steps": self.max_steps, "fit_seconds": round(self.fit_seconds_, 1),
-                "train_trials": self.train_trials_}
+        return {"model": self.model, "fill": self.fill, "max_steps": self.max_steps,
+                "fit_seconds": round(self.fit_seconds_, 1), "train_trials": self.train_trials_}
 
     def _forecast_windows(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(n, L, 6) metres + (n, L) mask -> (n, H, 6) metres: each axis a univariate window."""
