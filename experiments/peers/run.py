@@ -66,15 +66,16 @@ def tick_time_us(est, stream) -> dict:
         times[lost], 99)) if lost.any() else None}
 
 
-def peer(name: str, tiny: bool, max_steps: int):
-    """A peer by name (a tipcast registry name too, e.g. damped-velocity as a check of the traces)."""
+def peer(name: str, tiny: bool, max_steps: int, suffix: str = "", scaler: str = "standard"):
+    """A peer by name (a tipcast registry name too, e.g. damped-velocity as a check of the traces);
+    ``suffix`` tells a variant's rows apart (e.g. a longer budget)."""
     from tipcast.peers import make_peer
 
     if not name.startswith("peer-"):
         return make_estimator(name)
     if name.startswith("peer-kalman"):  # tiny: a fixed (q, r), the grid costs half a minute of filterpy
         return make_peer(name, q=1e-9, r=1e-12) if tiny else make_peer(name)
-    return make_peer(name, max_steps=3 if tiny else max_steps)
+    return make_peer(name, max_steps=3 if tiny else max_steps, name=name + suffix, scaler_type=scaler)
 
 
 #: validation user C's conditions (trace seed 0) that choose a forecasting peer's gap fill
@@ -111,7 +112,7 @@ def run(args: argparse.Namespace) -> list[dict]:
     code = commit()
     rows = []
     for name in args.peers:
-        est = peer(name, args.tiny, args.max_steps)
+        est = peer(name, args.tiny, args.max_steps, args.suffix, args.scaler)
         t0 = time.perf_counter()
         fit_estimator(est, fit_streams(split.train), split)
         fit_s = time.perf_counter() - t0
@@ -198,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--conditions", default=",".join(CONDITIONS))
     p.add_argument("--traces", type=int, default=5)
     p.add_argument("--max-steps", type=int, default=800, help="optimisation steps (tipcast's default: 800)")
+    p.add_argument("--scaler", default="standard", help="neuralforecast scaler_type (identity: the default)")
+    p.add_argument("--suffix", default="", help="appended to each neuralforecast peer's name (a variant)")
     p.add_argument("--coverage", default="", help="peers to wrap by the conformal bound (comma-separated)")
     p.add_argument("--own", default="peer-kalman-cv,peer-kalman-ca",
                    help="peers whose bound uses feedback 'own' (the default's); the others 'reference'")

@@ -2,7 +2,7 @@
 
 What a user of neuralforecast would do: one global univariate model over every (trial, axis) series of
 the training users' recordings (the 6 PSM coordinates, in mm), ``NeuralForecast(models=[M(h=H,
-input_size=L, loss=MSE(), scaler_type="standard", ...)], freq=1).fit(df)``, each model's own default
+input_size=L, loss=MSE(), scaler_type=self.scaler_type, ...)], freq=1).fit(df)``, each model's own default
 architecture and learning rate, the budget of tipcast's default training (``max_steps`` 800 optimisation
 steps of 64 windows) and no tuning. The recordings are whole (the truth): a forecaster is trained on
 recorded trajectories; the packet loss only enters at inference (``tipcast.peers.forecast``: how a
@@ -64,7 +64,7 @@ class NFPeer(ForecastPeer):
 
     def __init__(self, model: str = "NHITS", input_size: int = 48, horizon: int = 32, max_steps: int = 800,
                  windows_batch_size: int = 64, seed: int = 0, num_threads: int = 1, fill: str = "anchor",
-                 name: str | None = None) -> None:
+                 scaler_type: str = "standard", name: str | None = None) -> None:
         if model not in MODELS.values():
             raise ValueError(f"model must be one of {', '.join(MODELS.values())}, got {model!r}")
         if fill not in FILLS:
@@ -79,6 +79,7 @@ class NFPeer(ForecastPeer):
         self.seed = seed
         self.num_threads = num_threads
         self.fill = fill
+        self.scaler_type = scaler_type  # per-window TemporalNorm ("identity": the models' own default)
         self.name = name or {v: k for k, v in MODELS.items()}[model]
 
     def build(self) -> Any:
@@ -90,7 +91,7 @@ class NFPeer(ForecastPeer):
         if self.model == "TSMixerx":
             kw["n_series"] = 1
         return getattr(nfm, self.model)(
-            h=self.horizon, input_size=self.input_size, loss=MSE(), scaler_type="standard",
+            h=self.horizon, input_size=self.input_size, loss=MSE(), scaler_type=self.scaler_type,
             # 8 series a step: neuralforecast builds every window of a step's series before it samples the
             # 64 it trains on, which costs more than the step itself on one thread (32: ~4x slower)
             max_steps=self.max_steps, batch_size=8, windows_batch_size=self.windows_batch_size,
@@ -114,7 +115,8 @@ class NFPeer(ForecastPeer):
                 "nf_": nf}
 
     def _fitted_params(self) -> dict[str, Any]:
-        return {"model": self.model, "fill": self.fill, "max_steps": self.max_steps,
+        return {"model": self.model, "fill": self.fill, "scaler_type": self.scaler_type,
+                "max_steps": self.max_steps,
                 "fit_seconds": round(self.fit_seconds_, 1), "train_trials": self.train_trials_}
 
     def _forecast_windows(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
