@@ -82,13 +82,13 @@ def peer(name: str, tiny: bool, max_steps: int, suffix: str = "", scaler: str = 
 FILL_CONDITIONS = ("c1", "c4", "b1")
 
 
-def choose_fill(est, split, tiny: bool) -> dict:
+def choose_fill(est, split, tiny: bool, conds: tuple[str, ...] = FILL_CONDITIONS) -> dict:
     """Set ``est.fill`` to the fill with the lowest lost-step RMSE on validation user C (pooled over
     ``FILL_CONDITIONS``, one trace): the one choice made after training, never on a test user. The fill is
     how the window is read at inference, not what ``fit`` learnt, so it is set without refitting."""
     from tipcast.peers.forecast import FILLS
 
-    conds = FILL_CONDITIONS[:1] if tiny else FILL_CONDITIONS
+    conds = conds[:1] if tiny else conds
     scores = {}
     for fill in FILLS:
         est.fill = fill
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> list[dict]:
         t0 = time.perf_counter()
         fit_estimator(est, fit_streams(split.train), split)
         fit_s = time.perf_counter() - t0
-        chosen = choose_fill(est, split, args.tiny) if hasattr(est, "fill") else {}
+        chosen = choose_fill(est, split, args.tiny, args.fill_conditions) if hasattr(est, "fill") else {}
         safety = None
         if name in args.coverage:
             seeds = CAL_SEEDS[:1] if args.tiny else CAL_SEEDS[:args.cal_seeds]
@@ -153,7 +153,8 @@ def committed_default() -> tuple[dict, dict]:
     rmse = {r["estimator"].split(" ")[0]: r for r in
             json.loads((FULL / "rmse_lost_by_condition.json").read_text())["rows"]}
     cov = {r["condition"]: r["coverage_lost_pct"] / 100 for r in
-           json.loads((FULL / "safety_coverage.json").read_text())["rows"] if r["estimator"] == DEFAULT}
+           json.loads((FULL / "safety_coverage.json").read_text())["rows"]
+           if r["estimator"].split(" ")[0] == DEFAULT}
     return rmse, cov
 
 
@@ -161,6 +162,9 @@ def table(rows: list[dict], committed: bool = True) -> str:
     """Markdown: per condition tipcast's default, the best peer, their ratio, and every peer's RMSE
     (``committed``: with tipcast's committed JIGSAWS numbers; not beside synthetic ones)."""
     rmse, cov = committed_default() if committed else ({}, {})
+    # a run with fewer traces than the protocol's 5 is a row of its own, labelled (K=n): other traces
+    rows = [{**r, "estimator": r["estimator"] + ("" if r["traces"] == 5 or not committed else
+                                                  f" (K={r['traces']})")} for r in rows]
     conds = [c for c in CONDITIONS if any(r["condition"] == c for r in rows)]
     names = list(dict.fromkeys(r["estimator"] for r in rows))
     cell = {(r["estimator"], r["condition"]): r for r in rows}
@@ -172,13 +176,21 @@ def table(rows: list[dict], committed: bool = True) -> str:
         line(f"tipcast default ({DEFAULT}, committed)", [f"{rmse[DEFAULT][c]:.3f}" for c in conds])
     for n in names:
         line(n, [f"{cell[(n, c)]['rmse_lost_mm']:.3f}" if (n, c) in cell else "" for c in conds])
-    peers = [n for n in names if n.startswith("peer-")]
+    peers = [n for n in names if n.startswith("peer-") and "(K=" not in n]
     best = {c: min((cell[(n, c)] for n in peers if (n, c) in cell), key=lambda r: r["rmse_lost_mm"],
                    default=None) for c in conds}
     if DEFAULT in rmse and peers:
         line("best peer", [best[c]["estimator"] if best[c] else "" for c in conds])
         line("**default / best peer**", [f"{rmse[DEFAULT][c] / best[c]['rmse_lost_mm']:.2f}" if best[c]
                                          else "" for c in conds])
+    for n in names:  # a K < 5 peer is paired with damped velocity on its own traces
+        ref = "damped-velocity" + n[n.index(" (K="):] if "(K=" in n and n.startswith("peer-") else None
+        if ref in names:
+            line(f"{n} / {ref}", [f"{cell[(n, c)]['rmse_lost_mm'] / cell[(ref, c)]['rmse_lost_mm']:.2f}"
+                                  if (n, c) in cell and (ref, c) in cell else "" for c in conds])
+    if DEFAULT in rmse and "damped-velocity" in rmse:
+        line(f"{DEFAULT} / damped-velocity (committed, K=5)",
+             [f"{rmse[DEFAULT][c] / rmse['damped-velocity'][c]:.2f}" for c in conds])
     covs = [n for n in names if any(cell.get((n, c), {}).get("coverage_lost") is not None for c in conds)]
     if covs:
         lines += ["", "95 % bound, coverage of the lost steps (%):", "",
@@ -200,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--traces", type=int, default=5)
     p.add_argument("--max-steps", type=int, default=800, help="optimisation steps (tipcast's default: 800)")
     p.add_argument("--scaler", default="standard", help="neuralforecast scaler_type (identity: the default)")
+    p.add_argument("--fill-conditions", default=",".join(FILL_CONDITIONS),
+                   help="user C's conditions that choose the gap fill (Informer: b1 only, for its cost)")
     p.add_argument("--suffix", default="", help="appended to each neuralforecast peer's name (a variant)")
     p.add_argument("--coverage", default="", help="peers to wrap by the conformal bound (comma-separated)")
     p.add_argument("--own", default="peer-kalman-cv,peer-kalman-ca",
@@ -209,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--table", action="store_true", help="only render OUT/rows.jsonl")
     p.add_argument("--tiny", action="store_true", help="synthetic, 3 training steps, 1 trace, 2 conditions")
     args = p.parse_args(argv)
-    for key in ("peers", "conditions", "coverage", "own"):
+    for key in ("peers", "conditions", "coverage", "own", "fill_conditions"):
         setattr(args, key, [x for x in getattr(args, key).split(",") if x])
     if args.tiny:
         try:
