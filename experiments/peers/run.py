@@ -203,6 +203,20 @@ def table(rows: list[dict], committed: bool = True) -> str:
     return "\n".join(lines)
 
 
+def timing_table(rows: list[dict]) -> str:
+    """Per estimator: fit wall time, per-tick step cost on one thread, the gap fill chosen on user C."""
+    first = {}
+    for r in rows:
+        first.setdefault((r["estimator"], r["traces"]), r)
+    lines = ["| estimator | traces | fit (s, wall, shared CPU) | step mean (µs) | lost tick p99 (µs) "
+             "| fill (user C) |", "|---|---|---|---|---|---|"]
+    for (name, k), r in first.items():
+        p99 = "" if r.get("tick_lost_p99_us") is None else f"{r['tick_lost_p99_us']:.0f}"
+        lines.append(f"| {name} | {k} | {r['fit_s']:.0f} | {r['tick_mean_us']:.0f} | {p99} | "
+                     f"{r.get('fill', '')} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default="../shared/data/jigsaws")
@@ -241,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
         run(args)
     rows = [json.loads(x) for x in (Path(args.out) / "rows.jsonl").read_text().splitlines() if x.strip()]
     print(table(rows, committed=not args.tiny))
+    print()
+    print(timing_table(rows))
     return 0
 
 
