@@ -20,13 +20,14 @@ NAMES = ("peer-kalman-cv", "peer-kalman-ca", "peer-nhits", "peer-patchtst", "pee
          "peer-tsmixer")
 
 
-def make_peer(name: str, **params: Any) -> Estimator:
-    """A fresh (unfitted) peer by name, e.g. ``make_peer("peer-nhits", max_steps=800)``."""
-    if name in ("peer-kalman-cv", "peer-kalman-ca"):
-        return PeerKalman(order=2 if name.endswith("cv") else 3, **params)
-    if name not in MODELS:
-        raise KeyError(f"unknown peer {name!r}; expected one of {', '.join(NAMES)}")
-    return NFPeer(MODELS[name], **params)
+def make_peer(peer: str, **params: Any) -> Estimator:
+    """A fresh (unfitted) peer by registry name, e.g. ``make_peer("peer-nhits", max_steps=800)`` (``name=``
+    among ``params`` renames it, e.g. for a variant)."""
+    if peer in ("peer-kalman-cv", "peer-kalman-ca"):
+        return PeerKalman(order=2 if peer.endswith("cv") else 3, **params)
+    if peer not in MODELS:
+        raise KeyError(f"unknown peer {peer!r}; expected one of {', '.join(NAMES)}")
+    return NFPeer(MODELS[peer], **params)
 
 
 __all__ = ["NAMES", "NFPeer", "PeerKalman", "make_peer"]
