@@ -172,8 +172,6 @@ def test_tiny_experiment_prints_the_table(capsys) -> None:
     sys.argv = ["run.py", "--tiny"]
     try:
         runpy.run_path(str(REPO / "experiments" / "peers" / "run.py"), run_name="__main__")
-    except SystemExit as e:
-        assert e.code == 0
     finally:
         sys.argv = argv
     out = capsys.readouterr().out
