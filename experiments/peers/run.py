@@ -253,9 +253,14 @@ def main(argv: list[str] | None = None) -> int:
     if not args.table:
         run(args)
     rows = [json.loads(x) for x in (Path(args.out) / "rows.jsonl").read_text().splitlines() if x.strip()]
-    print(table(rows, committed=not args.tiny))
-    print()
-    print(timing_table(rows))
+    text = table(rows, committed=not args.tiny) + "\n\n" + timing_table(rows)
+    print(text)
+    if args.table:  # the committed rendering beside the rows
+        codes = ", ".join(sorted({r["code"] for r in rows}))
+        (Path(args.out) / "results.md").write_text(
+            f"# Peers side by side (issue 31)\n\nRendered by `python experiments/peers/run.py --table` from "
+            f"`rows.jsonl` (code {codes}); what was run and why: experiments/peers/README.md.\n\n"
+            f"RMSE (mm) on the lost steps, Knot_Tying test users E, I:\n\n{text}\n")
     return 0
 
 
