@@ -15,6 +15,7 @@ Needs the extra: ``pip install 'tipcast[peers]'``.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import subprocess
@@ -121,7 +122,12 @@ def run(args: argparse.Namespace) -> list[dict]:
             seeds = CAL_SEEDS[:1] if args.tiny else CAL_SEEDS[:args.cal_seeds]
             feedback = "own" if name in args.own else "reference"
             t0 = time.perf_counter()
-            bound = calibrate_bound(est, split, 0.05, seeds=seeds, feedback=feedback)
+            # feedback "reference" exists only where calibrate_bound still takes the option (later code keeps
+            # "own" alone): then every peer gets "own"
+            if "feedback" in inspect.signature(calibrate_bound).parameters:
+                bound = calibrate_bound(est, split, 0.05, seeds=seeds, feedback=feedback)
+            else:
+                bound, feedback = calibrate_bound(est, split, 0.05, seeds=seeds), "own"
             safety = Safety(alpha=0.05, preset={id(est): bound})
             cal_s, cal = time.perf_counter() - t0, {"feedback": feedback, "cal_seeds": list(seeds)}
         timing = tick_time_us(est, make_streams(split.test[:1], "c3", [0])[0])
