@@ -6,8 +6,8 @@ input_size=L, loss=MSE(), scaler_type=self.scaler_type, ...)], freq=1).fit(df)``
 architecture and learning rate, the budget of tipcast's default training (``max_steps`` 800 optimisation
 steps of 64 windows) and no tuning. The recordings are whole (the truth): a forecaster is trained on
 recorded trajectories; the packet loss only enters at inference (``tipcast.peers.forecast``: how a
-window's own gaps are filled). No early stopping: nothing is chosen on any user, so no user but the
-training ones is seen by ``fit``; the runner scores validation user C separately, for information.
+window's own gaps are filled). No early stopping: ``fit`` sees the training users only; the one
+choice made after it, the window's gap fill, is made on validation user C by the runner.
 
 Inference goes through the trained torch module directly (neuralforecast's ``predict`` wants a DataFrame
 per call, far too slow per tick): the window is normalised by the model's own ``TemporalNorm`` exactly as
