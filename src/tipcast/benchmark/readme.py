@@ -145,6 +145,25 @@ def targets_block(results: Path) -> str:
             + markdown(["issue", "target", "measured", ""], target_rows(results)))
 
 
+def peers_table(path: Path) -> str:
+    """tipcast's default (``combined``, the committed full run) beside the best peer of each condition (the
+    lowest lost-step RMSE among the K = 5 rows of ``docs/results/peers/rows.jsonl``), and their ratio."""
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    full = json.loads((path.parent.parent / "full/tables/rmse_lost_by_condition.json").read_text())["rows"]
+    default = next(r for r in full if r["estimator"].startswith("combined"))
+    conds = list(dict.fromkeys(r["condition"] for r in rows))
+    best = {c: min((r for r in rows if r["condition"] == c and r["estimator"].startswith("peer-")
+                    and r["traces"] >= 5), key=lambda r: r["rmse_lost_mm"]) for c in conds}
+    body = [["tipcast default (combined)", *(fmt(default[c], 3) for c in conds)],
+            ["best peer", *(fmt(best[c]["rmse_lost_mm"], 3) for c in conds)],
+            ["which peer", *(best[c]["estimator"].removeprefix("peer-") for c in conds)],
+            ["default / best peer", *(fmt(default[c] / best[c]["rmse_lost_mm"], 2) for c in conds)]]
+    codes = ", ".join(sorted({r["code"] for r in rows}))
+    return (f"From `docs/results/peers/{path.name}` (`python experiments/peers/run.py`, code {codes}) and "
+            "`docs/results/full` — RMSE (mm) on lost steps, K = 5, same traces:\n\n"
+            + markdown(["", *conds], body))
+
+
 #: block name -> (renderer, file under docs/results/)
 BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "baselines": (evaluate_table, "baselines/results.json"),
@@ -163,6 +182,7 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "louo-folds": (benchmark_table, "louo/tables/ratio_by_fold.json"),
     "louo-coverage": (coverage_table, "louo/tables/safety_coverage.json"),
     "targets": (targets_block, "."),
+    "peers": (peers_table, "peers/rows.jsonl"),
 }
 
 
