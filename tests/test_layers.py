@@ -24,8 +24,8 @@ LAYERS = {
     "peers": 6.2,  # the optional peers (tipcast[peers]) are estimators; nothing in the core imports them
     "estimators": 6,
     "neural": 5,
-    "objectives": 4.5,
-    "validation": 4.2,  # the schemas of files read back (pydantic); reads the models' parameter schema  # the objective reads the models' parameter schema (tipcast.models.params)
+    "objectives": 4.5,  # the objective reads the models' parameter schema (tipcast.models.params)
+    "validation": 4.2,  # the schemas of files read back (pydantic); reads the models' parameter schema
     "protocol": 4, "models": 4,
     "network": 3,
     "kinematics": 2,
