@@ -36,7 +36,7 @@ TINY = {
 
 #: folders other engineers own; their run.py may follow other conventions, so only a ``--tiny`` they declare
 #: is run here
-OTHERS = ("rates", "bridge_1khz", "results_unchanged", "peers")
+OTHERS = ("rates", "bridge_1khz", "results_unchanged", "peers", "import_hour")
 
 
 def _run(script: Path, capsys) -> str:

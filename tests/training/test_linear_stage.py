@@ -125,7 +125,7 @@ def test_resume_with_another_model_setting_says_so(tmp_path) -> None:
     trials = short_trials(3, T=250)
     train(_config(model_params={"d_model": 8, "linear_ticks": 0}), trials[:2], trials[2:], tmp_path,
           resume=False, progress=False)
-    with pytest.raises(ValueError, match="fresh --out"):
+    with pytest.raises(ValueError, match="linear_ticks.*another --out"):
         train(_config(max_steps=4), trials[:2], trials[2:], tmp_path, resume=True, progress=False)
 
 

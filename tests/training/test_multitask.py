@@ -79,7 +79,7 @@ def test_multitask_checkpoint_evaluates_on_each_task_separately(two_tasks) -> No
 def test_resume_on_other_tasks_is_refused(two_tasks, tmp_path) -> None:
     splits, out, _ = two_tasks
     a = splits["SynA"]
-    with pytest.raises(ValueError, match=r"was trained on tasks \['SynA', 'SynB'\], not \['SynA'\]"):
+    with pytest.raises(ValueError, match=r"data.tasks: \['SynA', 'SynB'\] there, \['SynA'\] now"):
         train(_config(max_steps=6), a.train, a.val, out, resume=True, progress=False)
 
 

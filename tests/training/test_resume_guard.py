@@ -45,7 +45,7 @@ def test_only_the_same_run_is_resumed(tmp_path, trials) -> None:
                       ({"objective": {"alpha": 0.1}}, "objective.alpha: None there, 0.1 now")):
         with pytest.raises(ValueError, match=f"{field}.*--force-new"):
             train(_cfg(**kw), trials[:2], trials[2:], tmp_path, progress=False)
-    with pytest.raises(ValueError, match="data.sha256"):  # other trials: other data
+    with pytest.raises(ValueError, match=r"data\.(trials|sha256)"):  # other trials: other data
         train(_cfg(), trials[1:3], trials[3:], tmp_path, progress=False)
     assert resume_mismatch({"config": _cfg().to_dict()}, _cfg(), data) is None  # an old run: no data stored
 

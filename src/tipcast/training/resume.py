@@ -52,7 +52,7 @@ def data_fingerprint(train_trials: Sequence[Trial], val_trials: Sequence[Trial])
 def _first_difference(old: Any, new: Any, name: str) -> tuple[str, Any, Any] | None:
     """The first (dotted) field where ``old`` and ``new`` differ, with both values."""
     if isinstance(old, dict) and isinstance(new, dict):
-        for k in sorted(set(old) | set(new)):
+        for k in dict.fromkeys([*old, *new]):  # in the stored order: the data's tasks before its hash
             d = _first_difference(old.get(k), new.get(k), f"{name}.{k}")
             if d is not None:
                 return d
