@@ -174,6 +174,7 @@ BLOCKS: dict[str, tuple[Callable[[Path], str], str]] = {
     "full-safety-every": (every_estimator_table, "full/tables/safety_every_estimator.json"),
     "latency": (latency_table, "combined/latency_kt_s0_deferred.json"),
     "latency-own": (latency_table, LATENCY),
+    "pipeline-latency": (latency_table, "pipeline/latency.json"),
     "safety-own": (evaluate_safety_table, "safety/kt_eval_head_kt_s0.json"),
     "safety-own-classical": (evaluate_safety_table, "safety/kt_eval_own_classical.json"),
     "cross-task-ratios": (benchmark_table, "cross-task/tables/ratio_to_best_classical.json"),
