@@ -45,7 +45,7 @@ CASES = {
     "extra_weight": (lambda ck: ck["model_state"].update(bogus=torch.zeros(3)),
                      r"'bogus' is \(3,\) in the file"),
     # a forged size would allocate terabytes: refused from the meta-device build, before any allocation
-    "huge_model": (lambda ck: ck.update(model_params={**ck["model_params"], "d_model": 10**5, "d_ff": 10**5}),
+    "huge_model": (lambda ck: ck.update(model_params={**ck["model_params"], "d_model": 8192, "d_ff": 32768}),
                    "do not fit the model its config builds"),
 }
 

@@ -19,6 +19,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 P = TypeVar("P", bound=BaseModel)
 
 
+# Upper bounds on every size: a checkpoint is read back from disk, and a forged e_layers = 10^7 would
+# otherwise take hours to build even on the meta device (found by tests/test_readers_fuzz.py).
 class Params(BaseModel):
     """Base of every tipcast config: unknown keys are errors, values are validated on assignment too."""
 
@@ -54,13 +56,13 @@ class Shared(Params):
     """What every model gets: the closed-form linear stage under it (``tipcast.neural.linear_stage``)."""
 
     #: ticks the linear stage sees (0 = none; checkpoints without the key: 0, see ``NeuralEstimator``)
-    linear_ticks: int = Field(16, ge=0)
+    linear_ticks: int = Field(16, ge=0, le=4096)
     #: extra taps of the linear stage, as lags before the anchor (each in [linear_ticks, seq_len - 1]);
     #: meant for a longer window and horizon (checkpoints without the key: none)
     linear_far: tuple[int, ...] = ()
     #: a second linear map for windows whose last ``linear_gate`` ticks all arrived (0 = one map;
     #: checkpoints without the key: 0)
-    linear_gate: int = Field(0, ge=0)
+    linear_gate: int = Field(0, ge=0, le=4096)
 
     @model_validator(mode="after")
     def _stage(self) -> Shared:
@@ -79,18 +81,18 @@ def _heads_divide(d_model: int, n_heads: int, owner: str) -> None:
 class InformerArch(Params):
     """The Informer's architecture (``InformerConfig`` adds the window geometry)."""
 
-    d_model: int = Field(48, ge=1)
-    n_heads: int = Field(4, ge=1)
-    e_layers: int = Field(2, ge=1)
-    d_layers: int = Field(1, ge=1)
-    d_ff: int = Field(96, ge=1)
+    d_model: int = Field(48, ge=1, le=8192)
+    n_heads: int = Field(4, ge=1, le=64)
+    e_layers: int = Field(2, ge=1, le=64)
+    d_layers: int = Field(1, ge=1, le=64)
+    d_ff: int = Field(96, ge=1, le=32768)
     attention: Literal["prob", "full"] = "prob"  # self-attention kind (cross-attention is always full)
     factor: float = Field(5.0, gt=0)  # c in u = ⌈c·ln L⌉
     dropout: float = Field(0.0, ge=0, lt=1)
     distil: bool = True
     pos_aware_lambda: float = Field(0.0, ge=0)  # λ1 of M_pos = M + λ1·eᵀWe (0: plain ProbSparse)
-    err_dim: int = Field(6, ge=1)
-    max_len: int = Field(512, ge=1)  # size of the positional table
+    err_dim: int = Field(6, ge=1, le=64)
+    max_len: int = Field(512, ge=1, le=65536)  # size of the positional table
 
     @model_validator(mode="after")
     def _consistent(self) -> InformerArch:
@@ -107,34 +109,34 @@ class InformerParams(InformerArch, Shared):
 class RecurrentParams(Shared):
     """RNN / LSTM / GRU (``RecurrentBaseline``); the width per cell gives similar parameter counts."""
 
-    d_model: int = Field(64, ge=1)
-    n_layers: int = Field(2, ge=1)
+    d_model: int = Field(64, ge=1, le=8192)
+    n_layers: int = Field(2, ge=1, le=64)
     dropout: float = Field(0.0, ge=0, lt=1)
 
 
 class LSTMParams(RecurrentParams):
-    d_model: int = Field(72, ge=1)
+    d_model: int = Field(72, ge=1, le=8192)
 
 
 class GRUParams(RecurrentParams):
-    d_model: int = Field(84, ge=1)
+    d_model: int = Field(84, ge=1, le=8192)
 
 
 class RNNParams(RecurrentParams):
-    d_model: int = Field(144, ge=1)
+    d_model: int = Field(144, ge=1, le=8192)
 
 
 class TCNParams(Shared):
-    d_model: int = Field(56, ge=1)
-    kernel: int = Field(3, ge=2)
+    d_model: int = Field(56, ge=1, le=8192)
+    kernel: int = Field(3, ge=2, le=64)
     dropout: float = Field(0.0, ge=0, lt=1)
 
 
 class TransformerParams(Shared):
-    d_model: int = Field(56, ge=1)
-    n_heads: int = Field(4, ge=1)
-    n_layers: int = Field(3, ge=1)
-    d_ff: int = Field(112, ge=1)
+    d_model: int = Field(56, ge=1, le=8192)
+    n_heads: int = Field(4, ge=1, le=64)
+    n_layers: int = Field(3, ge=1, le=64)
+    d_ff: int = Field(112, ge=1, le=32768)
     dropout: float = Field(0.0, ge=0, lt=1)
 
     @model_validator(mode="after")
