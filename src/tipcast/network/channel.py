@@ -12,13 +12,13 @@ writes them; their latency and jitter feature columns are therefore zero.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.signal import lfilter
 
 from tipcast.kinematics.trial import Trial
-from tipcast.network.conditions import CONDITIONS, study_matrix
+from tipcast.network.conditions import CONDITIONS, BurstGapConfig, study_matrix
 from tipcast.network.delay import DelayConfig
 from tipcast.network.loss import LossModel
 from tipcast.network.stream import FEATURE_NAMES, ReceivedStream, trace_rng
@@ -42,6 +42,10 @@ class ChannelConfig:
     deadline_s: float | None = None
     name: str = ""
     warning: str = ""  # shown by the CLI (e.g. the study matrix's fixed 50 % loss)
+    #: a preset read in time (``"c3@time"``): its burst and gap lengths are durations at the protocol's
+    #: 30 Hz (packets / 30 s), so at another rate each period holds rate / 30 times as many packets.
+    #: ``loss`` is then the preset at 30 Hz, and ``loss_at(rate)`` the one a trial at that rate meets.
+    in_time: BurstGapConfig | None = None
 
     def __post_init__(self) -> None:
         if self.deadline_s is not None and self.deadline_s < 0:
@@ -56,6 +60,19 @@ class ChannelConfig:
     def key(self) -> str:
         return self.name or repr(self)
 
+    def _at_30(self) -> ChannelConfig:
+        """This config with ``loss`` filled in from ``in_time`` at 30 Hz (what analytic summaries read)."""
+        return replace(self, loss=self.loss_at(PACKET_INTERVAL_S))
+
+    def loss_at(self, interval_s: float) -> LossModel | None:
+        """The loss model a stream with one packet per ``interval_s`` meets: ``loss``, or for a condition in
+        time the preset with its period lengths scaled from packets at 30 Hz to packets at this rate."""
+        if self.in_time is None:
+            return self.loss
+        c, s = self.in_time, PACKET_INTERVAL_S / interval_s
+        return BurstGapConfig(c.burst_density, c.gap_density, max(1.0, c.burst_length * s),
+                              max(1.0, c.gap_length * s)).model()
+
 
 def resolve_condition(condition: str | ChannelConfig) -> ChannelConfig:
     """A preset id ("c1".."b3"), ``"matrix PB PG"`` (the study's T), a tc-style string, or a config."""
@@ -67,7 +84,12 @@ def resolve_condition(condition: str | ChannelConfig) -> ChannelConfig:
     text = condition.strip()
     if text in CONDITIONS:
         return ChannelConfig(loss=CONDITIONS[text].model(), name=text)
+    if text.endswith(TIME_SUFFIX) and text[:-len(TIME_SUFFIX)] in CONDITIONS:
+        preset = CONDITIONS[text[:-len(TIME_SUFFIX)]]
+        return ChannelConfig(loss=preset.model(), name=text, in_time=preset)
     words = text.split()
+    if words and words[0] == "burstgap":
+        return ChannelConfig(loss=None, name=text, in_time=_burstgap_in_ms(condition, words[1:]))._at_30()
     if words and words[0] == "matrix":
         if len(words) != 3:
             raise ValueError(f"condition {condition!r}: expected 'matrix P_B P_G' (two probabilities)")
@@ -77,10 +99,30 @@ def resolve_condition(condition: str | ChannelConfig) -> ChannelConfig:
             raise ValueError(f"condition {condition!r}: P_B and P_G must be numbers in (0, 1]") from None
         return ChannelConfig(loss=study_matrix(pb, pg), name=text, warning=STUDY_MATRIX_WARNING)
     if not words or words[0] not in ("loss", "drop", "delay", "netem", "deadline", "distribution"):
-        raise ValueError(f"unknown condition {condition!r}: expected one of {', '.join(CONDITIONS)}, "
+        raise ValueError(f"unknown condition {condition!r}: expected one of {', '.join(CONDITIONS)} (per "
+                         f"packet; add {TIME_SUFFIX} for its lengths in time, e.g. c3{TIME_SUFFIX}), "
                          "'matrix P_B P_G', or a netem string such as 'loss state 5% 30% 10% 20% 1%'")
     spec = parse_tc(text)
     return ChannelConfig(loss=spec.loss, delay=spec.delay, deadline_s=spec.deadline_s, name=text)
+
+
+#: ``"c3@time"``: the preset's burst and gap lengths read as durations (PROTOCOL.md v3), not packets
+TIME_SUFFIX = "@time"
+
+def _burstgap_in_ms(condition: str, args: list[str]) -> BurstGapConfig:
+    """``burstgap BD GD BURSTms GAPms``: the protocol's four numbers with the lengths as durations."""
+    usage = f"condition {condition!r}: expected 'burstgap BURST_DENSITY GAP_DENSITY BURST_MS GAP_MS', " \
+            "e.g. 'burstgap 0.5 0.85 200ms 200ms'"
+    if len(args) != 4 or not all(a.endswith("ms") for a in args[2:]):
+        raise ValueError(usage)
+    try:
+        bd, gd, b_ms, g_ms = float(args[0]), float(args[1]), float(args[2][:-2]), float(args[3][:-2])
+    except ValueError:
+        raise ValueError(usage) from None
+    if not (b_ms >= 1e3 * PACKET_INTERVAL_S and g_ms >= 1e3 * PACKET_INTERVAL_S):
+        raise ValueError(f"condition {condition!r}: burst and gap durations must be >= one 30 Hz packet "
+                         f"({1e3 * PACKET_INTERVAL_S:.2f} ms)")
+    return BurstGapConfig(bd, gd, b_ms / 1e3 / PACKET_INTERVAL_S, g_ms / 1e3 / PACKET_INTERVAL_S)
 
 
 STUDY_MATRIX_WARNING = ("the study's verbatim matrix T(P_B, P_G) is a cycle S1->S2->S3->S4->S1 whose "
@@ -109,7 +151,8 @@ class ChannelTrace:
 def _simulate(cfg: ChannelConfig, n: int, rng: np.random.Generator,
               interval_s: float = PACKET_INTERVAL_S) -> ChannelTrace:
     # Loss first, then delay: adding a delay to a condition leaves its loss pattern unchanged.
-    lost = np.zeros(n, dtype=bool) if cfg.loss is None else np.asarray(cfg.loss.sample(n, rng), dtype=bool)
+    loss = cfg.loss_at(interval_s)
+    lost = np.zeros(n, dtype=bool) if loss is None else np.asarray(loss.sample(n, rng), dtype=bool)
     send = np.arange(n) * interval_s  # one packet per tick, at the trial's rate
     delay = np.zeros(n) if cfg.delay is None else cfg.delay.sample(n, rng)
     arrival = np.where(lost, np.nan, send + delay)
