@@ -86,6 +86,12 @@ class BenchmarkConfig:
     train_task: str | None = None  # cross-task: train (and validate) on this task ...
     test_task: str | None = None  # ... and test on this one
     louo: bool = False  # the 8 leave-one-user-out folds instead of the protocol split
+    # several --data, one rate, named users (kinematics.sources); left out of to_dict at their defaults,
+    # so a benchmark directory written before they existed still resumes
+    extra_data: tuple[str, ...] = ()
+    rate_hz: float | None = None
+    test_users: tuple[str, ...] | None = None
+    val_users: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         if (self.train_task is None) != (self.test_task is None):
@@ -96,6 +102,9 @@ class BenchmarkConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["profile"] = self.profile.to_dict()
+        for key in ("extra_data", "rate_hz", "test_users", "val_users"):
+            if d[key] in ((), [], None):
+                del d[key]
         return json.loads(json.dumps(d))  # tuples -> lists, so it compares equal to what JSON reads back
 
     @property
@@ -104,7 +113,8 @@ class BenchmarkConfig:
             return "built-in synthetic data (tipcast.kinematics.synthetic_task, seed 0)"
         if self.train_task:
             return f"{self.data}: train/val on {self.train_task}, test on {self.test_task}"
-        return f"{self.data}/{self.task}"
+        extra = "".join(f" + {d}" for d in self.extra_data)
+        return f"{self.data}/{self.task}{extra}" + (f" at {self.rate_hz:g} Hz" if self.rate_hz else "")
 
 
 @dataclass(frozen=True)
@@ -132,7 +142,8 @@ class CellKey:
 
 def load_folds(cfg: BenchmarkConfig) -> dict[str, Split]:
     """The folds ``cfg`` runs on (``tipcast.protocol.folds.load_folds``)."""
-    return protocol_folds(cfg.data, cfg.task, cfg.louo, cfg.train_task, cfg.test_task)
+    return protocol_folds(cfg.data, cfg.task, cfg.louo, cfg.train_task, cfg.test_task, cfg.extra_data,
+                          cfg.rate_hz, cfg.test_users, cfg.val_users)
 
 
 # --- plan --------------------------------------------------------------------------------------------------

@@ -18,7 +18,19 @@ from tipcast.benchmark.grid import BenchmarkConfig
 from tipcast.benchmark.profiles import PROFILES, get_profile
 from tipcast.benchmark.run import run_benchmark
 from tipcast.cli.app import app
-from tipcast.cli.options import MAX_SEEDS, bounded, capped_workers, one_of
+from tipcast.cli.options import (
+    MAX_SEEDS,
+    DataOption,
+    RateOption,
+    TaskOption,
+    TestUsersOption,
+    ValUsersOption,
+    bounded,
+    capped_workers,
+    names,
+    one_of,
+    task_list,
+)
 
 
 @app.command("benchmark")
@@ -30,10 +42,11 @@ def benchmark_command(
             "report.md (a rerun resumes it)"
         ),
     ],
-    data: Annotated[
-        Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: built-in synthetic data")
-    ] = None,
-    task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
+    data: DataOption = None,
+    task: TaskOption = None,
+    rate: RateOption = None,
+    test_users: TestUsersOption = None,
+    val_users: ValUsersOption = None,
     train_task: Annotated[
         str | None, typer.Option(help="cross-task: train/validate on this task ...")
     ] = None,
@@ -81,10 +94,18 @@ def benchmark_command(
         prof = dataclasses.replace(prof, seeds=seeds)
     if not ablations:
         prof = dataclasses.replace(prof, ablations=())
+    if rate is not None:
+        bounded(rate, "--rate", 0, 1e5, lo_open=True)
+    if (test_users is None) != (val_users is None):
+        raise typer.BadParameter("give both (the other users train)", param_hint="--test-users/--val-users")
     cfg = BenchmarkConfig(
         profile=prof,
-        data=None if data is None else str(data),
-        task=task,
+        data=str(data[0]) if data else None,
+        extra_data=tuple(str(d) for d in (data or [])[1:]),
+        rate_hz=rate,
+        test_users=None if test_users is None else tuple(names(test_users)),
+        val_users=None if val_users is None else tuple(names(val_users)),
+        task=",".join(task_list(task)),
         train_task=train_task,
         test_task=test_task,
         louo=louo or prof.name == "louo",

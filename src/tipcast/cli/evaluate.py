@@ -5,17 +5,30 @@ from __future__ import annotations
 import functools
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from tipcast.benchmark.evaluate import Safety, iter_cells, report_markdown
 from tipcast.benchmark.evaluate import save_predictions as save_cell_predictions
 from tipcast.cli.app import app
-from tipcast.cli.options import MAX_TRACES, bounded, condition_list, estimator_list, load_split
+from tipcast.cli.options import (
+    MAX_TRACES,
+    Data,
+    DataOption,
+    RateOption,
+    TaskOption,
+    TestUsersOption,
+    ValUsersOption,
+    bounded,
+    condition_list,
+    estimator_list,
+    load_data,
+)
 from tipcast.estimators import make_estimator
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import write_json, write_text
+from tipcast.neural.checkpoint import check_rate, load_checkpoint, trained_rate
 from tipcast.protocol.streams import FIT_CONDITIONS
 from tipcast.safety.calibration import checkpoint_calibration
 
@@ -25,9 +38,11 @@ ALL_CONDITIONS = "c1,c2,c3,c4,c5,c6,b1,b2,b3"
 
 @app.command("evaluate")
 def evaluate_command(
-    data: Annotated[Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: built-in "
-                                              "synthetic data")] = None,
-    task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
+    data: DataOption = None,
+    task: TaskOption = None,
+    rate: RateOption = None,
+    test_users: TestUsersOption = None,
+    val_users: ValUsersOption = None,
     estimators: Annotated[str, typer.Option(help="comma-separated registry names ('' with --checkpoint: "
                                             "only the neural models)")] = ALL_ESTIMATORS,
     conditions: Annotated[str, typer.Option(help="comma-separated preset ids or tc-style strings "
@@ -52,6 +67,9 @@ def evaluate_command(
         "--combined/--no-combined", help="with --checkpoint: also score the row `combined` (the online "
                                          "combination of the model and damped velocity; its "
                                          "weights' settings fitted on the validation user)")] = True,
+    resample: Annotated[bool, typer.Option(
+        "--resample", help="with --checkpoint: resample the data to the rate the checkpoint was trained at "
+                           "(else data at another rate are refused)")] = False,
 ) -> None:
     """Fit each estimator on the training users and score it on the test users under each loss condition.
 
@@ -68,7 +86,8 @@ def evaluate_command(
     wants_bound = intervals is not None or governor
     bounds = [checkpoint_calibration(c) for c in checkpoint or []] if wants_bound else []
     neural = [NeuralEstimator.from_checkpoint(c) for c in checkpoint or []]
-    split = load_split(data, task)
+    d = _load(checkpoint or [], resample, data, task, rate, test_users, val_users)
+    split = d.split
     safety = None
     if intervals is not None or governor:
         level = 0.95 if intervals is None else intervals
@@ -93,9 +112,11 @@ def evaluate_command(
 
     doc = {
         "command": "tipcast " + " ".join(sys.argv[1:]),
-        "data": "synthetic" if data is None else str(data),
-        "task": task if data is not None else "synthetic",
+        "data": d.label,
+        "task": ",".join(d.tasks) if data else "synthetic",
         "split": {part: list(getattr(split.users, part)) for part in ("train", "val", "test")},
+        "rate_hz": d.rate_hz,
+        "datasets": d.describe()["datasets"],
         "fit_conditions": list(FIT_CONDITIONS),
         "traces": traces,
         "results": results,
@@ -108,3 +129,27 @@ def evaluate_command(
         write_json(doc, out / "results.json")
         write_text(f"`{doc['command']}` (data: {doc['data']})\n\n{report}\n", out / "results.md")
         typer.echo(f"wrote {out / 'results.json'} and {out / 'results.md'}")
+
+
+def _load(checkpoints: list[Path], resample: bool, *args: Any) -> Data:
+    """The data (``load_data(*args)``), at the checkpoints' rate with ``--resample``; data at another rate
+    than a checkpoint's are refused: a model used at another rate than its own is silently wrong."""
+    d = load_data(*args[:2], _checkpoint_rate(checkpoints, args[2], resample), *args[3:])
+    for c in checkpoints:
+        check_rate(c, trained_rate(load_checkpoint(c)), d.rate_hz)
+    return d
+
+
+def _checkpoint_rate(checkpoints: list[Path], rate: float | None, resample: bool) -> float | None:
+    """The rate to load the data at: ``--rate``, or with ``--resample`` the checkpoints' own (one)."""
+    if not resample:
+        return rate
+    if not checkpoints:
+        raise typer.BadParameter("needs --checkpoint (it resamples to the checkpoint's rate; else --rate)",
+                                 param_hint="--resample")
+    rates = sorted({trained_rate(load_checkpoint(c)) for c in checkpoints})
+    if len(rates) > 1 or (rate is not None and rate != rates[0]):
+        raise typer.BadParameter(f"the checkpoints were trained at {', '.join(f'{r:g}' for r in rates)} Hz"
+                                 f"{'' if rate is None else f' and --rate is {rate:g}'}: evaluate each rate "
+                                 "on its own", param_hint="--resample")
+    return rates[0]

@@ -6,12 +6,15 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 
 from tipcast.estimators.registry import NAMES
-from tipcast.kinematics import KinematicsError, Split, Trial, load_or_synthesize, split_by_user
+from tipcast.kinematics import KinematicsError, Split, Trial, load_or_synthesize
+from tipcast.kinematics.sources import Source, load_sources, split_sources
 from tipcast.network import ChannelConfig, TcParseError, parse_tc, resolve_condition
 from tipcast.neural.registry import MODEL_NAMES
 
@@ -138,5 +141,80 @@ def load_trials(data: Path | None, task: str) -> list[Trial]:
         raise typer.BadParameter(str(exc), param_hint="--data") from None
 
 
-def load_split(data: Path | None, task: str) -> Split:
-    return split_by_user(load_trials(data, task))
+# The data options of train, evaluate, benchmark and tune (docs/RECORDINGS.md, "Several datasets")
+DataOption = Annotated[list[Path] | None, typer.Option(
+    "--data", help="a JIGSAWS root (holding <task>/) or a `tipcast import` folder; repeat it to pool "
+                   "several (users that clash become <folder>:<user>); default: built-in synthetic data")]
+TaskOption = Annotated[list[str] | None, typer.Option(
+    "--task", help="task under each JIGSAWS --data (repeat it, or Knot_Tying,Needle_Passing, for several); "
+                   "default Knot_Tying")]
+RateOption = Annotated[float | None, typer.Option(
+    "--rate", help="resample all the data to this rate (Hz); needed when the --data differ in rate")]
+TestUsersOption = Annotated[str | None, typer.Option(
+    "--test-users", help="test users, comma-separated (with --val-users; the rest train), e.g. E,I")]
+ValUsersOption = Annotated[str | None, typer.Option(
+    "--val-users", help="validation users, comma-separated (with --test-users), e.g. C")]
+
+
+def task_list(task: Sequence[str] | str | None) -> list[str]:
+    """``--task`` values (each may be a comma list) -> task names, in order; default Knot_Tying."""
+    items = [task] if isinstance(task, str) else list(task or ["Knot_Tying"])
+    tasks = [t.strip() for item in items for t in item.split(",")]
+    if not all(tasks):
+        raise typer.BadParameter(f"empty task name in {','.join(items)!r} (e.g. Knot_Tying,Needle_Passing)",
+                                 param_hint="--task")
+    if len(set(tasks)) != len(tasks):
+        raise typer.BadParameter(f"a task is named twice in {','.join(items)!r}", param_hint="--task")
+    return tasks
+
+
+@dataclass
+class Data:
+    """What the data options resolved to: the sources, their split and how to name them in a report."""
+
+    sources: list[Source]
+    split: Split
+    tasks: list[str]
+
+    @property
+    def rate_hz(self) -> float:
+        return self.split.train[0].rate_hz
+
+    @property
+    def label(self) -> str:
+        return "synthetic" if self.sources[0].root is None else ", ".join(str(s.root) for s in self.sources)
+
+    def describe(self) -> dict[str, Any]:
+        """For a checkpoint and a report: the rate and units, and each dataset's name, path and hash."""
+        return {"rate_hz": self.rate_hz, "units": self.sources[0].describe()["units"],
+                "datasets": [s.describe() for s in self.sources],
+                "split": {k: list(getattr(self.split.users, k)) for k in ("train", "val", "test")}}
+
+
+def load_data(data: Sequence[Path] | Path | None, task: Sequence[str] | str | None = None,
+              rate: float | None = None, test_users: str | None = None, val_users: str | None = None) -> Data:
+    """The data options of a command, loaded and split; any problem is one line naming the option."""
+    roots = [data] if isinstance(data, Path | str) else list(data or [])
+    tasks = task_list(task)
+    if rate is not None:
+        bounded(rate, "--rate", 0, 1e5, lo_open=True)
+    if not roots and len(tasks) > 1:
+        raise typer.BadParameter(f"{len(tasks)} tasks need --data (the built-in synthetic data is one task)",
+                                 param_hint="--task")
+    try:
+        sources = load_sources(roots, tasks, rate_hz=rate)
+    except KinematicsError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--data") from None
+    test = None if test_users is None else names(test_users)
+    val = None if val_users is None else names(val_users)
+    try:
+        split = split_sources(sources, test, val)
+    except KinematicsError as exc:  # the message names the option (--test-users, a manifest's split)
+        raise typer.BadParameter(str(exc), param_hint="--test-users/--val-users" if test_users or val_users
+                                 else "--data") from None
+    return Data(sources, split, tasks)
+
+
+def load_split(data: Sequence[Path] | Path | None, task: Sequence[str] | str | None = "Knot_Tying",
+               **kw: Any) -> Split:
+    return load_data(data, task, **kw).split

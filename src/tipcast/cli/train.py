@@ -8,15 +8,28 @@ from typing import Annotated
 import typer
 
 from tipcast.cli.app import app
-from tipcast.cli.options import MAX_MINUTES, MAX_SEED, MAX_STEPS, MAX_THREADS, bounded, load_split, model_name
+from tipcast.cli.options import (
+    MAX_MINUTES,
+    MAX_SEED,
+    MAX_STEPS,
+    MAX_THREADS,
+    Data,
+    DataOption,
+    RateOption,
+    TaskOption,
+    TestUsersOption,
+    ValUsersOption,
+    bounded,
+    load_data,
+    model_name,
+)
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.io import private_dir, run_lock, write_json
-from tipcast.kinematics import KinematicsError
+from tipcast.kinematics import Split
 from tipcast.protocol.streams import fit_streams
 from tipcast.runtime.pipeline import Pipeline
 from tipcast.safety.calibration import CALIBRATION_FILE, calibrate_bound, save_calibration
 from tipcast.training import TrainConfig, train
-from tipcast.training.data import load_tasks, parse_tasks
 from tipcast.training.error_head import fit_checkpoint_head, supports_error_head
 from tipcast.training.resume import clear_run, data_fingerprint, resume_checkpoint
 
@@ -26,11 +39,11 @@ def train_command(
     out: Annotated[Path, typer.Option(help="run directory: best.pt, last.pt (resumed when present), "
                                       "config.json, history.json")],
     model: Annotated[str, typer.Option(help="informer | lstm | gru | rnn | tcn | transformer")] = "informer",
-    data: Annotated[Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: built-in "
-                                              "synthetic data")] = None,
-    task: Annotated[str, typer.Option(help="task folder under --data; several, comma-separated (Knot_Tying,"
-                                      "Needle_Passing): train on each one's training users, validate on "
-                                      "each one's user C")] = "Knot_Tying",
+    data: DataOption = None,
+    task: TaskOption = None,
+    rate: RateOption = None,
+    test_users: TestUsersOption = None,
+    val_users: ValUsersOption = None,
     config: Annotated[Path | None, typer.Option(help="training config, JSON or TOML (TrainConfig fields)")
                       ] = None,
     seed: Annotated[int | None, typer.Option(help="run seed (torch, numpy, training traces)")] = None,
@@ -49,7 +62,10 @@ def train_command(
 ) -> None:
     """Train a neural estimator on users B, D, F, G, H and choose it on user C (test users E, I untouched).
 
-    Example: tipcast train --out runs/informer --data ../shared/data/jigsaws --task Knot_Tying
+    Several --data or --task pool their training users (each split on its own unless --test-users and
+    --val-users say); the checkpoint records the rate, units and datasets it was trained on.
+
+    Example: tipcast train --out runs/informer --data ../shared/data/jigsaws --task Knot_Tying,Needle_Passing
     """
     # a bad config file, option or task raises a ValueError naming it (one line, exit code 2: cli.errors),
     # before the run directory is touched
@@ -57,11 +73,9 @@ def train_command(
     cfg = TrainConfig.load(config) if config is not None else TrainConfig()
     cfg = cfg.with_overrides(source="command-line options", model=model, seed=seed,
                              max_minutes=max_minutes, max_steps=max_steps, num_threads=threads)
-    tasks = parse_tasks(task)
-    try:
-        train_trials, val_trials = load_tasks(data, tasks)
-    except KinematicsError as exc:  # a data folder that is not JIGSAWS: name the option, like every command
-        raise typer.BadParameter(str(exc), param_hint="--data") from None
+    # a data folder that is not JIGSAWS, a bad split or rate: one line naming the option, like every command
+    d = load_data(data, task, rate, test_users, val_users)
+    train_trials, val_trials = d.split.train, d.split.val
     bounded(cfg.max_steps, "--max-steps", 1, MAX_STEPS)
     bounded(cfg.max_minutes, "--max-minutes", 0, MAX_MINUTES, lo_open=True)
     bounded(cfg.num_threads, "--threads", 1, MAX_THREADS)
@@ -73,11 +87,12 @@ def train_command(
         elif resume:  # before config.json is written: a refused resume leaves OUT as it was
             resume_checkpoint(out, cfg, data_fingerprint(train_trials, val_trials))
         write_json(cfg.to_dict(), out / "config.json")
-        res = train(cfg, train_trials, val_trials, out, resume=resume and not force_new)
+        res = train(cfg, train_trials, val_trials, out, resume=resume and not force_new,
+                    recording=d.describe())
         write_json(res.history, out / "history.json")
         if error_head and supports_error_head(out):
             fit_checkpoint_head(out, train_trials, seed=cfg.seed)
-        _calibrate(out, data, tasks[0])
+        _calibrate(out, d)
     capped = " (stopped by the wall-clock cap: not reproducible)" if res.stopped_by == "time" else ""
     head = " with its error head" if error_head and supports_error_head(out) else ""
     typer.echo(f"{model}: best validation score {res.best_score:.4f} (model RMSE / prior RMSE on lost "
@@ -86,13 +101,22 @@ def train_command(
                f"{head} (error bound: {out / CALIBRATION_FILE})")
 
 
-def _calibrate(out: Path, data: Path | None, task: str) -> None:
+def _first_task(d: Data) -> Split:
+    """The split restricted to the first task of the first --data (where each part has trials of it),
+    else the whole split."""
+    task = d.split.train[0].task
+    parts = [[t for t in getattr(d.split, k) if t.task == task] for k in ("train", "val", "test")]
+    return Split(*parts, users=d.split.users) if all(parts) else d.split
+
+
+def _calibrate(out: Path, d: Data) -> None:
     """The checkpoint carries the error bound of the (first) task it was trained on, calibrated on that
-    task's user C only, for ``tipcast evaluate --intervals`` and the live path."""
-    split = load_split(data, task)
+    task's validation users only, for ``tipcast evaluate --intervals`` and the live path."""
+    split = _first_task(d)
+    task = split.train[0].task
     est = NeuralEstimator.from_checkpoint(out).fit(fit_streams(split.train))
     save_calibration(out / CALIBRATION_FILE, calibrate_bound(est, split),
-                     task if data is not None else "synthetic", split)
+                     task if d.sources[0].root is not None else "synthetic", split)
     # the whole patient side beside it, so that Pipeline.from_checkpoint(out) needs no data: the network
     # with its gate and mean learnt from the training users, this calibration and the governor's limits
     Pipeline.from_checkpoint(out, split.train + split.val + split.test, combined=False).save(out)
@@ -101,10 +125,11 @@ def _calibrate(out: Path, data: Path | None, task: str) -> None:
 @app.command("fit-head")
 def fit_head_command(
     checkpoint: Annotated[Path, typer.Option(help="a `tipcast train` run directory")],
-    data: Annotated[Path | None, typer.Option(help="JIGSAWS root (holding <task>/); default: built-in "
-                                              "synthetic data")] = None,
-    task: Annotated[str, typer.Option(help="the task(s) the checkpoint was trained on (as given to train)")
-                    ] = "Knot_Tying",
+    data: DataOption = None,
+    task: TaskOption = None,
+    rate: RateOption = None,
+    test_users: TestUsersOption = None,
+    val_users: ValUsersOption = None,
     seed: Annotated[int, typer.Option(help="the head's seed")] = 0,
 ) -> None:
     """Fit a trained checkpoint's error head on the training users and recalibrate its bound on user C.
@@ -119,13 +144,10 @@ def fit_head_command(
     if not supports_error_head(checkpoint):
         raise typer.BadParameter(f"{checkpoint}: its network has no output projection for an error head "
                                  "(only the Informer has one)", param_hint="--checkpoint")
-    tasks = parse_tasks(task)
-    try:
-        train_trials, _ = load_tasks(data, tasks)
-    except KinematicsError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--data") from None
+    d = load_data(data, task, rate, test_users, val_users)  # the data options as given to train
+    train_trials = d.split.train
     with run_lock(checkpoint):  # not while a `train` writes the same run
         fit_checkpoint_head(checkpoint, train_trials, seed=seed)
-        _calibrate(checkpoint, data, tasks[0])
+        _calibrate(checkpoint, d)
     typer.echo(f"{checkpoint}: error head fitted on {len(train_trials)} training trials; error bound "
                f"recalibrated -> {checkpoint / CALIBRATION_FILE}")

@@ -16,6 +16,11 @@ from tipcast.cli.options import (
     MAX_STEPS,
     MAX_THREADS,
     MAX_TRIALS,
+    DataOption,
+    RateOption,
+    TaskOption,
+    TestUsersOption,
+    ValUsersOption,
     bounded,
     load_split,
     model_name,
@@ -45,8 +50,11 @@ def tune_command(
                                                 "a postgresql+psycopg://… URL shares one study between "
                                                 "machines")] = None,
     study: Annotated[str | None, typer.Option(help="study name (default tipcast-MODEL)")] = None,
-    data: Annotated[Path | None, typer.Option(help="JIGSAWS root; default: built-in synthetic data")] = None,
-    task: Annotated[str, typer.Option(help="task folder under --data")] = "Knot_Tying",
+    data: DataOption = None,
+    task: TaskOption = None,
+    rate: RateOption = None,
+    test_users: TestUsersOption = None,
+    val_users: ValUsersOption = None,
     config: Annotated[Path | None, typer.Option(help="base training config (JSON or TOML); the search "
                                                 "overrides its model size, window, horizon and lr")] = None,
     max_steps: Annotated[int, typer.Option(min=1, help="training steps per trial")] = 600,
@@ -79,7 +87,7 @@ def tune_command(
     base = base.with_overrides(source="command-line options", model=model, max_steps=max_steps,
                                eval_every=max(1, max_steps // 6), num_threads=threads,
                                max_minutes=max_minutes)
-    split = load_split(data, task)
+    split = load_split(data, task, rate=rate, test_users=test_users, val_users=val_users)
     st = tune(model, split, out, trials, base=base, storage=storage, study_name=study, timeout_s=timeout,
               seed=seed, force_new=force_new)
     done = [t for t in st.trials if t.value is not None]

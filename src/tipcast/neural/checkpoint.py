@@ -86,6 +86,18 @@ class ProjectionSchema(FileSchema):
         return self
 
 
+class RecordingSchema(FileSchema):
+    """What the checkpoint was trained on: the rate (Hz), the units, the datasets (name, path, sha256...)."""
+
+    rate_hz: Positive
+    units: dict[str, str]
+    datasets: list[dict[str, Any]] = []
+
+
+#: a checkpoint written before it recorded its rate was trained on JIGSAWS' (or the synthetic set's) 30 Hz
+LEGACY_RATE_HZ = 30.0
+
+
 class CheckpointFile(FileSchema):
     """What every reader of a checkpoint needs (``NeuralEstimator.from_checkpoint``, export, the trainer's
     resume reads more: ``RESUME_KEYS``). The model's parameters and the config are validated by their own
@@ -101,6 +113,7 @@ class CheckpointFile(FileSchema):
     tasks: list[str] | None = None
     error_head: dict[str, Any] | None = None
     projection: ProjectionSchema | None = None
+    recording: RecordingSchema | None = None
 
     @field_validator("model_name")
     @classmethod
@@ -225,6 +238,22 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
     except ValueError as exc:
         raise CheckpointError(str(exc)) from None
     return payload
+
+
+def trained_rate(payload: dict[str, Any]) -> float:
+    """The rate (Hz) a loaded checkpoint was trained at (``LEGACY_RATE_HZ`` when it does not say)."""
+    rec = payload.get("recording")
+    return float(rec["rate_hz"]) if isinstance(rec, dict) else LEGACY_RATE_HZ
+
+
+def check_rate(path: Path | str, trained_hz: float, data_hz: float,
+               fix: str = "give --resample to resample the data to {hz} Hz") -> None:
+    """A ``CheckpointError`` when data at ``data_hz`` meet a model trained at ``trained_hz``: its velocity
+    gains, windows and horizons are in ticks of its own rate, so at another rate it would be silently
+    wrong. ``fix`` (``{hz}``: the trained rate) says what to do instead."""
+    if abs(trained_hz - data_hz) > 1e-6 * trained_hz:
+        raise CheckpointError(f"{path}: trained at {trained_hz:g} Hz, the data are at {data_hz:g} Hz; "
+                              f"{fix.format(hz=f'{trained_hz:g}')}")
 
 
 def check_resumable(payload: dict[str, Any], path: Path | str) -> dict[str, Any]:

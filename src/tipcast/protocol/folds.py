@@ -4,16 +4,27 @@ and cross-task folds (train and validate on one task, test the same users' trial
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 
 import numpy as np
 
 from tipcast.kinematics import load_or_synthesize, load_task, louo_folds, split_by_user
+from tipcast.kinematics.sources import load_sources, pooled, split_sources
 from tipcast.kinematics.splits import Split
 
 
 def load_folds(data: str | None, task: str = "Knot_Tying", louo: bool = False, train_task: str | None = None,
-               test_task: str | None = None) -> dict[str, Split]:
-    """fold id -> Split: ``"protocol"`` or ``"louo-<test user>"``; ``data=None`` is the synthetic set."""
+               test_task: str | None = None, extra_data: Sequence[str] = (), rate_hz: float | None = None,
+               test_users: Sequence[str] | None = None, val_users: Sequence[str] | None = None
+               ) -> dict[str, Split]:
+    """fold id -> Split: ``"protocol"`` or ``"louo-<test user>"``; ``data=None`` is the synthetic set.
+    Several data folders, tasks (``task`` a comma list), a rate or named users go through
+    ``kinematics.sources`` (one folder and task without them: the same trials and split as before)."""
+    if train_task is None and (extra_data or rate_hz is not None or test_users or "," in task):
+        sources = load_sources([d for d in (data, *extra_data) if d is not None], task.split(","), rate_hz)
+        if louo:
+            return {f"louo-{s.users.test[0]}": s for s in louo_folds(pooled(sources))}
+        return {"protocol": split_sources(sources, test_users, val_users)}
     if train_task is None:
         trials = load_or_synthesize(data, task)
         if louo:

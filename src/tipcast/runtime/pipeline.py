@@ -48,6 +48,7 @@ from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.kinematics.splits import PROTOCOL_SPLIT, Split, UserSplit
 from tipcast.kinematics.trial import Trial
+from tipcast.neural.checkpoint import check_rate, load_checkpoint, trained_rate
 from tipcast.protocol.streams import fit_streams
 from tipcast.runtime.packet import Packet
 from tipcast.runtime.persist import Decoder, Encoder, PersistError, decode_estimator, encode_estimator
@@ -164,6 +165,9 @@ class Pipeline:
                 raise ValueError(f"{path}: trained on {trained_on}, and its gate and limits are learnt from "
                                  f"those training users: give data=ROOT (and task=) or trials=")
         split = _split(trials, data, task, PROTOCOL_SPLIT)
+        # a model at another rate than its own is silently wrong (its windows are in ticks): refused
+        check_rate(path, trained_rate(load_checkpoint(path)), split.train[0].rate_hz,
+                   "pass trials resampled to {hz} Hz (kinematics.recordings.resample)")
         neural = _load_neural(path, backend).fit(fit_streams(split.train))
         if combined is not False:
             est: Estimator = make_estimator("combined", neural=neural)

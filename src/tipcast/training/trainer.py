@@ -54,6 +54,7 @@ from tqdm.auto import tqdm
 
 from tipcast.io import private_dir
 from tipcast.kinematics.augment import speed_augmented
+from tipcast.kinematics.recordings.dataset import UNITS
 from tipcast.kinematics.trial import Trial
 from tipcast.neural.checkpoint import BEST, LAST, save_checkpoint
 from tipcast.neural.features import FeatureStats
@@ -318,6 +319,7 @@ class _Run:
                  out_dir: Path, ck: dict[str, Any] | None, prior: DampedPrior | None, progress: bool,
                  data: dict[str, Any] | None = None) -> None:
         self.cfg, self.train_trials, self.out_dir, self.data = cfg, train_trials, out_dir, data
+        self.recording: dict[str, Any] | None = None
         self.params = model_params(cfg.model, cfg.model_params)
         self.setup = _Setup.from_checkpoint(ck) if ck is not None else _Setup.fit(cfg, train_trials, prior)
         self.proj = make_projection(self.setup.proj_params)
@@ -359,6 +361,7 @@ class _Run:
             "optim_state": self.opt.state_dict(), "sched_state": self.sched.state_dict(),
             **self.run.to_dict(),
             "rng": rng_state(), "config": self.cfg.to_dict(), "data": self.data, "tasks": self.tasks,
+            "recording": self.recording,
             "stats": s.stats.to_dict(),
             "prior": s.prior.to_dict(), "projection": s.proj_params, "linear_stage": s.linear_report})
 
@@ -410,13 +413,15 @@ class _Run:
 
 def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[Trial], out_dir: Path | str,
           resume: bool = True, progress: bool = True, prior: DampedPrior | None = None,
-          on_checkpoint: Callable[[int, float], None] | None = None) -> TrainResult:
+          on_checkpoint: Callable[[int, float], None] | None = None,
+          recording: dict[str, Any] | None = None) -> TrainResult:
     """Train ``cfg.model`` on ``train_trials`` (and their replays at ``cfg.speed_augment``), choose on
     ``val_trials``; checkpoints in ``out_dir``.
 
     ``on_checkpoint(step, score)`` runs after each evaluation's ``last.pt`` is written, with that
     evaluation's validation score: tests stop a run there to resume it, ``tipcast tune`` prunes a trial
-    there (an exception it raises leaves a resumable run behind).
+    there (an exception it raises leaves a resumable run behind). ``recording``: the checkpoint's rate,
+    units and datasets (default: the trials' rate, SI), checked at use (``neural.checkpoint.check_rate``).
     """
     out_dir = private_dir(out_dir)
     data = data_fingerprint(train_trials, val_trials)  # resumed only by a run of the same config and data
@@ -425,6 +430,8 @@ def train(cfg: TrainConfig, train_trials: Sequence[Trial], val_trials: Sequence[
     configure_threads(cfg.num_threads)
     seed_everything(cfg.seed)
     r = _Run(cfg, train_trials, val_trials, out_dir, ck, prior, progress, data)
+    r.recording = recording or {"rate_hz": float(train_trials[0].rate_hz), "units": dict(UNITS),
+                                "datasets": []}
     run = r.run
     t0, start_step, session_t0 = time.perf_counter() - run.elapsed, run.step, time.perf_counter()
     r.model.train()

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from tipcast.kinematics.recordings.grid import Segment, segment_trial
 from tipcast.kinematics.recordings.recording import RecordingError
@@ -76,17 +77,89 @@ def write_manifest(out: Path, manifest: dict[str, Any]) -> None:
     (out / MANIFEST).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
 
 
+#: a manifest is a few MB even for thousands of trials; one larger is not one (and is not read whole)
+MAX_MANIFEST_BYTES = 64 << 20
+_Name = Field(min_length=1, max_length=200)
+
+
+class _Schema(BaseModel):
+    # strict: a string is not a number; keys not named here are kept (a newer writer may add fields)
+    model_config = ConfigDict(strict=True, extra="allow")
+
+
+class TrialEntry(_Schema):
+    """What the reader needs of one ``trials`` entry (``segment_entry`` writes more)."""
+
+    name: str = _Name
+    user: str = Field(max_length=200)
+    task: str = _Name
+    ticks: int = Field(ge=1)
+    file: str = _Name
+    skill: str = ""
+    grs: float | None = Field(default=None, allow_inf_nan=False)
+
+
+class SplitEntry(_Schema):
+    """The optional ``split``: test and validation users (the rest train unless ``train`` names them)."""
+
+    model_config = ConfigDict(strict=True, extra="forbid")
+    test: list[str] = Field(min_length=1)
+    val: list[str] = Field(min_length=1)
+    train: list[str] | None = None
+
+
+class Manifest(_Schema):
+    format: str
+    version: int
+    rate_hz: float = Field(gt=0, le=1e6, allow_inf_nan=False)
+    trials: list[TrialEntry]
+    split: SplitEntry | None = None
+
+
+def _first_problem(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    where = ".".join(str(x) for x in err["loc"]) or "top level"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{where}: {err['msg']}{more}"
+
+
 def read_manifest(root: Path) -> dict[str, Any]:
+    """``root``'s manifest, validated (``Manifest``): any bad file is one RecordingError line naming it."""
     path = root / MANIFEST
     try:
+        if path.stat().st_size > MAX_MANIFEST_BYTES:
+            raise RecordingError(f"{path}: {path.stat().st_size} bytes, larger than any manifest")
         doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise RecordingError(f"{path}: not a readable manifest ({e})") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise RecordingError(f"{path}: not a readable manifest ({type(e).__name__}: {e})") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT or not isinstance(doc.get("trials"), list):
         raise RecordingError(f"{path}: not a {FORMAT} manifest (written by `tipcast import`)")
     if doc.get("version") != VERSION:
         raise RecordingError(f"{path}: dataset version {doc.get('version')!r}; this tipcast reads {VERSION}")
+    try:
+        Manifest.model_validate(doc)
+    except ValidationError as e:
+        raise RecordingError(f"{path}: not a usable manifest: {_first_problem(e)}") from None
+    _check_files(doc, path)
     return doc
+
+
+def _check_files(doc: dict[str, Any], path: Path) -> None:
+    """Trial files stay inside the dataset folder (a forged ``../../etc/passwd`` is refused), names unique."""
+    seen: set[str] = set()
+    for i, entry in enumerate(doc["trials"]):
+        rel = Path(entry["file"])
+        if rel.is_absolute() or ".." in rel.parts:
+            raise RecordingError(f"{path}: trials.{i}.file {entry['file']!r} is outside the dataset folder")
+        if entry["name"] in seen:
+            raise RecordingError(f"{path}: trials.{i}: trial {entry['name']!r} listed twice")
+        seen.add(entry["name"])
+
+
+def manifest_split(root: Path | str) -> dict[str, list[str]] | None:
+    """The manifest's ``split`` (test, val and maybe train users), or None when it has none."""
+    split = read_manifest(Path(root)).get("split")
+    return None if split is None else {k: list(v) for k, v in split.items() if v is not None}
 
 
 def _columns(table: pa.Table, path: Path) -> dict[tuple[str, str], np.ndarray]:
