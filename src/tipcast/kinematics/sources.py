@@ -4,13 +4,13 @@
   those tasks; a one-task dataset serves any task) or, with no ``--data`` at all, the built-in synthetic set.
 - Users: a user id found in two sources names two people (lab A's ``B`` is not JIGSAWS' ``B``), so where
   ids clash each clashing source's users and trial names become ``<source>:<id>`` (the source is its folder
-  name, numbered when two folders share one). Two tasks of one JIGSAWS root share their users (the same
-  surgeons), so they never clash.
+  name, numbered when two folders share one; all of that source's users, so that they read alike). Two
+  tasks of one JIGSAWS root share their users (the same surgeons), so they never clash.
 - Rate: all trials must share one. Sources at different rates are refused in one line naming each rate,
   unless a rate is given (``--rate HZ``): then every trial is resampled to it (``recordings.resample``).
 - Split: ``--test-users`` / ``--val-users`` name them over all sources (the rest train). Without them each
   source is split on its own and the parts pooled: its manifest's ``split`` when it has one, else the
-  protocol's (``split_by_user``: JIGSAWS' users, or by position), or, in a recording without users (every
+  protocol's (JIGSAWS' users; by position when some part of it would be empty), or, in a recording without users (every
   user empty or ``unknown``), by trial (with a warning). So one JIGSAWS root gives exactly today's split.
 """
 
@@ -143,11 +143,13 @@ def _distinct(sources: list[Source]) -> list[Source]:
             owners.setdefault(t.user, set()).add(i)
             names.setdefault(t.name, set()).add(i)
     for i, s in enumerate(sources):
-        s.clash_users = {u for u, o in owners.items() if len(o) > 1 and i in o and u not in NO_USER}
+        clash = sorted(u for u, o in owners.items() if len(o) > 1 and i in o and u not in NO_USER)
+        # all of a clashing source's users, so that one dataset's users are named one way
+        s.clash_users = {t.user for t in s.trials if t.user not in NO_USER} if clash else set()
         s.clash_names = {n for n, o in names.items() if len(o) > 1 and i in o}
-        if s.clash_users:
-            log.warning("users %s of %s are also in another --data: named %s:<user>",
-                        ",".join(sorted(s.clash_users)), s.label, s.label)
+        if clash:
+            log.warning("users %s of %s are also in another --data: its users are named %s:<user>",
+                        ",".join(clash), s.label, s.label)
     return sources
 
 
@@ -195,7 +197,13 @@ def _source_split(s: Source) -> Split:
         return split_by_user(s.trials, users)
     if all(u in NO_USER for u in present):
         return _by_trial(s.trials, s.label)
-    return split_by_user(s.trials, PROTOCOL_SPLIT)
+    p = PROTOCOL_SPLIT
+    if all(set(present) & set(part) for part in (p.train, p.val, p.test)):
+        return split_by_user(s.trials, p)
+    users = positional_split(present)  # other names, or JIGSAWS letters that leave a part empty
+    log.warning("%s: users %s are not JIGSAWS': split by position, train %s, validation %s, test %s", s.label,
+                ",".join(present), ",".join(users.train), ",".join(users.val), ",".join(users.test))
+    return split_by_user(s.trials, users)
 
 
 def split_sources(sources: Sequence[Source], test_users: Sequence[str] | None = None,

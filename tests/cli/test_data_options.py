@@ -1,0 +1,77 @@
+"""The data options of train / evaluate / benchmark / tune (several --data, --rate, --test-users,
+--val-users) and the checkpoint's rate (--resample, export --rate): each mistake one line, exit code 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from tests.recordings.datasets import make_dataset
+from typer.testing import CliRunner
+
+from tipcast.cli.main import app
+from tipcast.neural.checkpoint import LEGACY_RATE_HZ, load_checkpoint, trained_rate
+
+torch.set_num_threads(1)
+REPO = Path(__file__).resolve().parents[2]
+CHECKPOINTS = REPO / "tests" / "data" / "checkpoints"
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("data")
+    return make_dataset(root / "lab30", rate=30.0), make_dataset(root / "lab100", rate=100.0, seconds=6.0)
+
+
+def _error(args: list[str]) -> str:
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2, res.output
+    lines = [x for x in res.output.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.output
+    assert "Traceback" not in res.output
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", ["evaluate", "tune", "train", "benchmark"])
+def test_different_rates_one_line(command: str, datasets: tuple[Path, Path], tmp_path: Path) -> None:
+    a, b = datasets
+    out = [] if command == "evaluate" else ["--out", str(tmp_path / "o")]
+    if command == "benchmark":
+        out += ["--report-only"]
+    line = _error([command, "--data", str(a), "--data", str(b), *out])
+    assert "different rates" in line and "30 Hz" in line and "100 Hz" in line and "--rate" in line
+
+
+def test_unknown_user_lists_the_users(datasets: tuple[Path, Path]) -> None:
+    line = _error(["evaluate", "--data", str(datasets[0]), "--test-users", "Z", "--val-users", "C"])
+    assert "unknown user 'Z'" in line and "B, C, D, E, F, G, H, I" in line
+    line = _error(["evaluate", "--data", str(datasets[0]), "--test-users", "E"])
+    assert "go together" in line
+
+
+def test_bad_rate_and_task(datasets: tuple[Path, Path]) -> None:
+    assert "--rate" in _error(["evaluate", "--data", str(datasets[0]), "--rate", "-3"])
+    assert "named twice" in _error(["evaluate", "--task", "Knot_Tying", "--task", "Knot_Tying"])
+
+
+def test_old_checkpoints_are_30_hz() -> None:
+    for name in ("informer", "gru_projection"):
+        assert trained_rate(load_checkpoint(CHECKPOINTS / name)) == LEGACY_RATE_HZ == 30.0
+
+
+def test_checkpoint_at_another_rate_refused_then_resampled(datasets: tuple[Path, Path]) -> None:
+    ck = str(CHECKPOINTS / "informer")
+    base = ["evaluate", "--data", str(datasets[1]), "--checkpoint", ck, "--estimators", "",
+            "--conditions", "c1", "--traces", "1", "--no-combined"]
+    line = _error(base)
+    assert "trained at 30 Hz, the data are at 100 Hz" in line and "--resample" in line
+    res = CliRunner().invoke(app, [*base, "--resample"])
+    assert res.exit_code == 0, res.output
+    assert "informer" in res.output
+
+
+def test_export_rate(tmp_path: Path) -> None:
+    line = _error(["export", "--checkpoint", str(CHECKPOINTS / "informer"), "--rate", "100",
+                   "--out", str(tmp_path / "m.onnx")])
+    assert "trained at 30 Hz" in line
