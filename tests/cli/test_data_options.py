@@ -75,3 +75,29 @@ def test_export_rate(tmp_path: Path) -> None:
     line = _error(["export", "--checkpoint", str(CHECKPOINTS / "informer"), "--rate", "100",
                    "--out", str(tmp_path / "m.onnx")])
     assert "trained at 30 Hz" in line
+
+
+def test_train_on_two_datasets_records_rate_and_datasets(datasets: tuple[Path, Path], tmp_path: Path) -> None:
+    from tipcast import Pipeline
+    from tipcast.kinematics.sources import load_sources, pooled
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text('model_params = { d_model = 8 }\neval_every = 2\nbatch_size = 16\nwarmup_steps = 1\n'
+                   'train_conditions = ["c3"]\nval_conditions = ["c3"]\nnum_threads = 1\n'
+                   '[features]\nseq_len = 12\nlabel_len = 4\nhorizon = 6\n')
+    run = tmp_path / "run"
+    a, b = datasets
+    r = CliRunner().invoke(app, ["train", "--model", "gru", "--config", str(cfg), "--max-steps", "2",
+                                 "--data", str(a), "--data", str(b), "--rate", "50", "--out", str(run)])
+    assert r.exit_code == 0, r.output
+    rec = load_checkpoint(run)["recording"]
+    assert rec["rate_hz"] == 50.0 and rec["units"]["position"] == "m"
+    assert [d["name"] for d in rec["datasets"]] == ["out1", "out2"]
+    assert all(len(d["sha256"]) == 64 and d["rate_hz"] == 50.0 for d in rec["datasets"])
+    assert rec["split"]["val"] == ["out1:C", "out2:C"]
+    line = _error(["evaluate", "--data", str(a), "--checkpoint", str(run), "--estimators", ""])
+    assert "trained at 50 Hz, the data are at 30 Hz" in line
+    trials = pooled(load_sources([a]))
+    with pytest.raises(ValueError, match="trained at 50 Hz, the data are at 30 Hz"):
+        Pipeline.from_checkpoint(run, trials, combined=False)
+    assert Pipeline.from_checkpoint(run, pooled(load_sources([a], rate_hz=50.0)), combined=False)
