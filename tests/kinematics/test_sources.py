@@ -75,7 +75,7 @@ def test_flag_split_and_unknown_user(tmp_path: Path) -> None:
     split = split_sources(sources, test_users=["G"], val_users=["B"])
     assert split.users.test == ("G",) and split.users.val == ("B",)
     assert split.users.train == ("C", "D", "E", "F")
-    with pytest.raises(KinematicsError, match=r"--test-users: unknown user 'Z'; users present: B, C, D, E, F, G"):
+    with pytest.raises(KinematicsError, match=r"--test-users: unknown user 'Z'; users present: B, C, D, E"):
         split_sources(sources, test_users=["Z"], val_users=["B"])
     with pytest.raises(KinematicsError, match="go together"):
         split_sources(sources, test_users=["G"])

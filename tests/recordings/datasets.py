@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 from tests.recordings.helpers import path_at, write_csv
+
 from tipcast.kinematics.recordings.importer import ImportOptions, import_dataset
 from tipcast.kinematics.recordings.mapping import Mapping
 

@@ -10,8 +10,9 @@
   unless a rate is given (``--rate HZ``): then every trial is resampled to it (``recordings.resample``).
 - Split: ``--test-users`` / ``--val-users`` name them over all sources (the rest train). Without them each
   source is split on its own and the parts pooled: its manifest's ``split`` when it has one, else the
-  protocol's (JIGSAWS' users; by position when some part of it would be empty), or, in a recording without users (every
-  user empty or ``unknown``), by trial (with a warning). So one JIGSAWS root gives exactly today's split.
+  protocol's (JIGSAWS' users; by position when some part of it would be empty), or, in a recording
+  without users (every user empty or ``unknown``), by trial (with a warning). So one JIGSAWS root gives
+  exactly today's split.
 """
 
 from __future__ import annotations

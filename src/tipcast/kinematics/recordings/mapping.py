@@ -31,6 +31,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pydantic import BaseModel, ConfigDict, ValidationError
+
 from tipcast.kinematics.recordings.recording import LENGTH_UNITS, TIME_UNITS, RecordingError
 
 Column = str | int
@@ -107,19 +109,49 @@ def _arm(spec: dict[str, Any], where: str) -> ArmColumns:
     return ArmColumns(position=cols.pop("position"), optional=cols)
 
 
+class _MappingFile(BaseModel):
+    """The types of a mapping file's keys (the columns are checked by ``_arm``): strict, so that
+    ``time_unit = ["ms"]`` or ``header = "no"`` is one line naming the key, not a TypeError later."""
+
+    model_config = ConfigDict(strict=True, extra="forbid")
+    time: str | int | None = None
+    time_unit: str = "s"
+    position_unit: str = "m"
+    delimiter: str = "auto"
+    header: bool | None = None
+    files: str | None = None
+    names: str | None = None
+    arms: dict[str, dict[str, Any]] = {}
+    position: Any = None
+    linear_velocity: Any = None
+    orientation: Any = None
+    rotation: Any = None
+    angular_velocity: Any = None
+    gripper: Any = None
+
+
+def _typed(doc: dict[str, Any], path: Path) -> None:
+    known = sorted(_MappingFile.model_fields)
+    unknown = set(doc) - set(known)
+    if unknown:
+        raise RecordingError(f"{path}: unknown keys {sorted(unknown)}; expected {', '.join(known)}")
+    try:
+        _MappingFile.model_validate(doc)
+    except ValidationError as e:
+        err = e.errors()[0]
+        where = ".".join(str(x) for x in err["loc"])
+        raise RecordingError(f"{path}: not a usable mapping: {where}: {err['msg']}") from None
+
+
 def load_mapping(path: Path) -> Mapping:
     """A ``Mapping`` from a TOML file; any bad key or value is a RecordingError naming the file."""
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise RecordingError(f"{path}: mapping file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as e:
         raise RecordingError(f"{path}: not a valid TOML mapping: {e}") from None
-    known = {"time", "time_unit", "position_unit", "delimiter", "header", "files", "names", "arms",
-             "position", *OPTIONAL}
-    unknown = set(doc) - known
-    if unknown:
-        raise RecordingError(f"{path}: unknown keys {sorted(unknown)}; expected {', '.join(sorted(known))}")
+    _typed(doc, path)
     arms = {name: _arm(spec, f"{path}: arms.{name}") for name, spec in doc.get("arms", {}).items()}
     top = {k: doc[k] for k in ("position", *OPTIONAL) if k in doc}
     if top:
