@@ -21,6 +21,7 @@ from tipcast.kinematics.recordings.summary import (
     segment_positions,
     summary_lines,
 )
+from tipcast.kinematics.recordings.trials import parse_trials_by
 
 Opt = typer.Option
 
@@ -81,16 +82,20 @@ MAPPING_OPTS = {
     "user": Opt("--user", help="user label where the names carry none"),
     "rate": Opt("--rate", help="tick rate in Hz (default: the median sample interval); resamples"),
     "pause": Opt("--pause", help="pause threshold in s (default max(0.1 s, 5 ticks))"),
+    "trials_by": Opt("--trials-by", help="several trials per file or bag: gap:S (a gap of more than S s "
+                                         "without samples ends a trial) or topic:NAME (a Bool/Joy topic, "
+                                         "e.g. topic:/console/operator_present: each stretch it is true)"),
 }
 
 
-def _options(task: str | None, user: str | None, rate: float | None, pause: float | None, m: Mapping
-             ) -> ImportOptions:
+def _options(task: str | None, user: str | None, rate: float | None, pause: float | None, m: Mapping,
+             trials_by: str | None = None) -> ImportOptions:
+    parse_trials_by(trials_by)  # a bad spec: one line, before any file is read
     if rate is not None:
         positive(rate, "--rate")
     if pause is not None:
         positive(pause, "--pause")
-    return ImportOptions(mapping=m, task=task, user=user, rate_hz=rate, pause_s=pause)
+    return ImportOptions(mapping=m, task=task, user=user, rate_hz=rate, pause_s=pause, trials_by=trials_by)
 
 
 @app.command("import")
@@ -113,6 +118,7 @@ def import_command(
     user: Annotated[str | None, MAPPING_OPTS["user"]] = None,
     rate: Annotated[float | None, MAPPING_OPTS["rate"]] = None,
     pause: Annotated[float | None, MAPPING_OPTS["pause"]] = None,
+    trials_by: Annotated[str | None, MAPPING_OPTS["trials_by"]] = None,
 ) -> None:
     """Import a recording (CSV/TSV/text, Parquet, ROS bags, JIGSAWS) onto the tick grid as a dataset.
 
@@ -120,7 +126,7 @@ def import_command(
     """
     m = build_mapping(mapping, time, time_unit, unit, arm, velocity, orientation, position, delimiter, header,
                       files, names)
-    opts = _options(task, user, rate, pause, m)
+    opts = _options(task, user, rate, pause, m, trials_by)
     if out.exists() and any(out.iterdir()) and not is_dataset(out):
         raise typer.BadParameter(f"{out} is not empty and not a tipcast dataset; give a new folder",
                                  param_hint="--out")
@@ -152,6 +158,7 @@ def inspect_command(
     user: Annotated[str | None, MAPPING_OPTS["user"]] = None,
     rate: Annotated[float | None, MAPPING_OPTS["rate"]] = None,
     pause: Annotated[float | None, MAPPING_OPTS["pause"]] = None,
+    trials_by: Annotated[str | None, MAPPING_OPTS["trials_by"]] = None,
 ) -> None:
     """Summarise a recording or a dataset: trials, users, duration, rate, jitter, pauses, ranges, problems.
 
@@ -163,7 +170,7 @@ def inspect_command(
     else:
         m = build_mapping(mapping, time, time_unit, unit, arm, velocity, None, position, delimiter, header,
                           files, names)
-        segments, manifest = prepare(src, _options(task, user, rate, pause, m))
+        segments, manifest = prepare(src, _options(task, user, rate, pause, m, trials_by))
         positions = segment_positions(segments)
     for line in summary_lines(manifest, *positions):
         typer.echo(line)

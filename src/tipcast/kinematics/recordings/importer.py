@@ -26,6 +26,7 @@ from tipcast.kinematics.recordings.mapping import Mapping
 from tipcast.kinematics.recordings.names import names_from_path
 from tipcast.kinematics.recordings.recording import Recording, RecordingError, Track, clean
 from tipcast.kinematics.recordings.tables import PARQUET_SUFFIXES, TEXT_SUFFIXES, read_table, table_tracks
+from tipcast.kinematics.recordings.trials import parse_trials_by, trials_of
 from tipcast.kinematics.schema import FIELDS
 from tipcast.kinematics.schema import field as column_slice
 
@@ -39,6 +40,7 @@ class ImportOptions:
     user: str | None = None
     rate_hz: float | None = None
     pause_s: float | None = None
+    trials_by: str | None = None  # several trials per file or bag: "gap:S" or "topic:NAME" (trials.py)
 
 
 def _is_jigsaws(src: Path) -> bool:
@@ -77,6 +79,7 @@ def read_recordings(src: Path, opts: ImportOptions) -> Iterator[Recording]:
         return
     m = opts.mapping
     root = src if src.is_dir() else src.parent
+    split = parse_trials_by(opts.trials_by)
     per_trial: dict[str, Recording] = {}
     for path in _sources(src):
         names = names_from_path(path, root, m.files or m.names, opts.user, opts.task)
@@ -97,8 +100,9 @@ def read_recordings(src: Path, opts: ImportOptions) -> Iterator[Recording]:
             rec.arms[arm] = tr
         rec.notes += notes
         if m.files is None:
-            yield per_trial.pop(names.trial)
-    yield from per_trial.values()
+            yield from trials_of(per_trial.pop(names.trial), split, path)
+    for rec in per_trial.values():
+        yield from trials_of(rec, split, Path(rec.source))
 
 
 def source_hash(src: Path) -> str:
@@ -160,7 +164,8 @@ def prepare(src: Path, opts: ImportOptions) -> tuple[list[Segment], dict[str, An
         "per_trial": reports, "derived": sorted(derived),
         "source": {"path": str(src)},
         "mapping": opts.mapping.to_dict(), "options": {"task": opts.task, "user": opts.user,
-                                                       "rate_hz": opts.rate_hz, "pause_s": opts.pause_s},
+                                                       "rate_hz": opts.rate_hz, "pause_s": opts.pause_s,
+                                                       "trials_by": opts.trials_by},
     }
     return segments, manifest
 
