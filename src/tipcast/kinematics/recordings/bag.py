@@ -56,15 +56,23 @@ def _cdr_offset(raw: bytes, strings: int) -> int:
     return pos + (-(pos - 4)) % 8
 
 
-def _fast(buf: np.ndarray, msgtype: str, n_doubles: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """(stamps ns, doubles) of ``buf`` ((n, size) uint8 CDR messages) in bulk, or None when the bulk layout
-    does not apply."""
-    first = buf[0].tobytes()
+def _layout(first: bytes, msgtype: str, n_doubles: int) -> int | None:
+    """Offset of the doubles in CDR messages laid out as ``first`` (one size: one layout), or None when the
+    bulk layout does not apply."""
     if first[:2] != b"\x00\x01":  # CDR little-endian
         return None
     off = _cdr_offset(first, 2 if msgtype == TRANSFORM else 1)
-    if off + 8 * n_doubles > buf.shape[1]:
-        return None
+    return off if off + 8 * n_doubles <= len(first) else None
+
+
+def _fast(buf: np.ndarray, msgtype: str, n_doubles: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(stamps ns, doubles) of ``buf`` ((n, size) uint8 CDR messages) in bulk, or None when the bulk layout
+    does not apply."""
+    off = _layout(buf[0].tobytes(), msgtype, n_doubles)
+    return None if off is None else _fast_at(buf, off, n_doubles)
+
+
+def _fast_at(buf: np.ndarray, off: int, n_doubles: int) -> tuple[np.ndarray, np.ndarray]:
     sec = buf[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
     nsec = buf[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
     values = buf[:, off:off + 8 * n_doubles].copy().view("<f8")
@@ -95,21 +103,47 @@ def _messages(reader, conn, where: str, bulk: dict | None) -> tuple[np.ndarray, 
     return np.array(logs, np.int64), raws
 
 
+def _agrees(reader, conn, rows: np.ndarray, fast: tuple[np.ndarray, np.ndarray]) -> bool:
+    """The bulk layout's (stamps, values) of ``rows`` are rosbags' own."""
+    for i in range(len(rows)):
+        msg = reader.deserialize(rows[i].tobytes(), conn.msgtype)
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if stamp != fast[0][i] or not np.array_equal(np.array(_values(msg, conn.msgtype)), fast[1][i]):
+            return False
+    return True
+
+
+def _bulk_decoded(reader, conn, cdr: bool, bulk: dict | None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(header stamps ns, log times ns, values) of an mcap topic decoded part by part (``Topic.decoded``),
+    when the bulk layout applies and agrees with rosbags on its first and last message; else None."""
+    topic = bulk.get(conn.topic) if cdr and bulk is not None else None
+    ends = None if topic is None else topic.ends()
+    if ends is None:
+        return None
+    n_doubles = 6 if conn.msgtype == TWIST else 7
+    off = _layout(ends[0].tobytes(), conn.msgtype, n_doubles)
+    rows = np.stack(ends)
+    if off is None or not _agrees(reader, conn, rows, _fast_at(rows, off, n_doubles)):
+        return None
+    logs, stamps, values = bulk.pop(conn.topic).decoded(lambda buf: _fast_at(buf, off, n_doubles))
+    return stamps, logs, values
+
+
 def _decode(reader, conn, where: str, cdr: bool, bulk: dict | None
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(header stamps ns, log times ns, values) of one topic."""
+    done = _bulk_decoded(reader, conn, cdr, bulk)
+    if done is not None:
+        return done
     logs, raws = _messages(reader, conn, where, bulk)
     if len(raws) == 0:
         raise RecordingError(f"{where}, topic {conn.topic}: no messages (empty)")
     n_doubles = 6 if conn.msgtype == TWIST else 7
     fast = _fast(raws, conn.msgtype, n_doubles) if cdr and isinstance(raws, np.ndarray) else None
-    if fast is not None:
-        for i in (0, len(raws) - 1):  # the bulk layout must agree with rosbags' decoder
-            msg = reader.deserialize(raws[i].tobytes(), conn.msgtype)
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            if stamp != fast[0][i] or not np.array_equal(np.array(_values(msg, conn.msgtype)), fast[1][i]):
-                fast = None
-                break
+    ends = np.array([0, len(raws) - 1])
+    if fast is not None and not _agrees(reader, conn, raws[ends], (fast[0][ends], fast[1][ends])):
+        fast = None  # the bulk layout must agree with rosbags' decoder
     if fast is None:
         stamps, rows = [], []
         for i, raw in enumerate(raws):

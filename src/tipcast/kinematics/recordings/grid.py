@@ -145,18 +145,20 @@ def _interp(t: np.ndarray, values: np.ndarray, ticks: np.ndarray, dt: float, kin
     if not inexact.any() and kind != "orientation":  # on the grid already (JIGSAWS): the samples as they are
         return values[np.where(near_hi, j, j - 1)]
     if kind != "linear":
-        exact = values[np.where(near_hi, j, j - 1)]
-        out = exact if kind == "rotation" else np.empty((len(ticks), 9))
-        w = (ticks - lo) / (hi - lo)
+        nearest = np.where(near_hi, j, j - 1)
+        # quaternions: the (n, 4) samples at the ticks are gathered block by block, never whole (an hour
+        # at 1 kHz: 115 MB an arm), beside the (n, 9) matrices that are the output
+        out = values[nearest] if kind == "rotation" else np.empty((len(ticks), 9))
         for start in range(0, len(ticks), BLOCK):  # in blocks: slerp's temporaries stay ~100 MB
             sl = slice(start, start + BLOCK)
             idx = np.flatnonzero(inexact[sl]) + start
             a, b = values[j[idx] - 1], values[j[idx]]
+            w = (ticks[idx] - lo[idx]) / (hi[idx] - lo[idx])
             if kind == "rotation":
-                out[idx] = _matrix(_slerp(_quat(a), _quat(b), w[idx]))
+                out[idx] = _matrix(_slerp(_quat(a), _quat(b), w))
             else:
-                q = exact[sl].copy()
-                q[idx - start] = _slerp(a, b, w[idx])
+                q = values[nearest[sl]]
+                q[idx - start] = _slerp(a, b, w)
                 out[sl] = _matrix(q)
         return out
     # in place, two arrays of the output's size at most (an hour at 1 kHz: 86 MB each)
@@ -196,15 +198,23 @@ def _kept_runs(kept: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _backward_velocity(pos: np.ndarray, rate_hz: float) -> np.ndarray:
-    v = np.zeros_like(pos)
-    v[1:] = (pos[1:] - pos[:-1]) * rate_hz
+    """``(p[k] - p[k-1]) * rate``, 0 at tick 0; in place in the output (no temporaries of its size), the
+    same operations, so the same bits."""
+    v = np.empty_like(pos)
+    v[0] = 0.0
+    np.subtract(pos[1:], pos[:-1], out=v[1:])
+    v[1:] *= rate_hz
     return v
 
 
-def grid(rec: Recording, rate_hz: float | None = None, pause_s: float | None = None
+def grid(rec: Recording, rate_hz: float | None = None, pause_s: float | None = None, consume: bool = False
          ) -> tuple[list[Segment], GridReport]:
-    """``rec``'s segments on the tick grid, and what was done (see the module docstring)."""
+    """``rec``'s segments on the tick grid, and what was done (see the module docstring). ``consume``:
+    empty ``rec.arms`` and free each arm's samples once it is on the grid (an hour of a two-arm bag at
+    1 kHz: 230 MB an arm less at the peak)."""
     tracks = {arm: clean(tr, arm) for arm, tr in rec.arms.items()}
+    if consume:
+        rec.arms.clear()
     if not tracks:
         raise RecordingError(f"{rec.source}: no arm with a position in trial {rec.trial}")
     blocks = arm_blocks(list(tracks), rec.source)
@@ -232,11 +242,15 @@ def grid(rec: Recording, rate_hz: float | None = None, pause_s: float | None = N
     ok = np.concatenate(gaps_ok)
     report.interval_std_s = float(ok.std()) if len(ok) else 0.0
     columns: dict[tuple[str, str], np.ndarray] = {}
-    for arm, tr in tracks.items():
-        for name, values in tr.fields.items():
+    for arm in list(tracks):
+        tr = tracks.pop(arm)  # the last reference when consumed: freed after this arm
+        for name in list(tr.fields):
+            values = tr.fields.pop(name) if consume else tr.fields[name]
             kind = name if name in ("rotation", "orientation") else "linear"
             key = "rotation" if name == "orientation" else name
             columns[(blocks[arm], key)] = _interp(tr.t, values, ticks, dt, kind)
+            del values
+        del tr
     runs = [(a, b) for a, b in _kept_runs(kept) if b - a >= MIN_TICKS]
     report.dropped_segments = len(_kept_runs(kept)) - len(runs)
     segments = []

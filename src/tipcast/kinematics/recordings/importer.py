@@ -10,6 +10,8 @@ all trials share it), unless given.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import hashlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -122,6 +124,15 @@ def _report_dict(r: GridReport) -> dict[str, Any]:
             "pauses": len(r.pauses)}
 
 
+def release_freed() -> None:
+    """Hand the heap pages freed so far back to the OS (glibc's ``malloc_trim``). Why: a bag's thousands of
+    ~1 MB chunk arrays, freed once decoded, leave glibc's heap fragmented, and it keeps those pages; on an
+    hour of a two-arm bag at 1 kHz the peak resident size was 0.3 GiB above the memory in use. A no-op
+    without glibc."""
+    with contextlib.suppress(OSError, AttributeError):  # not glibc (macOS, musl): nothing to do
+        ctypes.CDLL(None).malloc_trim(0)
+
+
 def grid_all(recordings: list[Recording], opts: ImportOptions
              ) -> tuple[list[tuple[list[Segment], GridReport]], float]:
     """Each recording on the grid at one shared rate (pooled median unless ``opts.rate_hz``)."""
@@ -135,9 +146,10 @@ def grid_all(recordings: list[Recording], opts: ImportOptions
     if rate is None:
         rate = median_rate([tr for rec in recordings for tr in rec.arms.values()])
     out = []
+    release_freed()
     for rec in recordings:
-        out.append(grid(rec, rate, opts.pause_s))
-        rec.arms.clear()  # the raw samples are on the grid now: free them before the next trial
+        out.append(grid(rec, rate, opts.pause_s, consume=True))  # frees the raw samples arm by arm
+        release_freed()
     return out, rate
 
 

@@ -131,6 +131,32 @@ class Topic:
     def __init__(self, parts: list[tuple[np.ndarray, np.ndarray]]) -> None:
         self._parts = parts
 
+    def ends(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The first and the last message as stored, (size,) uint8 each (to check a decoder on), or None."""
+        if not self._parts or not len(self._parts[0][1]):
+            return None
+        return self._parts[0][1][0], self._parts[-1][1][-1]
+
+    def decoded(self, decode) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(log times ns, header stamps ns, values) in log-time order, each part decoded by
+        ``decode(bytes (m, size)) -> (stamps, values)`` and freed at once: the topic's raw bytes are never
+        joined into one more copy (an hour at 1 kHz: 290 MB a topic)."""
+        parts, self._parts = self._parts, []
+        logs, stamps, values = [], [], []
+        while parts:
+            log, data = parts.pop(0)
+            stamp, value = decode(data)
+            logs.append(log)
+            stamps.append(stamp)
+            values.append(value)
+            del data
+        log, stamp, value = np.concatenate(logs), np.concatenate(stamps), np.concatenate(values)
+        del logs, stamps, values
+        if (np.diff(log) < 0).any():  # chunks may overlap in time; rosbags yields by log time
+            order = np.argsort(log, kind="stable")
+            log, stamp, value = log[order], stamp[order], value[order]
+        return log, stamp, value
+
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(log times ns (n,), message bytes (n, size)) in log-time order."""
         parts, self._parts = self._parts, []
