@@ -101,3 +101,23 @@ def test_train_on_two_datasets_records_rate_and_datasets(datasets: tuple[Path, P
     with pytest.raises(ValueError, match="trained at 50 Hz, the data are at 30 Hz"):
         Pipeline.from_checkpoint(run, trials, combined=False)
     assert Pipeline.from_checkpoint(run, pooled(load_sources([a], rate_hz=50.0)), combined=False)
+
+
+def test_benchmark_folds_over_several_datasets(datasets: tuple[Path, Path]) -> None:
+    from tipcast.benchmark.grid import BenchmarkConfig, load_folds
+    from tipcast.benchmark.profiles import get_profile
+
+    prof = get_profile("quick")
+    # a benchmark directory written before these fields existed holds the same config: it still resumes
+    assert set(BenchmarkConfig(profile=prof).to_dict()) == {"profile", "data", "task", "train_task",
+                                                            "test_task", "louo"}
+    a, b = datasets
+    cfg = BenchmarkConfig(profile=prof, data=str(a), extra_data=(str(b),), rate_hz=50.0)
+    split = load_folds(cfg)["protocol"]
+    assert split.users.val == ("out1:C", "out2:C") and {t.rate_hz for t in split.test} == {50.0}
+    assert "+ " in cfg.data_label and "50 Hz" in cfg.data_label
+    louo = load_folds(BenchmarkConfig(profile=prof, data=str(a), extra_data=(str(b),), rate_hz=50.0,
+                                      louo=True))
+    assert len(louo) == 16  # one fold per user of the two datasets
+    named = BenchmarkConfig(profile=prof, data=str(a), test_users=("E",), val_users=("C",))
+    assert load_folds(named)["protocol"].users.test == ("E",)

@@ -98,6 +98,10 @@ def _check_line(cfg: BenchmarkConfig, out: Path) -> list[str]:
         return []
     p = cfg.profile
     data_opt = "" if cfg.data is None else f" --data {cfg.data} --task {cfg.task}"
+    data_opt += "".join(f" --data {d}" for d in cfg.extra_data)
+    data_opt += f" --rate {cfg.rate_hz:g}" if cfg.rate_hz else ""
+    if cfg.test_users and cfg.val_users:
+        data_opt += f" --test-users {','.join(cfg.test_users)} --val-users {','.join(cfg.val_users)}"
     return [
         f"- To check a number: `tipcast evaluate{data_opt} --traces {p.traces} --conditions "
         f"{','.join(p.conditions)} --checkpoint {out}/checkpoints/{PROPOSED}.base.s0.protocol` prints "
