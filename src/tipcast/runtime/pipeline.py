@@ -48,7 +48,6 @@ from tipcast.kinematics import load_or_synthesize, split_by_user
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.kinematics.splits import PROTOCOL_SPLIT, Split, UserSplit
 from tipcast.kinematics.trial import Trial
-from tipcast.neural.checkpoint import check_rate, load_checkpoint, trained_rate
 from tipcast.protocol.streams import fit_streams
 from tipcast.runtime.packet import Packet
 from tipcast.runtime.persist import Decoder, Encoder, PersistError, decode_estimator, encode_estimator
@@ -165,10 +164,7 @@ class Pipeline:
                 raise ValueError(f"{path}: trained on {trained_on}, and its gate and limits are learnt from "
                                  f"those training users: give data=ROOT (and task=) or trials=")
         split = _split(trials, data, task, PROTOCOL_SPLIT)
-        # a model at another rate than its own is silently wrong (its windows are in ticks): refused
-        check_rate(path, trained_rate(load_checkpoint(path)), split.train[0].rate_hz,
-                   "pass trials resampled to {hz} Hz (kinematics.recordings.resample)")
-        neural = _load_neural(path, backend).fit(fit_streams(split.train))
+        neural = _load_neural(path, backend, split.train[0].rate_hz).fit(fit_streams(split.train))
         if combined is not False:
             est: Estimator = make_estimator("combined", neural=neural)
             est.fit(fit_streams(split.train), weight_streams=fit_streams(split.val))  # type: ignore[call-arg]
@@ -282,10 +278,14 @@ class Pipeline:
         return pipe
 
 
-def _load_neural(checkpoint: Path, backend: str) -> Estimator:
+def _load_neural(checkpoint: Path, backend: str, rate_hz: float | None = None) -> Estimator:
     # local: a checkpoint needs torch (and maybe onnxruntime), which a classical pipeline never loads
+    from tipcast.neural.checkpoint import check_rate, load_checkpoint, trained_rate
     from tipcast.runtime.export import load_neural_estimator
 
+    if rate_hz is not None:  # a model at another rate than its own is silently wrong (windows in ticks)
+        check_rate(checkpoint, trained_rate(load_checkpoint(checkpoint)), rate_hz,
+                   "pass trials resampled to {hz} Hz (kinematics.recordings.resample)")
     return load_neural_estimator(checkpoint, backend=backend)
 
 
