@@ -143,17 +143,21 @@ def load_trials(data: Path | None, task: str) -> list[Trial]:
 
 # The data options of train, evaluate, benchmark and tune (docs/RECORDINGS.md, "Several datasets")
 DataOption = Annotated[list[Path] | None, typer.Option(
-    "--data", help="a JIGSAWS root (holding <task>/) or a `tipcast import` folder; repeat it to pool "
-                   "several (users that clash become <folder>:<user>); default: built-in synthetic data")]
+    "--data", metavar="<dir>",
+    help="a JIGSAWS root (holding <task>/) or a `tipcast import` folder; repeat it to pool several (users "
+         "that clash become <folder>:<user>); default: built-in synthetic data")]
 TaskOption = Annotated[list[str] | None, typer.Option(
-    "--task", help="task under each JIGSAWS --data (repeat it, or Knot_Tying,Needle_Passing, for several); "
-                   "default Knot_Tying")]
+    "--task", metavar="<task>",
+    help="task under each JIGSAWS --data (repeat it, or Knot_Tying,Needle_Passing, for several); default "
+         "Knot_Tying")]
 RateOption = Annotated[float | None, typer.Option(
-    "--rate", help="resample all the data to this rate (Hz); needed when the --data differ in rate")]
+    "--rate", metavar="<hz>", help="resample all the data to this rate (Hz); needed when the --data differ "
+                                   "in rate")]
 TestUsersOption = Annotated[str | None, typer.Option(
-    "--test-users", help="test users, comma-separated (with --val-users; the rest train), e.g. E,I")]
+    "--test-users", metavar="<users>", help="test users, comma-separated (with --val-users; the rest train), "
+                                            "e.g. E,I")]
 ValUsersOption = Annotated[str | None, typer.Option(
-    "--val-users", help="validation users, comma-separated (with --test-users), e.g. C")]
+    "--val-users", metavar="<users>", help="validation users, comma-separated (with --test-users), e.g. C")]
 
 
 def task_list(task: Sequence[str] | str | None) -> list[str]:
