@@ -108,3 +108,24 @@ def test_same_folder_twice(tmp_path: Path) -> None:
     ds = make_dataset(tmp_path)
     with pytest.raises(KinematicsError, match="given twice"):
         load_sources([ds, ds])
+
+
+def test_import_writes_the_split(tmp_path: Path) -> None:
+    from tests.recordings.helpers import path_at, write_csv
+    from typer.testing import CliRunner
+
+    from tipcast.cli.main import app
+
+    src = tmp_path / "src"
+    src.mkdir()
+    t = np.arange(90) / 30.0
+    for k, user in enumerate("BCDEF"):
+        write_csv(src / f"{user}_{k + 1:03d}.csv", t, {"PSM1": path_at(t + k)})
+    base = ["import", str(src), "--names", "{user}_{rep}", "--out"]
+    res = CliRunner().invoke(app, [*base, str(tmp_path / "ds"), "--test-users", "F", "--val-users", "B"])
+    assert res.exit_code == 0, res.output
+    split = split_sources(load_sources([tmp_path / "ds"]))
+    assert split.users.test == ("F",) and split.users.val == ("B",)
+    res = CliRunner().invoke(app, [*base, str(tmp_path / "ds2"), "--test-users", "Q", "--val-users", "B"])
+    assert res.exit_code == 2 and "unknown user 'Q'; users imported: B, C, D, E, F" in res.output
+    assert len(res.output.strip().splitlines()) == 1

@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from tipcast.cli.app import app
+from tipcast.cli.options import names as comma_list
 from tipcast.cli.options import positive
 from tipcast.kinematics.recordings import ImportOptions, Mapping, is_dataset, load_mapping, read_dataset
 from tipcast.kinematics.recordings.dataset import read_manifest
@@ -119,6 +120,10 @@ def import_command(
     rate: Annotated[float | None, MAPPING_OPTS["rate"]] = None,
     pause: Annotated[float | None, MAPPING_OPTS["pause"]] = None,
     trials_by: Annotated[str | None, MAPPING_OPTS["trials_by"]] = None,
+    test_users: Annotated[str | None, Opt("--test-users", metavar="<users>", help="write this split into the "
+                                          "manifest: test users, comma-separated (with --val-users)")] = None,
+    val_users: Annotated[str | None, Opt("--val-users", metavar="<users>", help="... and validation users; "
+                                         "every --data of it then splits so unless told otherwise")] = None,
 ) -> None:
     """Import a recording (CSV/TSV/text, Parquet, ROS bags, JIGSAWS) onto the tick grid as a dataset.
 
@@ -127,6 +132,8 @@ def import_command(
     m = build_mapping(mapping, time, time_unit, unit, arm, velocity, orientation, position, delimiter, header,
                       files, names)
     opts = _options(task, user, rate, pause, m, trials_by)
+    if test_users is not None or val_users is not None:
+        opts.split = {"test": comma_list(test_users or ""), "val": comma_list(val_users or "")}
     if out.exists() and any(out.iterdir()) and not is_dataset(out):
         raise typer.BadParameter(f"{out} is not empty and not a tipcast dataset; give a new folder",
                                  param_hint="--out")

@@ -43,6 +43,7 @@ class ImportOptions:
     rate_hz: float | None = None
     pause_s: float | None = None
     trials_by: str | None = None  # several trials per file or bag: "gap:S" or "topic:NAME" (trials.py)
+    split: dict[str, list[str]] | None = None  # the manifest's "split" ({"test": [...], "val": [...]})
 
 
 def _is_jigsaws(src: Path) -> bool:
@@ -179,7 +180,24 @@ def prepare(src: Path, opts: ImportOptions) -> tuple[list[Segment], dict[str, An
                                                        "rate_hz": opts.rate_hz, "pause_s": opts.pause_s,
                                                        "trials_by": opts.trials_by},
     }
+    if opts.split is not None:
+        manifest["split"] = _checked_split(opts.split, manifest["users"])
     return segments, manifest
+
+
+def _checked_split(split: dict[str, list[str]], users: list[str]) -> dict[str, list[str]]:
+    """The split to write, its users among those imported (one line naming the first that is not)."""
+    for part, option in (("test", "--test-users"), ("val", "--val-users")):
+        if not split.get(part):
+            raise RecordingError(f"{option}: give the {part} users too (the other users train)")
+        unknown = [u for u in split[part] if u not in users]
+        if unknown:
+            raise RecordingError(f"{option}: unknown user {unknown[0]!r}; users imported: "
+                                 f"{', '.join(u for u in users if u) or 'none (the names carry no user)'}")
+    both = set(split["test"]) & set(split["val"])
+    if both:
+        raise RecordingError(f"user {sorted(both)[0]} is in both --test-users and --val-users")
+    return {"test": list(split["test"]), "val": list(split["val"])}
 
 
 def import_dataset(src: Path, out: Path, opts: ImportOptions) -> dict[str, Any]:
