@@ -152,3 +152,24 @@ def test_mapping_fuzz_bytes(tmp_path: Path, raw: bytes) -> None:
         load_mapping(path)
     except Exception as exc:  # noqa: BLE001
         _one_line(exc)
+
+
+@pytest.mark.parametrize("column", ["strings", "nan"])
+def test_bad_trial_file_is_one_line(dataset: Path, tmp_path: Path, column: str) -> None:
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "edited"
+    (root / "trials").mkdir(parents=True)
+    (root / "manifest.json").write_text((dataset / "manifest.json").read_text())
+    for f in (dataset / "trials").iterdir():
+        table = pq.read_table(f)
+        name = "psm_left.position.x"
+        values = (pa.array(["x"] * table.num_rows) if column == "strings"
+                  else pa.array(np.full(table.num_rows, np.nan)))
+        table = table.set_column(table.column_names.index(name), name, values)
+        pq.write_table(table, root / "trials" / f.name)
+    with pytest.raises(KinematicsError, match="psm_left.position.x") as info:
+        _read(root)
+    _one_line(info.value)

@@ -162,6 +162,19 @@ def manifest_split(root: Path | str) -> dict[str, list[str]] | None:
     return None if split is None else {k: list(v) for k, v in split.items() if v is not None}
 
 
+def _numbers(table: pa.Table, names: list[str], path: Path) -> np.ndarray:
+    """The columns ``names`` as (n, k) float64; a hand-edited file's text, null or NaN is one line."""
+    for n in names:
+        col = table.column(n)
+        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)) or col.null_count:
+            nulls = " with nulls" if col.null_count else ""
+            raise RecordingError(f"{path}: column {n} is {col.type}{nulls}, not numbers")
+    values = np.column_stack([np.asarray(table.column(n).to_numpy(), dtype=float) for n in names])
+    if not np.isfinite(values).all():
+        raise RecordingError(f"{path}: column {names[0]}..: NaN or infinite values")
+    return values
+
+
 def _columns(table: pa.Table, path: Path) -> dict[tuple[str, str], np.ndarray]:
     present = set(table.column_names)
     cols = {}
@@ -169,7 +182,7 @@ def _columns(table: pa.Table, path: Path) -> dict[tuple[str, str], np.ndarray]:
         for name in FIELDS:
             names = block_columns(block, name)
             if all(n in present for n in names):
-                cols[(block, name)] = np.column_stack([table.column(n).to_numpy() for n in names])
+                cols[(block, name)] = _numbers(table, names, path)
             elif any(n in present for n in names):
                 raise RecordingError(f"{path}: only some of the columns {names}")
     if ("psm_left", "position") not in cols and ("psm_right", "position") not in cols:
