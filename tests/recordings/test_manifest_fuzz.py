@@ -173,3 +173,12 @@ def test_bad_trial_file_is_one_line(dataset: Path, tmp_path: Path, column: str) 
     with pytest.raises(KinematicsError, match="psm_left.position.x") as info:
         _read(root)
     _one_line(info.value)
+
+
+def test_a_name_with_a_line_break_stays_on_one_line(dataset: Path, tmp_path: Path) -> None:
+    doc = _manifest_doc(dataset)
+    doc["trials"][0]["task"] = "Knot\nTying"  # two tasks now, neither the one asked for
+    root = _copy(dataset, tmp_path, json.dumps(doc))
+    with pytest.raises(KinematicsError, match=r"'Knot\\nTying'") as info:
+        _read(root)
+    _one_line(info.value)

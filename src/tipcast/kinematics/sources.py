@@ -28,6 +28,7 @@ from typing import Any
 
 from tipcast.kinematics.loader import KinematicsError, load_task
 from tipcast.kinematics.recordings.dataset import UNITS, is_dataset, manifest_split, read_dataset
+from tipcast.kinematics.recordings.recording import listed
 from tipcast.kinematics.recordings.resample import resample_trial
 from tipcast.kinematics.splits import PROTOCOL_SPLIT, Split, UserSplit, positional_split, split_by_user
 from tipcast.kinematics.synthetic import synthetic_task
@@ -85,8 +86,8 @@ def _read_one(root: Path, tasks: Sequence[str], min_length: int) -> tuple[list[T
     wanted = [t for t in trials if t.task in tasks]
     if not wanted:
         if len(present) > 1:  # as read_dataset: a dataset of one task serves any --task
-            raise KinematicsError(f"{root}: no trials of task(s) {', '.join(tasks)} in this dataset "
-                                  f"(tasks: {', '.join(sorted(present))})")
+            raise KinematicsError(f"{root}: no trials of task(s) {listed(tasks)} in this dataset "
+                                  f"(tasks: {listed(sorted(present))})")
         wanted = trials
     return wanted, manifest_split(root)
 
@@ -107,7 +108,7 @@ def check_rates(sources: Sequence[Source], rate_hz: float | None) -> None:
     rates = {f"{s.label} {t.rate_hz:g} Hz" for s in sources for t in s.trials}
     values = sorted({t.rate_hz for s in sources for t in s.trials})
     if rate_hz is None and values[-1] - values[0] > RATE_TOLERANCE * values[-1]:
-        raise KinematicsError(f"the data have different rates ({', '.join(sorted(rates))}): give --rate HZ "
+        raise KinematicsError(f"the data have different rates ({listed(sorted(rates))}): give --rate HZ "
                               f"to resample all of it to one rate (or import each at one --rate)")
 
 
@@ -115,7 +116,7 @@ def load_sources(roots: Sequence[Path | str], tasks: Sequence[str] = ("Knot_Tyin
                  rate_hz: float | None = None, min_length: int = 1, seed: int = 0) -> list[Source]:
     """The sources of ``roots`` (none: the synthetic set) at one rate, users distinct across sources."""
     if not tasks or len(set(tasks)) != len(tasks):
-        raise KinematicsError(f"--task {','.join(tasks)}: give each task once")
+        raise KinematicsError(f"--task {listed(tasks)}: give each task once")
     if not roots:
         sources = [Source(None, "synthetic", synthetic_task(seed=seed))]
     else:
@@ -182,12 +183,12 @@ def _named_split(present: Sequence[str], test: Sequence[str], val: Sequence[str]
         unknown = [u for u in users if u not in present]
         if unknown:
             raise KinematicsError(f"{where}{option}: unknown user {unknown[0]!r}; users present: "
-                                  f"{', '.join(present) or 'none (the recording has no users)'}")
+                                  f"{listed(present) or 'none (the recording has no users)'}")
     try:
         rest = [u for u in present if u not in (*test, *val)]
         return UserSplit(train=tuple(train if train is not None else rest), val=tuple(val), test=tuple(test))
-    except ValueError as e:
-        raise KinematicsError(f"{where}{e}") from None
+    except ValueError as e:  # a user in two parts (one line: the message may quote a hand-edited name)
+        raise KinematicsError(f"{where}{' '.join(str(e).split())}") from None
 
 
 def _source_split(s: Source) -> Split:

@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from tipcast.kinematics.recordings.grid import Segment, segment_trial
-from tipcast.kinematics.recordings.recording import RecordingError
+from tipcast.kinematics.recordings.recording import RecordingError, listed
 from tipcast.kinematics.schema import ARMS, FIELDS, column_names
 from tipcast.kinematics.schema import field as column_slice
 from tipcast.kinematics.trial import Trial
@@ -195,7 +195,7 @@ def _pick_task(doc: dict[str, Any], task: str | None, root: Path) -> list[dict[s
     tasks = sorted({e["task"] for e in doc["trials"]})
     if task is None or task in tasks or len(tasks) == 1:
         return [e for e in doc["trials"] if task is None or len(tasks) == 1 or e["task"] == task]
-    raise RecordingError(f"{root}: no trials of task {task!r} in this dataset (tasks: {', '.join(tasks)})")
+    raise RecordingError(f"{root}: no trials of task {task!r} in this dataset (tasks: {listed(tasks)})")
 
 
 def read_dataset(root: Path | str, task: str | None = None, min_length: int = 1) -> list[Trial]:

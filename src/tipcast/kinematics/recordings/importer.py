@@ -26,7 +26,7 @@ from tipcast.kinematics.recordings.dataset import is_dataset, segment_entry, wri
 from tipcast.kinematics.recordings.grid import GridReport, Segment, grid, median_rate
 from tipcast.kinematics.recordings.mapping import Mapping
 from tipcast.kinematics.recordings.names import names_from_path
-from tipcast.kinematics.recordings.recording import Recording, RecordingError, Track, clean
+from tipcast.kinematics.recordings.recording import Recording, RecordingError, Track, clean, listed
 from tipcast.kinematics.recordings.tables import PARQUET_SUFFIXES, TEXT_SUFFIXES, read_table, table_tracks
 from tipcast.kinematics.recordings.trials import parse_trials_by, trials_of
 from tipcast.kinematics.schema import FIELDS
@@ -193,7 +193,7 @@ def _checked_split(split: dict[str, list[str]], users: list[str]) -> dict[str, l
         unknown = [u for u in split[part] if u not in users]
         if unknown:
             raise RecordingError(f"{option}: unknown user {unknown[0]!r}; users imported: "
-                                 f"{', '.join(u for u in users if u) or 'none (the names carry no user)'}")
+                                 f"{listed(u for u in users if u) or 'none (the names carry no user)'}")
     both = set(split["test"]) & set(split["val"])
     if both:
         raise RecordingError(f"user {sorted(both)[0]} is in both --test-users and --val-users")

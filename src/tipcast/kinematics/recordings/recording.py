@@ -14,6 +14,7 @@ Arms are named as the source names them (``PSM1``, ``MTML``, ``left``); ``BLOCKS
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +45,12 @@ PSM_BLOCKS = ("psm_left", "psm_right")
 
 class RecordingError(KinematicsError):
     """A bad recording; the message names the file (row, column or topic) and what is wrong."""
+
+
+def listed(names: Iterable[object]) -> str:
+    """``names`` comma-separated for a one-line message: a name with a line break or other unprintable
+    character (a hand-edited manifest's) is shown quoted, escaped."""
+    return ", ".join(n if n.isprintable() else repr(n) for n in map(str, names))
 
 
 def unit_factor(unit: str, kind: str, where: str) -> float:
