@@ -28,3 +28,23 @@ def test_bulk_reader_equals_rosbags(tmp_path: Path) -> None:
 def test_not_mcap_is_none(tmp_path: Path) -> None:
     (tmp_path / "x.mcap").write_bytes(b"not an mcap file")
     assert read_mcap(tmp_path / "x.mcap") is None
+
+
+def test_chunk_by_chunk_decoding_equals_the_per_message_decoder(tmp_path: Path, monkeypatch) -> None:
+    """``Topic.decoded`` (each chunk decoded and freed) gives what rosbags' own decoder gives, over several
+    chunks (20,000 messages a topic: ~1.6 MB, more than one of rosbag2's 1 MB chunks)."""
+    from tipcast.kinematics.recordings import bag as bag_module
+
+    t = np.arange(20_000) / 1000.0
+    bag = write_bag(tmp_path / "b", t, {"PSM1": path_at(t), "PSM2": path_at(t, 1)})
+    chunks = [len(p) for p in read_mcap(next(bag.glob("*.mcap")))["/PSM1/measured_cp"]._parts]
+    assert len(chunks) > 1
+    fast, _ = bag_module.read_bag(bag)
+    monkeypatch.setattr(bag_module, "_bulk_mcap", lambda path: None)  # rosbags' reader ...
+    monkeypatch.setattr(bag_module, "_fast", lambda *args: None)  # ... and its decoder, message by message
+    slow, _ = bag_module.read_bag(bag)
+    for arm in ("PSM1", "PSM2"):
+        np.testing.assert_array_equal(fast[arm].t, slow[arm].t)
+        for name in ("position", "orientation"):
+            np.testing.assert_array_equal(fast[arm].fields[name], slow[arm].fields[name])
+    np.testing.assert_array_equal(fast["PSM1"].fields["position"], path_at(t))
