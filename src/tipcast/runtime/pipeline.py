@@ -164,7 +164,7 @@ class Pipeline:
                 raise ValueError(f"{path}: trained on {trained_on}, and its gate and limits are learnt from "
                                  f"those training users: give data=ROOT (and task=) or trials=")
         split = _split(trials, data, task, PROTOCOL_SPLIT)
-        neural = _load_neural(path, backend).fit(fit_streams(split.train))
+        neural = _load_neural(path, backend, split.train[0].rate_hz).fit(fit_streams(split.train))
         if combined is not False:
             est: Estimator = make_estimator("combined", neural=neural)
             est.fit(fit_streams(split.train), weight_streams=fit_streams(split.val))  # type: ignore[call-arg]
@@ -278,10 +278,14 @@ class Pipeline:
         return pipe
 
 
-def _load_neural(checkpoint: Path, backend: str) -> Estimator:
+def _load_neural(checkpoint: Path, backend: str, rate_hz: float | None = None) -> Estimator:
     # local: a checkpoint needs torch (and maybe onnxruntime), which a classical pipeline never loads
+    from tipcast.neural.checkpoint import check_rate, load_checkpoint, trained_rate
     from tipcast.runtime.export import load_neural_estimator
 
+    if rate_hz is not None:  # a model at another rate than its own is silently wrong (windows in ticks)
+        check_rate(checkpoint, trained_rate(load_checkpoint(checkpoint)), rate_hz,
+                   "pass trials resampled to {hz} Hz (kinematics.recordings.resample)")
     return load_neural_estimator(checkpoint, backend=backend)
 
 

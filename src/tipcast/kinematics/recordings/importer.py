@@ -10,6 +10,8 @@ all trials share it), unless given.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import hashlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -24,8 +26,9 @@ from tipcast.kinematics.recordings.dataset import is_dataset, segment_entry, wri
 from tipcast.kinematics.recordings.grid import GridReport, Segment, grid, median_rate
 from tipcast.kinematics.recordings.mapping import Mapping
 from tipcast.kinematics.recordings.names import names_from_path
-from tipcast.kinematics.recordings.recording import Recording, RecordingError, Track, clean
+from tipcast.kinematics.recordings.recording import Recording, RecordingError, Track, clean, listed
 from tipcast.kinematics.recordings.tables import PARQUET_SUFFIXES, TEXT_SUFFIXES, read_table, table_tracks
+from tipcast.kinematics.recordings.trials import parse_trials_by, trials_of
 from tipcast.kinematics.schema import FIELDS
 from tipcast.kinematics.schema import field as column_slice
 
@@ -39,6 +42,8 @@ class ImportOptions:
     user: str | None = None
     rate_hz: float | None = None
     pause_s: float | None = None
+    trials_by: str | None = None  # several trials per file or bag: "gap:S" or "topic:NAME" (trials.py)
+    split: dict[str, list[str]] | None = None  # the manifest's "split" ({"test": [...], "val": [...]})
 
 
 def _is_jigsaws(src: Path) -> bool:
@@ -77,6 +82,7 @@ def read_recordings(src: Path, opts: ImportOptions) -> Iterator[Recording]:
         return
     m = opts.mapping
     root = src if src.is_dir() else src.parent
+    split = parse_trials_by(opts.trials_by)
     per_trial: dict[str, Recording] = {}
     for path in _sources(src):
         names = names_from_path(path, root, m.files or m.names, opts.user, opts.task)
@@ -97,8 +103,9 @@ def read_recordings(src: Path, opts: ImportOptions) -> Iterator[Recording]:
             rec.arms[arm] = tr
         rec.notes += notes
         if m.files is None:
-            yield per_trial.pop(names.trial)
-    yield from per_trial.values()
+            yield from trials_of(per_trial.pop(names.trial), split, path)
+    for rec in per_trial.values():
+        yield from trials_of(rec, split, Path(rec.source))
 
 
 def source_hash(src: Path) -> str:
@@ -118,6 +125,15 @@ def _report_dict(r: GridReport) -> dict[str, Any]:
             "pauses": len(r.pauses)}
 
 
+def release_freed() -> None:
+    """Hand the heap pages freed so far back to the OS (glibc's ``malloc_trim``). Why: a bag's thousands of
+    ~1 MB chunk arrays, freed once decoded, leave glibc's heap fragmented, and it keeps those pages; on an
+    hour of a two-arm bag at 1 kHz the peak resident size was 0.3 GiB above the memory in use. A no-op
+    without glibc."""
+    with contextlib.suppress(OSError, AttributeError):  # not glibc (macOS, musl): nothing to do
+        ctypes.CDLL(None).malloc_trim(0)
+
+
 def grid_all(recordings: list[Recording], opts: ImportOptions
              ) -> tuple[list[tuple[list[Segment], GridReport]], float]:
     """Each recording on the grid at one shared rate (pooled median unless ``opts.rate_hz``)."""
@@ -131,9 +147,10 @@ def grid_all(recordings: list[Recording], opts: ImportOptions
     if rate is None:
         rate = median_rate([tr for rec in recordings for tr in rec.arms.values()])
     out = []
+    release_freed()
     for rec in recordings:
-        out.append(grid(rec, rate, opts.pause_s))
-        rec.arms.clear()  # the raw samples are on the grid now: free them before the next trial
+        out.append(grid(rec, rate, opts.pause_s, consume=True))  # frees the raw samples arm by arm
+        release_freed()
     return out, rate
 
 
@@ -160,9 +177,27 @@ def prepare(src: Path, opts: ImportOptions) -> tuple[list[Segment], dict[str, An
         "per_trial": reports, "derived": sorted(derived),
         "source": {"path": str(src)},
         "mapping": opts.mapping.to_dict(), "options": {"task": opts.task, "user": opts.user,
-                                                       "rate_hz": opts.rate_hz, "pause_s": opts.pause_s},
+                                                       "rate_hz": opts.rate_hz, "pause_s": opts.pause_s,
+                                                       "trials_by": opts.trials_by},
     }
+    if opts.split is not None:
+        manifest["split"] = _checked_split(opts.split, manifest["users"])
     return segments, manifest
+
+
+def _checked_split(split: dict[str, list[str]], users: list[str]) -> dict[str, list[str]]:
+    """The split to write, its users among those imported (one line naming the first that is not)."""
+    for part, option in (("test", "--test-users"), ("val", "--val-users")):
+        if not split.get(part):
+            raise RecordingError(f"{option}: give the {part} users too (the other users train)")
+        unknown = [u for u in split[part] if u not in users]
+        if unknown:
+            raise RecordingError(f"{option}: unknown user {unknown[0]!r}; users imported: "
+                                 f"{listed(u for u in users if u) or 'none (the names carry no user)'}")
+    both = set(split["test"]) & set(split["val"])
+    if both:
+        raise RecordingError(f"user {sorted(both)[0]} is in both --test-users and --val-users")
+    return {"test": list(split["test"]), "val": list(split["val"])}
 
 
 def import_dataset(src: Path, out: Path, opts: ImportOptions) -> dict[str, Any]:
