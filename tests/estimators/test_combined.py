@@ -46,8 +46,8 @@ def fitted(request) -> tuple[CombinedEstimator, list]:
     train = [random_stream(t, rng) for t in trials[:2]]
     val = [random_stream(t, rng) for t in trials[2:3]]
     # every classical candidate (not the default's two): each shadow law is exercised
-    ce = CombinedEstimator(neural=_neural(**request.param), classical=tuple(ESTIMATORS), k_max=12,
-                           shadow_every=3).fit(train, weight_streams=val)
+    ce = CombinedEstimator(neural=_neural(**request.param), classical=tuple(ESTIMATORS), k_max_s=12 / 30,
+                           shadow_every_s=3 / 30).fit(train, weight_streams=val)
     return ce, [random_stream(trials[3], rng, condition="t") for _ in range(2)]
 
 
@@ -128,9 +128,9 @@ def test_shadow_forecast_is_what_the_candidate_outputs_had_the_packets_been_lost
     p = ce._pieces(ce.__dict__, full)
     s = 60  # a shadow anchor (60 % shadow_every == 0)
     rec = np.ones(len(trial), bool)
-    rec[s + 1:s + 1 + ce.k_max] = False
+    rec[s + 1:s + 1 + ce.k_max_] = False
     lost = ce.estimate_all(make_stream(trial, rec, streams[0].features))
-    for k in range(1, ce.k_max + 1):
+    for k in range(1, ce.k_max_ + 1):
         (row,) = np.flatnonzero((p["t"] == s + k) & (p["k"] == k))
         for j, name in enumerate(ce.names_):
             np.testing.assert_allclose(p["tab"][row, j], lost[name][s + k], rtol=0, atol=1e-9)
@@ -152,8 +152,8 @@ def test_converges_to_the_right_candidate() -> None:
     rng = np.random.default_rng(0)
     train = [make_stream(moving, bursty_received(rng, T))]  # velocity gain fits to 1 here
     still = make_stream(_linear_motion(T, 0 * v, v, "T_C001"), bursty_received(rng, T))  # hold-last right
-    ce = CombinedEstimator(classical=("hold-last", "velocity"), eta=1.0, discount=0.9, k_max=10,
-                           shadow_every=4).fit(train, weight_streams=[still])
+    ce = CombinedEstimator(classical=("hold-last", "velocity"), eta=1.0, discount=0.9, k_max_s=10 / 30,
+                           shadow_every_s=4 / 30).fit(train, weight_streams=[still])
     assert ce.candidates_[1].gain_ == pytest.approx(1.0)
     test = make_stream(_linear_motion(T, v, v, "T_E001"), np.ones(T, bool))
     w = ce.weights(test)[:, :, 1]  # (T, bins): the velocity candidate's weight
@@ -169,9 +169,9 @@ def test_converges_to_the_right_candidate() -> None:
     # past k_max no shadow vouches for a candidate: only the saturating ones (here hold-last) keep weight
     rec[250:290] = False
     est = ce.estimate(make_stream(test.trial, rec))
-    far = est[250 + ce.k_max:290]
+    far = est[250 + ce.k_max_:290]
     np.testing.assert_array_equal(far, np.broadcast_to(test.truth[249], far.shape))
-    assert np.abs(est[250 + ce.k_max - 1] - test.truth[249]).max() > 1e-4  # at k = k_max still velocity
+    assert np.abs(est[250 + ce.k_max_ - 1] - test.truth[249]).max() > 1e-4  # at k = k_max still velocity
 
 
 def test_bins_split_at_the_horizon() -> None:
@@ -182,12 +182,12 @@ def test_bins_split_at_the_horizon() -> None:
 
 
 def test_contract() -> None:
-    ce = CombinedEstimator(classical=("hold-last", "damped-velocity"), k_max=8)
+    ce = CombinedEstimator(classical=("hold-last", "damped-velocity"), k_max_s=8 / 30)
     with pytest.raises(NotFittedError):
         ce.estimate(make_stream(random_walk_trial(np.random.default_rng(0), 50), np.ones(50, bool)))
     assert not hasattr(ce, "eta_")
-    assert ce.get_params()["k_max"] == 8
-    for bad in ({"k_max": 0}, {"eta": -1.0}, {"discount": 1.0}, {"neural": None, "classical": ()}):
+    assert ce.get_params()["k_max_s"] == 8 / 30
+    for bad in ({"k_max_s": 0}, {"eta": -1.0}, {"discount": 1.0}, {"neural": None, "classical": ()}):
         with pytest.raises(ValueError):
             CombinedEstimator(**bad)
     rng = np.random.default_rng(0)
@@ -196,7 +196,7 @@ def test_contract() -> None:
     assert ce.names_ == ("hold-last", "damped-velocity")
     assert ce.eta_.shape == ce.discount_.shape == (len(ce.bins_),)
     assert set(ce.fitted_params()) >= {"eta_1-1", "discount_1-1"}
-    ce.set_params(k_max=6)
+    ce.set_params(k_max_s=6 / 30)
     assert not hasattr(ce, "eta_")
 
 
@@ -243,7 +243,7 @@ def test_registry_name_and_default_candidates() -> None:
     # the default: the model and damped velocity (both level off: allowed past k_max)
     trials = short_trials(3, T=160)
     rng = np.random.default_rng(2)
-    ce = make_estimator("combined", neural=_neural(), k_max=12).fit(
+    ce = make_estimator("combined", neural=_neural(), k_max_s=12 / 30).fit(
         [random_stream(t, rng) for t in trials[:2]], weight_streams=[random_stream(trials[2], rng)])
     assert ce.names_ == ("neural", "damped-velocity") and ce.bounded_.all()
     assert (ce.discount_ == 0.999).all()

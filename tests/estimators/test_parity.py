@@ -43,11 +43,11 @@ def _estimator(kind: str, train, val):
     if kind in ESTIMATORS:
         return make_estimator(kind).fit(train)
     if kind == "combined-classical":
-        return make_estimator("combined", classical=tuple(ESTIMATORS), k_max=12,
-                              shadow_every=3).fit(train, weight_streams=val)
+        return make_estimator("combined", classical=tuple(ESTIMATORS), k_max_s=12 / 30,
+                              shadow_every_s=3 / 30).fit(train, weight_streams=val)
     if kind == "neural":
         return _neural(beyond_horizon="decay", beyond_tau=3.0).fit(train)
-    return make_estimator("combined", neural=_neural(), k_max=12, shadow_every=3).fit(train,
+    return make_estimator("combined", neural=_neural(), k_max_s=12 / 30, shadow_every_s=3 / 30).fit(train,
                                                                                       weight_streams=val)
 
 

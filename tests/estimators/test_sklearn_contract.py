@@ -52,11 +52,12 @@ STREAM_STATE = {"last_rejected", "forwards"}
 
 def _make(kind: str):
     if kind == "combined-neural":
-        return make_estimator("combined", neural=_neural(), k_max=8, shadow_every=4)
+        return make_estimator("combined", neural=_neural(), k_max_s=8 / 30, shadow_every_s=4 / 30)
     if kind == "neural":
         return NeuralEstimator(network=_neural().network, beyond_horizon="decay", beyond_tau=3.0)
     if kind == "combined":
-        return make_estimator("combined", classical=("hold-last", "damped-velocity", "kalman-cv"), k_max=8)
+        return make_estimator("combined", classical=("hold-last", "damped-velocity", "kalman-cv"),
+                              k_max_s=8 / 30)
     return make_estimator(kind)
 
 
@@ -137,8 +138,8 @@ def test_deep_params_and_nested_set_params() -> None:
     deep = est.get_params(deep=True)
     assert deep["neural__beyond_horizon"] == "hold" and deep["neural"] is est.neural
     assert set(est.get_params(deep=False)) == set(deep) - {k for k in deep if "__" in k}
-    est.set_params(neural__beyond_horizon="prior", k_max=10)
-    assert est.neural.beyond_horizon == "prior" and est.k_max == 10
+    est.set_params(neural__beyond_horizon="prior", k_max_s=10 / 30)
+    assert est.neural.beyond_horizon == "prior" and est.k_max_s == 10 / 30
     with pytest.raises(ValueError, match="beyond_horizon"):
         est.set_params(neural__beyond_horizon="nope")
     assert est.neural.beyond_horizon == "prior"

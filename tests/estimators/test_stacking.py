@@ -24,8 +24,9 @@ def fitted(request) -> tuple[CombinedEstimator, list]:
     rng = np.random.default_rng(0)
     train = [random_stream(t, rng) for t in trials[:2]]
     val = [random_stream(t, rng) for t in trials[2:3]]
-    ce = CombinedEstimator(neural=_neural(), classical=classical, rule="stack", k_max=12,
-                           shadow_every=3, discount=None, prior_ticks=prior).fit(train, weight_streams=val)
+    ce = CombinedEstimator(neural=_neural(), classical=classical, rule="stack", k_max_s=12 / 30,
+                           shadow_every_s=3 / 30, discount=None, prior_ticks=prior).fit(train,
+                                                                                        weight_streams=val)
     return ce, [random_stream(trials[3], rng, condition="t") for _ in range(2)]
 
 
@@ -87,8 +88,8 @@ def test_converges_to_the_right_candidate(prior) -> None:
     rng = np.random.default_rng(0)
     train = [make_stream(_linear_motion(T, v, v, "T_B001"), bursty_received(rng, T))]
     still = make_stream(_linear_motion(T, 0 * v, v, "T_C001"), bursty_received(rng, T))
-    ce = CombinedEstimator(classical=("hold-last", "velocity"), rule="stack", discount=0.9, k_max=10,
-                           shadow_every=4, prior_ticks=prior).fit(train, weight_streams=[still])
+    ce = CombinedEstimator(classical=("hold-last", "velocity"), rule="stack", discount=0.9, k_max_s=10 / 30,
+                           shadow_every_s=4 / 30, prior_ticks=prior).fit(train, weight_streams=[still])
     assert ce.ref_ == 0  # velocity runs away: the reference is hold-last
     test = make_stream(_linear_motion(T, v, v, "T_E001"), np.ones(T, bool))
     w = ce.weights(test)[:, :, 1]

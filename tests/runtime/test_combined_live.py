@@ -41,7 +41,7 @@ def test_combined_safe_output_live_equals_offline(tiny_checkpoint: Path) -> None
     train = [random_stream(seed=s) for s in (1, 2)]
     cal = [random_stream(seed=s) for s in (4, 5)]
     stream = random_stream(T=300, seed=12)
-    ce = make_estimator("combined", neural=NeuralEstimator.from_checkpoint(tiny_checkpoint), k_max=20)
+    ce = make_estimator("combined", neural=NeuralEstimator.from_checkpoint(tiny_checkpoint), k_max_s=20 / 30)
     ce = cover(ce.fit(train, weight_streams=[random_stream(seed=3)]), *train, *cal, stream)
     dv = make_estimator("damped-velocity").fit(train)
     # the combination's own errors
@@ -70,7 +70,7 @@ def test_combined_with_an_error_head_live_equals_offline(tiny_checkpoint: Path, 
     shutil.copy(tiny_checkpoint / "best.pt", tmp_path / "best.pt")
     fit_checkpoint_head(tmp_path, [s.trial for s in train])
     neural = NeuralEstimator.from_checkpoint(tmp_path)
-    ce = make_estimator("combined", neural=neural, k_max=20)
+    ce = make_estimator("combined", neural=neural, k_max_s=20 / 30)
     ce = cover(ce.fit(train, weight_streams=[random_stream(seed=3)]), *train, *cal, stream)
     assert ce.error_head_steps == neural.feature_config.horizon
     dv = make_estimator("damped-velocity").fit(train)

@@ -138,7 +138,8 @@ def test_combined_on_an_exported_backend_equals_eager(tiny_checkpoint: Path, fmt
     train = [random_stream(seed=s) for s in (1, 2)]
     stream = random_stream(T=200, seed=23)
     neural = NeuralEstimator.from_checkpoint(tiny_checkpoint)
-    eager = CombinedEstimator(neural=neural, k_max=20).fit(train, weight_streams=[random_stream(seed=3)])
+    eager = CombinedEstimator(neural=neural, k_max_s=20 / 30).fit(train,
+                                                                  weight_streams=[random_stream(seed=3)])
     cover(eager, *train, stream)
     offline = eager.estimate(stream)
     lost = ~stream.received

@@ -70,7 +70,7 @@ def test_neural_and_combined_lost_table_is_k_lost_steps(beyond):
     s = random_stream(trials[2], rng)
     ne = _neural(**params).fit(train)
     _check_lost_table(ne, s, 14)  # horizon 6: the beyond-horizon rule is in the table too
-    ce = CombinedEstimator(neural=_neural(**params), k_max=12, shadow_every=3).fit(train)
+    ce = CombinedEstimator(neural=_neural(**params), k_max_s=12 / 30, shadow_every_s=3 / 30).fit(train)
     _check_lost_table(ce, s, 14)
 
 
@@ -180,8 +180,8 @@ def test_vectorised_lost_tables_equal_stepping(which):
     train = [random_stream(t, rng) for t in trials[:2]]
     s = random_stream(trials[2], rng)
     if which == "combined":
-        est = CombinedEstimator(neural=_neural(beyond_horizon="decay", beyond_tau=3.0), k_max=12,
-                                shadow_every=3).fit(train, weight_streams=train[:1])
+        est = CombinedEstimator(neural=_neural(beyond_horizon="decay", beyond_tau=3.0), k_max_s=12 / 30,
+                                shadow_every_s=3 / 30).fit(train, weight_streams=train[:1])
     else:
         est = make_estimator(which).fit(train)
     fast, slow = est.lost_tables(s, 16), Estimator._lost_tables(est, s, 16)  # 16 > k_max: the far rule

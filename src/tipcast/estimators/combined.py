@@ -24,30 +24,28 @@ combination would have had on that bin's shadow samples (plentiful in every bin,
 
 Beyond the neural horizon the neural candidate keeps (a share of) its last correction; when that goes
 stale its shadow errors in the bins > H grow and the weights move to the best classical candidate there.
-Past k_max no shadow vouches for anything, so only the candidates whose extrapolation saturates
-(hold-last, damped velocity, the neural one) keep their weight (``bounded_``): linear, velocity and Kalman
-run away there.
+Past k_max no shadow vouches for anything: only the candidates whose extrapolation saturates (hold-last,
+damped velocity, the neural one: ``bounded_``) keep weight there (linear, velocity, Kalman run away).
 
 Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``), γ = 0.999 in every bin
-(``DEFAULT_DISCOUNT``; ``discount=None``: γ per bin from the grid). With all six classical ones an outage runs
-on weights that sit partly on linear / velocity / Kalman, which run away on a long burst; hold-last
-(``LEVELING``) costs on Knot_Tying's long bursts. Chosen on user C (``experiments/combined``): within
-−2.3 / +1.2 % of the bare model on every condition of both tasks — a safety net more than a gain.
-``rule="stack"`` (per-bin least-squares weights, ``estimators.stacking``) and ``prior_ticks`` (a weaker
-start) were measured and not chosen (``experiments/combined_variants``).
+(``DEFAULT_DISCOUNT``; ``discount=None``: γ per bin from the grid); chosen on user C (experiments/combined,
+why not all six or hold-last): within −2.3 / +1.2 % of the bare model on every condition of both tasks.
+``rule="stack"`` (``estimators.stacking``), ``prior_ticks``: not chosen (experiments/combined_variants).
 
-Wiring: registry name ``combined`` (``make_estimator("combined", neural=...)``); ``tipcast evaluate
---checkpoint`` scores it beside the bare model; the live path (``tipcast demo --checkpoint``) runs it by
-default (``--bare``: the model alone). ``with_model`` (and ``tipcast.runtime.export.with_backend``) runs the
+Time is in seconds (``k_max_s``, ``shadow_every_s``; γ is per 1/30 s, γ^(30/rate) per tick at the
+streams' rate): the bins, K_max and the memory are the same stretch of time at any rate. Wiring: registry
+name ``combined``; ``tipcast evaluate --checkpoint`` scores it beside the bare model; the live path runs it
+by default (``--bare``: the model alone). ``with_model`` (``tipcast.runtime.export.with_backend``) runs the
 neural candidate on an exported model; ``peek_lost`` gives the next lost tick's estimate for the safe output.
 
-Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every``) plus the
+Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every_``) plus the
 candidates' own O(1) steps; a lost tick is one weighted sum. The shadow scoring and the anchor's table are
 deferred to ``prepare`` (after the tick's estimate is out), so a received tick's critical path is the
 candidates' steps alone. ``step`` is the reference; ``estimate`` gives the same numbers with the neural
 forecasts batched. Fitted attributes: ``candidates_`` (the neural one first when given), ``names_``,
-``bins_``, ``scale2_``, ``eta_``, ``discount_``, ``bounded_``, ``ref_``, ``tuning_``, ``mean_position_``
-and ``init_state_`` (the starting losses; ``rule="stack"``: least-squares sums, ``estimators.stacking``).
+``bins_``, ``scale2_``, ``eta_``, ``discount_``, ``bounded_``, ``ref_``, ``tuning_``, ``mean_position_``,
+``rate_hz_``, ``k_max_``, ``shadow_every_`` (ticks at that rate) and ``init_state_`` (the starting losses;
+``rule="stack"``: least-squares sums, ``estimators.stacking``).
 """
 
 from __future__ import annotations
@@ -67,19 +65,18 @@ from tipcast.estimators.kalman import KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.shadow_laws import shadow_law, shadow_tables, stream_pieces
 from tipcast.estimators.stacking import fit_stack, reference_index, stack_values, stack_weights
-from tipcast.kinematics.schema import SCHEMA
-from tipcast.network.stream import ReceivedStream
+from tipcast.kinematics.schema import FRAME_RATE_HZ, SCHEMA, ticks
+from tipcast.network.stream import ReceivedStream, stream_rate
 
-#: the classical candidates whose lost-tick output levels off: during an outage the weights are the ones the
-#: shadow errors gave before it, and a candidate that extrapolates without bound (linear, velocity, Kalman)
-#: ruins a long burst
+#: the classical candidates whose lost-tick output levels off: during an outage the weights are the ones
+#: from before it, and one that extrapolates without bound (linear, velocity, Kalman) ruins a long burst
 LEVELING = ("hold-last", "damped-velocity")
 #: the defaults, selected on user C of Knot_Tying and Needle_Passing (``experiments/combined``,
 #: its selection and grid): damped velocity beside the model (hold-last cost up to 6 points on Knot_Tying's
 #: b3), one discount γ = 0.999 for every bin (a memory of ~1000 scored ticks; η still chosen per bin): the
 #: smallest worst-condition ratio to the bare model over both tasks' user C (1.012)
 DEFAULT_CLASSICAL = ("damped-velocity",)
-DEFAULT_DISCOUNT = 0.999
+DEFAULT_DISCOUNT = 0.999  # per 1/30 s (one JIGSAWS tick)
 ETA_GRID = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 DISCOUNT_GRID = (0.9, 0.97, 0.99, 0.997, 0.999)
 #: how the shadow errors become weights: "hedge" (exponentially weighted losses, convex weights) or "stack"
@@ -94,12 +91,12 @@ class CombinedEstimator(Estimator):
     name = "combined"
 
     def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = DEFAULT_CLASSICAL,
-                 eta: float | None = None, discount: float | None = DEFAULT_DISCOUNT, k_max: int = 60,
-                 shadow_every: int = 8, loss_scale: float = 2.0, rule: str = "hedge",
+                 eta: float | None = None, discount: float | None = DEFAULT_DISCOUNT, k_max_s: float = 2.0,
+                 shadow_every_s: float = 8 / FRAME_RATE_HZ, loss_scale: float = 2.0, rule: str = "hedge",
                  prior_ticks: float | None = None) -> None:
-        if k_max < 1 or shadow_every < 1 or loss_scale <= 0:
-            raise ValueError(f"combined: need k_max >= 1, shadow_every >= 1, loss_scale > 0; got {k_max}, "
-                             f"{shadow_every}, {loss_scale}")
+        if not (k_max_s > 0 and shadow_every_s > 0 and loss_scale > 0):
+            raise ValueError(f"combined: need k_max_s > 0, shadow_every_s > 0, loss_scale > 0; got "
+                             f"{k_max_s}, {shadow_every_s}, {loss_scale}")
         if eta is not None and eta <= 0 or discount is not None and not 0 < discount < 1:
             raise ValueError(f"combined: need eta > 0 and 0 < discount < 1, got {eta}, {discount}")
         if prior_ticks is not None and prior_ticks <= 0:
@@ -113,8 +110,8 @@ class CombinedEstimator(Estimator):
             raise ValueError(f"combined: unknown classical candidate(s) {unknown}; expected names from "
                              f"{', '.join(CLASSICAL_ESTIMATORS)}")
         self.neural, self.classical = neural, classical  # stored as given (scikit-learn's contract)
-        self.eta, self.discount, self.k_max = eta, discount, k_max
-        self.shadow_every, self.loss_scale, self.rule = shadow_every, loss_scale, rule
+        self.eta, self.discount, self.k_max_s = eta, discount, k_max_s
+        self.shadow_every_s, self.loss_scale, self.rule = shadow_every_s, loss_scale, rule
         self.prior_ticks = prior_ticks  # the start counts as this many scored ticks (None: 1/(1 − γ))
 
     # -- fitting --------------------------------------------------------------------------------------------
@@ -140,15 +137,17 @@ class CombinedEstimator(Estimator):
             # unguarded inside: the combination's own gate admits the frames they see and clips the output
             # (the same refusals; one gate instead of one per candidate on the critical path)
             c.set_gate(None)
-        K = self.k_max
+        rate = stream_rate(streams, 'combined')
+        K, m = ticks(self.k_max_s, rate, minimum=1), ticks(self.shadow_every_s, rate, minimum=1)
         H = cands[0].feature_config.horizon if self.neural is not None else K
-        bins = combination_bins(H, K)
+        bins = combination_bins(H, K, rate)
         # candidates whose extrapolation saturates (hold-last, damped velocity, the neural one: its prior is
         # damped and its correction held or decaying): past k_max there is no shadow evidence, and only
         # these are safe over an outage of any length (linear / velocity / Kalman run away), so only they
         # keep weight there
         bounded = np.array([isinstance(c, HoldLast | DampedVelocity | NeuralEstimator) for c in cands])
         fitted = {"candidates_": cands, "names_": tuple(c.name for c in cands), "bins_": bins,
+                  "rate_hz_": rate, "k_max_": K, "shadow_every_": m,
                   "laws_": [shadow_law(c, np.arange(1, K + 1)) for c in cands],
                   "bounded_": bounded if bounded.any() else np.ones(len(cands), bool)}
         pieces = [self._pieces(fitted, s) for s in (self._weight_streams or streams)]
@@ -158,7 +157,9 @@ class CombinedEstimator(Estimator):
         scale2 = np.array([self.loss_scale**2 * np.median(x.mean(axis=0)) if len(x) else 1.0 for x in e2])
         scale2 = np.maximum(scale2, 1e-12)
         fitted.update(scale2_=scale2, ref_=reference_index(fitted["bounded_"]))
-        gammas = DISCOUNT_GRID if self.discount is None else (self.discount,)
+        # γ is per 1/30 s: γ^(30/rate) per tick keeps the memory's length in seconds (exactly γ at 30 Hz)
+        gammas = tuple(g ** (FRAME_RATE_HZ / rate) for g in
+                       (DISCOUNT_GRID if self.discount is None else (self.discount,)))
         if self.rule == "stack":
             return {**fitted, **fit_stack(pieces, nb, J, fitted["ref_"], fitted["bounded_"], gammas,
                                           self.prior_ticks)}
@@ -190,16 +191,16 @@ class CombinedEstimator(Estimator):
     # -- the whole stream, batched ------------------------------------------------------------------------
     def _pieces(self, f: dict[str, Any], stream: ReceivedStream) -> dict[str, np.ndarray]:
         """What the weights do not change (``shadow_laws.stream_pieces``) for fitted attributes ``f``."""
-        return stream_pieces(f["candidates_"], f["laws_"], f["bins_"], self.k_max, self.shadow_every,
-                             self._far_weight(f["candidates_"]), stream)
+        return stream_pieces(f["candidates_"], f["laws_"], f["bins_"], f["k_max_"], f["shadow_every_"],
+                             self._far_weight(f["candidates_"], f["k_max_"]), stream)
 
-    def _far_weight(self, cands: list[Estimator]) -> np.ndarray | None:
+    def _far_weight(self, cands: list[Estimator], K: int) -> np.ndarray | None:
         """The neural candidate's beyond-horizon weights at k = H+1..k_max (None: no neural candidate, or
         its rule keeps nothing there)."""
         if not cands or not isinstance(cands[0], NeuralEstimator):
             return None
         H = cands[0].feature_config.horizon
-        return cands[0].beyond_weight(np.arange(H + 1, max(self.k_max, H) + 1))
+        return cands[0].beyond_weight(np.arange(H + 1, max(K, H) + 1))
 
     def _values(self, p: dict) -> np.ndarray:
         """(n, D) what each shadow sample adds to its bin's state: Hedge's losses, the stacking sums."""
@@ -254,10 +255,10 @@ class CombinedEstimator(Estimator):
         # (n, K, J, 6): every candidate's table after each received tick
         tabs = np.stack([t[rx] for t, _ in pairs], axis=2)
         k = np.arange(1, horizon + 1)
-        b = hedge.bin_of(self.bins_, self.k_max)[np.minimum(k, self.k_max)]
+        b = hedge.bin_of(self.bins_, self.k_max_)[np.minimum(k, self.k_max_)]
         n = len(rx)  # (n, K, J): as ``_weights_at`` per k
         w = self._weights_from(S[rx][:, b].reshape(n * horizon, -1), np.tile(b, n),
-                               np.tile(k > self.k_max, n)).reshape(n, horizon, -1)
+                               np.tile(k > self.k_max_, n)).reshape(n, horizon, -1)
         out[rx] = np.einsum("nkj,nkjd->nkd", w, tabs)
         return out, sc
 
@@ -300,7 +301,7 @@ class CombinedEstimator(Estimator):
     def _reset(self) -> None:
         for c in self.candidates_:
             c.reset()
-        K, m = self.k_max, self.shadow_every
+        K, m = self.k_max_, self.shadow_every_
         R = -(-K // m) + 1
         self._tab = np.zeros((R, len(self.candidates_), K, N_TARGETS))
         self._anchor = np.full(R, -(10**9))
@@ -333,8 +334,8 @@ class CombinedEstimator(Estimator):
         fc = None
         if isinstance(self.candidates_[0], NeuralEstimator):
             fc = self.candidates_[0].anchor_forecast()[None]  # runs it if pending
-        far_w = self._far_weight(self.candidates_)
-        self._tab[r] = shadow_tables(self.laws_, self.k_max, P, V, slope, kx, fc, far_w)[0]
+        far_w = self._far_weight(self.candidates_, self.k_max_)
+        self._tab[r] = shadow_tables(self.laws_, self.k_max_, P, V, slope, kx, fc, far_w)[0]
 
     def _catch_up(self) -> None:
         """Step the candidates on the last received tick's packet (deferred: a received tick outputs its
@@ -345,7 +346,7 @@ class CombinedEstimator(Estimator):
             self._pending_frame = None
             for c in self.candidates_:
                 c.step(frame, features)
-            if t % self.shadow_every == 0:
+            if t % self.shadow_every_ == 0:
                 self._store(t, frame)  # reads the states the candidates have just reached
 
     def _score_pending(self) -> None:
@@ -379,13 +380,13 @@ class CombinedEstimator(Estimator):
 
     def _weights_at(self, k: int) -> np.ndarray:
         """(J,) the weights a lost tick k frames after the last packet uses (past k_max: the bounded ones)."""
-        b = self._bin[min(k, self.k_max)]
+        b = self._bin[min(k, self.k_max_)]
         if self.rule == "stack":
             return stack_weights(self._state[b][None], len(self.bounded_), self.ref_, self.bounded_,
-                                 np.array([k > self.k_max]))[0]
+                                 np.array([k > self.k_max_]))[0]
         z = -self.eta_[b] * self._state[b]  # Hedge, the per-tick path: ``hedge_weights`` on one row
         w = np.exp(z - z.max())
-        if k > self.k_max:
+        if k > self.k_max_:
             w = np.where(self.bounded_, w, 0.0) + 1e-300 * self.bounded_
         return w / w.sum()
 
@@ -413,7 +414,7 @@ class CombinedEstimator(Estimator):
 
     def _shadow(self, t: int, p: np.ndarray) -> None:
         age = t - self._anchor
-        slots = np.flatnonzero((age >= 1) & (age <= self.k_max))
+        slots = np.flatnonzero((age >= 1) & (age <= self.k_max_))
         if not len(slots):
             return
         k = age[slots]
@@ -432,7 +433,7 @@ class CombinedEstimator(Estimator):
     def _store(self, t: int, frame: np.ndarray) -> None:
         """Tick t is a shadow anchor: keep the candidates' states now (they move on at the next tick); the
         table is built by ``_fill``."""
-        r = (t // self.shadow_every) % len(self._anchor)
+        r = (t // self.shadow_every_) % len(self._anchor)
         self._anchor[r] = t
         slope = np.zeros((1, N_TARGETS))
         kx: list = []
@@ -442,7 +443,6 @@ class CombinedEstimator(Estimator):
             kx.append(c.posterior[None] if isinstance(c, KalmanFilter) else None)
         P, V = frame[SCHEMA.psm_position][None].copy(), frame[SCHEMA.psm_velocity][None].copy()
         self._pending, self._pending_state = r, (P, V, slope, kx)
-
 
 
 def combined_from_checkpoint(path: str, **params: Any) -> CombinedEstimator:

@@ -11,13 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 from tipcast.estimators.base import N_TARGETS
-from tipcast.protocol.metrics import GAP_BINS
+from tipcast.kinematics.schema import FRAME_RATE_HZ
+from tipcast.protocol.metrics import gap_bins
 
 
-def combination_bins(horizon: int, k_max: int) -> list[tuple[int, int]]:
-    """(lo, hi) bins of k: the protocol's gap bins up to k_max, split after ``horizon``; the last bin is
-    open-ended for estimation (its shadow errors come from k <= k_max)."""
-    los = sorted({lo for _, lo, _ in GAP_BINS if lo <= k_max} | ({horizon + 1} if horizon < k_max else set()))
+def combination_bins(horizon: int, k_max: int, rate_hz: float = FRAME_RATE_HZ) -> list[tuple[int, int]]:
+    """(lo, hi) bins of k: the protocol's gap bins at ``rate_hz`` up to k_max, split after ``horizon``; the
+    last bin is open-ended for estimation (its shadow errors come from k <= k_max)."""
+    split = {horizon + 1} if horizon < k_max else set()
+    los = sorted({lo for _, lo, _ in gap_bins(rate_hz) if lo <= k_max} | split)
     return [(lo, (los[i + 1] - 1) if i + 1 < len(los) else k_max) for i, lo in enumerate(los)]
 
 

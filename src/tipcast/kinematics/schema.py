@@ -16,6 +16,8 @@ import numpy as np
 
 N_COLUMNS = 76
 BLOCK = 19
+#: JIGSAWS' kinematics rate; any other recording carries its own (``Trial.rate_hz``) and every duration in
+#: the package is in seconds, turned into ticks at the stream's rate by ``ticks`` / ``ticks_at``
 FRAME_RATE_HZ = 30.0
 DT = 1.0 / FRAME_RATE_HZ
 
@@ -50,6 +52,21 @@ def field(arm: str, name: str) -> slice:
     base = ARMS.index(arm) * BLOCK
     start, stop = FIELDS[name]
     return slice(base + start, base + stop)
+
+
+def ticks(seconds: float, rate_hz: float = FRAME_RATE_HZ, minimum: int = 0) -> int:
+    """The whole number of ticks nearest ``seconds`` at ``rate_hz`` (at least ``minimum``): the one place a
+    duration becomes a tick count. A duration written as n ticks of 1/30 s gives back exactly n at 30 Hz
+    (``round`` absorbs the rounding of n / 30 · 30), so JIGSAWS' numbers do not move."""
+    if not rate_hz > 0:
+        raise ValueError(f"ticks: the rate must be > 0 Hz, got {rate_hz}")
+    return max(int(minimum), int(round(float(seconds) * float(rate_hz))))
+
+
+def ticks_at(n_30hz: float, rate_hz: float = FRAME_RATE_HZ, minimum: int = 0) -> int:
+    """A duration chosen as ``n_30hz`` JIGSAWS ticks (1/30 s each), in ticks at ``rate_hz``: the same
+    seconds (``ticks`` of n / 30 s)."""
+    return ticks(n_30hz / FRAME_RATE_HZ, rate_hz, minimum)
 
 
 def _columns(pairs: list[tuple[str, str]]) -> np.ndarray:

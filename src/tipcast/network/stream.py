@@ -8,6 +8,7 @@ directly, except ``fit`` on training streams.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,15 @@ class ReceivedStream:
     def truth(self) -> np.ndarray:
         """T x 6 true PSM tool-tip positions (scoring only)."""
         return self.trial.psm_position
+
+
+def stream_rate(streams: Sequence[ReceivedStream], who: str = "streams") -> float:
+    """The one rate (Hz) of ``streams``' trials: what every count of ticks derived from seconds is taken at
+    (a mix of rates has no one tick, so it is refused)."""
+    rates = {float(s.trial.rate_hz) for s in streams}
+    if len(rates) != 1:
+        raise ValueError(f"{who}: the streams must share one rate, got {sorted(rates)} Hz")
+    return rates.pop()
 
 
 def last_received_index(received: np.ndarray) -> np.ndarray:

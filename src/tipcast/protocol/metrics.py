@@ -11,7 +11,8 @@ Lost steps: scored steps whose packet was lost. All numbers pool the scored step
 - ``r2_axis`` and ``accuracy_axis`` (per target, keyed by ``TARGET_NAMES``), on the LOST steps:
   R² = 1 − SSE/SST around the mean of the truth over those steps; accuracy = 100·(1 − RMSE/STD) with STD the
   (population) std of the ground truth over those same steps. ``*_all`` variants on all scored steps.
-- ``rmse_by_gap``: RMSE mm of the lost steps by k = frames since the last received packet, in ``GAP_BINS``.
+- ``rmse_by_gap``: RMSE mm of the lost steps by k = frames since the last received packet, in the gap bins
+  (``gap_bins(rate_hz)``: edges in seconds, so a bin is the same stretch of time at every rate).
 - ``loss_rate``: the measured fraction of lost packets over all steps (scored or not).
 """
 
@@ -21,14 +22,39 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tipcast.kinematics.schema import TARGET_NAMES
+from tipcast.kinematics.schema import FRAME_RATE_HZ, TARGET_NAMES, ticks
 from tipcast.network.stream import frames_since_received
 
-#: (label, k_min, k_max inclusive) of the "RMSE by frames since the last received packet" table
-GAP_BINS: tuple[tuple[str, int, int], ...] = (
-    ("1", 1, 1), ("2", 2, 2), ("3", 3, 3), ("4", 4, 4), ("5", 5, 5), ("6-7", 6, 7), ("8-10", 8, 10),
-    ("11-15", 11, 15), ("16-20", 16, 20), ("21-30", 21, 30), ("31+", 31, np.iinfo(np.int64).max),
-)
+#: the bins' names: their span in JIGSAWS ticks (1/30 s), the same name at every rate (calibration files and
+#: report tables key on them); ``gap_bin_ms`` gives the span in milliseconds
+GAP_LABELS = ("1", "2", "3", "4", "5", "6-7", "8-10", "11-15", "16-20", "21-30", "31+")
+#: upper edge (inclusive) of every bin but the open last one, in seconds: the JIGSAWS bins' last tick × 1/30 s
+GAP_EDGES_S = tuple(n / FRAME_RATE_HZ for n in (1, 2, 3, 4, 5, 7, 10, 15, 20, 30))
+_OPEN = int(np.iinfo(np.int64).max)
+
+
+def gap_bins(rate_hz: float = FRAME_RATE_HZ) -> tuple[tuple[str, int, int], ...]:
+    """(label, k_min, k_max inclusive) of the bins of k = ticks since the last packet at ``rate_hz``: the
+    edges ``GAP_EDGES_S`` in ticks. At 30 Hz they are JIGSAWS' 1, 2, ..., 21-30, 31+; at 250 Hz a 1 s burst
+    spreads over the bins as it does at 30 Hz instead of landing in the open one. Below 30 Hz a bin keeps at
+    least one tick (the bins must stay distinct: every bin has its own quantile and weights)."""
+    his: list[int] = []
+    for edge in GAP_EDGES_S:
+        his.append(ticks(edge, rate_hz, minimum=his[-1] + 1 if his else 1))
+    los = [1] + [h + 1 for h in his]
+    return tuple(zip(GAP_LABELS, los, [*his, _OPEN], strict=True))
+
+
+def gap_bin_ms(rate_hz: float = FRAME_RATE_HZ) -> tuple[str, ...]:
+    """The bins' upper edges in milliseconds at ``rate_hz`` ("≤33 ms", ..., "> 1000 ms"; PROTOCOL v3: the
+    bins are also reported in ms)."""
+    bins = gap_bins(rate_hz)
+    return tuple(f"> {1e3 * (lo - 1) / rate_hz:.0f} ms" if hi == _OPEN else f"≤{1e3 * hi / rate_hz:.0f} ms"
+                 for _, lo, hi in bins)
+
+
+#: (label, k_min, k_max inclusive) of the "RMSE by frames since the last received packet" table, at 30 Hz
+GAP_BINS: tuple[tuple[str, int, int], ...] = gap_bins(FRAME_RATE_HZ)
 
 ArrayOrList = np.ndarray | Sequence[np.ndarray]
 
@@ -61,12 +87,13 @@ def _per_target(err: np.ndarray, truth: np.ndarray, z_err: np.ndarray, suffix: s
 
 
 def compute_metrics(truth: ArrayOrList, estimate: ArrayOrList, received: ArrayOrList,
-                    train_mean: np.ndarray, train_std: np.ndarray) -> dict:
+                    train_mean: np.ndarray, train_std: np.ndarray, rate_hz: float = FRAME_RATE_HZ) -> dict:
     """The protocol's metrics of one (estimator, condition) cell.
 
     ``truth`` and ``estimate`` are T×6 arrays in metres and ``received`` a (T,) bool array, for one stream,
     or lists of them (one entry per stream: trial × trace) to pool. ``train_mean`` / ``train_std`` (6,) are
-    the training set's per-target mean and std (metres) for the standardised metrics.
+    the training set's per-target mean and std (metres) for the standardised metrics; ``rate_hz`` the
+    streams' rate (the gap bins are in seconds).
     """
     truths, estimates, receiveds = _as_list(truth, "truth"), _as_list(estimate, "estimate"), \
         _as_list(received, "received")
@@ -94,7 +121,7 @@ def compute_metrics(truth: ArrayOrList, estimate: ArrayOrList, received: ArrayOr
         return float(1e3 * np.sqrt((err[mask] ** 2).mean())) if mask.any() else float("nan")
 
     by_gap = {}
-    for label, lo, hi in GAP_BINS:
+    for label, lo, hi in gap_bins(rate_hz):
         m = (k >= lo) & (k <= hi)
         by_gap[label] = {"rmse_mm": rmse_mm(m), "steps": int(m.sum())}
 
