@@ -7,7 +7,7 @@ import pytest
 from sklearn.metrics import r2_score
 
 from tipcast.kinematics.schema import TARGET_NAMES
-from tipcast.protocol.metrics import GAP_BINS, compute_metrics
+from tipcast.protocol.metrics import GAP_BINS, compute_metrics, gap_bin_ms, gap_bins
 
 MEAN, STD = np.zeros(6), np.full(6, 2e-3)
 
@@ -114,3 +114,22 @@ def test_bad_input_is_a_clear_error():
         compute_metrics([np.zeros((5, 6))] * 2, [np.zeros((5, 6))], [np.ones(5, bool)], MEAN, STD)
     with pytest.raises(ValueError, match="train_std"):
         compute_metrics(np.zeros((5, 6)), np.zeros((5, 6)), np.ones(5, bool), MEAN, np.zeros(6))
+
+
+def test_gap_bins_in_seconds_are_the_jigsaws_bins_at_30_hz_and_scaled_at_250():
+    old = (("1", 1, 1), ("2", 2, 2), ("3", 3, 3), ("4", 4, 4), ("5", 5, 5), ("6-7", 6, 7), ("8-10", 8, 10),
+           ("11-15", 11, 15), ("16-20", 16, 20), ("21-30", 21, 30), ("31+", 31, np.iinfo(np.int64).max))
+    assert gap_bins(30.0) == GAP_BINS == old
+    fast = gap_bins(250.0)
+    assert [b[0] for b in fast] == [b[0] for b in old]  # the same bins (names), in ticks of 4 ms
+    assert [hi for _, _, hi in fast[:-1]] == [round(hi * 250 / 30) for _, _, hi in old[:-1]]
+    assert fast[-1][1] == 251
+    assert all(lo == prev[2] + 1 for prev, (_, lo, _) in zip(fast, fast[1:], strict=False))
+    assert gap_bin_ms(250.0)[-1] == "> 1000 ms" and gap_bin_ms(30.0)[0] == "≤33 ms"
+    assert [lo for _, lo, _ in gap_bins(10.0)] == list(range(1, 12))  # below 30 Hz: one tick at least
+    # a 1 s burst at 250 Hz is scored in the bins a 1 s burst at 30 Hz is, not all in the open one
+    rec = np.ones(400, bool)
+    rec[100:350] = False
+    y = np.zeros((400, 6))
+    m = compute_metrics(y, y + 1e-3, rec, np.zeros(6), np.ones(6), rate_hz=250.0)
+    assert m["rmse_by_gap"]["31+"]["steps"] == 0 and m["rmse_by_gap"]["21-30"]["steps"] == 250 - 167

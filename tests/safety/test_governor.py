@@ -6,6 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tipcast.kinematics.trial import Trial
 from tipcast.safety.governor import HOLDING, REJOINING, TRACKING, Governor, Limits, count_violations
 
 LIMITS = Limits(step=[0.003, 0.004], speed=[0.08, 0.12], accel=[1.5, 1.8],
@@ -98,3 +99,45 @@ def test_rejoin_plans_toward_the_moving_target():
     assert count_violations(np.array(cmds), LIMITS) == 0
     assert gaps[0] > 1e-3 and max(gaps[-20:]) < 1e-9  # rejoined, then exactly on the moving target
     assert int(np.argmax(np.array(gaps) < 1e-9)) < 15
+
+
+def _circle_trial(rate_hz: float, seconds: float = 6.0) -> Trial:
+    """Both arms on a circle of 2 cm at 0.5 Hz (speed 2π·0.02·0.5 ≈ 63 mm/s), sampled at ``rate_hz``."""
+    from tipcast.kinematics.schema import N_COLUMNS, SCHEMA
+
+    t = np.arange(round(seconds * rate_hz)) / rate_hz
+    w = 2 * np.pi * 0.5
+    xyz = np.stack([0.02 * np.cos(w * t), 0.02 * np.sin(w * t), 0.0 * t], axis=1)
+    frames = np.zeros((len(t), N_COLUMNS))
+    frames[:, SCHEMA.psm_position] = np.hstack([xyz, xyz + 0.1])
+    return Trial(name="T_B001", task="Test", user="B", frames=frames, rate_hz=rate_hz)
+
+
+def test_speed_and_acceleration_are_per_second_at_any_rate():
+    """The same motion in seconds gives the same v_max (m/s) and a_max (m/s²) at 30 and 250 Hz, and a
+    governor at either rate lets a target at twice v_max move at v_max m/s, not v_max per 1/30 s."""
+    speed = 2 * np.pi * 0.02 * 0.5
+    for rate in (30.0, 250.0):
+        lim = Limits.from_trials([_circle_trial(rate)])
+        assert lim.rate_hz == rate and lim.dt == 1 / rate
+        np.testing.assert_allclose(lim.speed, speed, rtol=0.02)  # a chord per tick: a little under
+        np.testing.assert_allclose(lim.accel, speed * 2 * np.pi * 0.5, rtol=0.02)
+        capped = Limits(step=[1.0, 1.0], speed=[0.05, 0.05], accel=[10.0, 10.0], lo=[-1.0] * 6, hi=[1.0] * 6,
+                        rate_hz=rate)
+        gov = Governor(capped)
+        n = round(2.0 * rate)
+        cmds = np.array([gov.step(np.full(6, 0.1 * i / rate), np.zeros(2), True)[0] for i in range(n)])
+        v = np.linalg.norm(np.diff(cmds, axis=0)[:, :3], axis=1) * rate  # m/s
+        np.testing.assert_allclose(v[-10:], 0.05, rtol=1e-4)  # the bisection: within 2^-14
+        assert count_violations(cmds, capped) == 0
+    # a file written before the rate was recorded is JIGSAWS' 30 Hz; the rate travels in to_dict
+    old = {k: v for k, v in LIMITS.to_dict().items() if k != "rate_hz"}
+    assert Limits.from_dict(old).rate_hz == 30.0
+    assert Limits.from_dict(capped.to_dict()).rate_hz == 250.0
+
+
+def test_start_at_rests_at_the_given_command():
+    gov = Governor(LIMITS)
+    gov.start_at(np.array([0.0, 0.04, 0.0, 0.05, 0.04, -0.05]))
+    c, s = gov.step(np.array([0.001, 0.04, 0.0, 0.05, 0.04, -0.05]), np.zeros(2), True)
+    assert s[0] in (TRACKING, REJOINING) and abs(c[0]) <= LIMITS.accel[0] * LIMITS.dt**2 + 1e-12

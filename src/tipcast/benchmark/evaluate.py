@@ -45,9 +45,10 @@ from tipcast.benchmark.tables import fmt, markdown
 from tipcast.estimators import make_estimator
 from tipcast.estimators.base import Estimator
 from tipcast.io import save_npz
+from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
-from tipcast.network.stream import ReceivedStream
+from tipcast.network.stream import ReceivedStream, stream_rate
 from tipcast.protocol.metrics import GAP_BINS, compute_metrics
 from tipcast.protocol.streams import FIT_CONDITIONS, fit_streams, make_streams, training_stats
 from tipcast.safety import ConformalBound, Governor, Limits, bound_stream
@@ -239,7 +240,7 @@ def iter_cells(estimators: EstimatorSpec | Sequence[EstimatorSpec], split: Split
             streams = test_streams[condition]
             estimates = [est.estimate(s) for s in streams]
             metrics = compute_metrics([s.truth for s in streams], estimates, [s.received for s in streams],
-                                      train_mean, train_std)
+                                      train_mean, train_std, stream_rate(streams, "evaluate"))
             if bound is not None:
                 metrics.update(safety_columns(streams, estimates, bound, safety, limits,
                                               [est.admitted(s) for s in streams],
@@ -286,7 +287,8 @@ def save_predictions(directory: Path | str, cells: Iterable[Cell]) -> list[Path]
                                   truth=s.truth, estimate=e, received=s.received,
                                   estimator=np.str_(est), condition=np.str_(cond),
                                   trial=np.str_(s.trial.name), trace=np.int64(s.seed),
-                                  train_mean=cell.train_mean, train_std=cell.train_std))
+                                  train_mean=cell.train_mean, train_std=cell.train_std,
+                                  rate_hz=np.float64(s.trial.rate_hz)))
     return paths
 
 
@@ -302,9 +304,10 @@ def metrics_from_predictions(directory: Path | str) -> dict[tuple[str, str], dic
         groups.setdefault((str(item["estimator"]), str(item["condition"])), []).append(item)
     out = {}
     for key, items in groups.items():
+        # files written before the rate was stored are JIGSAWS' (30 Hz)
         out[key] = compute_metrics([i["truth"] for i in items], [i["estimate"] for i in items],
                                    [i["received"] for i in items], items[0]["train_mean"],
-                                   items[0]["train_std"])
+                                   items[0]["train_std"], float(items[0].get("rate_hz", FRAME_RATE_HZ)))
     return out
 
 

@@ -57,6 +57,7 @@ from tipcast.benchmark.profiles import COMBINED, PROPOSED, Ablation, Profile
 from tipcast.estimators import DampedVelocity, Estimator, make_estimator
 from tipcast.io import save_npz, write_json
 from tipcast.kinematics.splits import Split
+from tipcast.network.stream import stream_rate
 from tipcast.protocol.folds import load_folds as protocol_folds
 from tipcast.protocol.metrics import compute_metrics
 from tipcast.protocol.streams import fit_streams
@@ -376,7 +377,8 @@ def run_cell(cfg: BenchmarkConfig, key: CellKey, est: Estimator, split: Split,
         pairs = zip(cell.streams, cell.estimates, strict=True)
         lagged = [fixed_lag(e, s.trial.frames, s.received, D) for s, e in pairs]
         playout[str(D)] = _with_mean_accuracy(
-            compute_metrics(truths, lagged, received, cell.train_mean, cell.train_std)
+            compute_metrics(truths, lagged, received, cell.train_mean, cell.train_std,
+                            stream_rate(cell.streams, "grid"))
         )
     out: dict[str, Any] = {"metrics": cell.metrics, "playout": playout}
     if safety is not None:

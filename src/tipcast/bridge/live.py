@@ -98,11 +98,8 @@ class Watchdog:
         return SafeTick(estimate, radius, command, state, False)
 
     def start_at(self, command: np.ndarray) -> None:
-        """Start the (freshly reset) governor at rest at ``command`` instead of at the first packet.
-        (Sets the governor's per-arm command state; a public ``Governor`` method would be the better home.)"""
-        for a, arm in enumerate(self.inner.governor._arms):
-            arm.c = arm.clip(np.asarray(command[3 * a:3 * a + 3], float).tolist())
-            arm.u = [0.0, 0.0, 0.0]
+        """Start the (freshly reset) governor at rest at ``command`` instead of at the first packet."""
+        self.inner.governor.start_at(command)
 
 
 def build_pipeline(trials: Sequence[Trial], estimator: str | None = None, checkpoint: str | None = None,

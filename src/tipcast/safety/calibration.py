@@ -19,6 +19,7 @@ from pydantic import Field, field_validator, model_validator
 from tipcast.estimators.base import Estimator
 from tipcast.estimators.extrapolation import DampedVelocity
 from tipcast.io import write_json
+from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.kinematics.splits import Split
 from tipcast.network import CONDITIONS
 from tipcast.protocol.metrics import GAP_BINS
@@ -93,13 +94,15 @@ Box6 = Annotated[list[Finite], Field(min_length=6, max_length=6)]
 
 
 class LimitsSchema(FileSchema):
-    """``Limits.to_dict``: per-arm step, speed, acceleration (> 0) and the workspace box (hi > lo)."""
+    """``Limits.to_dict``: per-arm step, speed, acceleration (> 0), the workspace box (hi > lo) and the rate
+    of the ticks (older files have none: JIGSAWS' 30 Hz)."""
 
     step: Arm2
     speed: Arm2
     accel: Arm2
     lo: Box6
     hi: Box6
+    rate_hz: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] = FRAME_RATE_HZ
 
     @model_validator(mode="after")
     def _box(self) -> LimitsSchema:

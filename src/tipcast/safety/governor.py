@@ -1,7 +1,8 @@
 """The safety governor: between estimator and robot, it turns (estimate, radius, received?) into the command.
 
 Per arm (3-D), per tick, with s = min(ε_sync, v_max·Δt) the largest step and A = a_max·Δt² the largest
-change of step (acceleration):
+change of step (acceleration); Δt = 1 / ``Limits.rate_hz``, the recording's own tick (speed in m/s and
+acceleration in m/s² are the same numbers at any rate; ε_sync is per tick, as the study states it):
 
 - *tracking* (packet in) and *predicting* (lost, r ≤ r_max): move towards the estimate;
 - *holding* (lost, r > r_max, or a non-finite estimate): brake at A to rest and hold;
@@ -33,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.kinematics.schema import DT
+from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.kinematics.trial import Trial
 
 WAITING, TRACKING, PREDICTING, HOLDING, REJOINING = range(5)
@@ -43,30 +44,40 @@ _SHRINK = 1e-9  # relative margin on step/acceleration and absolute (m) on the b
 _BISECT = 14  # bisection steps: the step taken is within 2^-14 of the segment of the best admissible one
 
 
-def _arm_steps(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-tick step and acceleration norms (m, m/s²) of one trial's (T, 6) positions: (T-1, 2), (T-2, 2)."""
+def _arm_steps(pos: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-tick step and acceleration norms (m, m/s²) of one trial's (T, 6) positions sampled every ``dt``
+    seconds: (T-1, 2), (T-2, 2)."""
     d = np.diff(pos, axis=0).reshape(-1, 2, 3)
-    a = np.diff(pos, n=2, axis=0).reshape(-1, 2, 3) / DT**2
+    a = np.diff(pos, n=2, axis=0).reshape(-1, 2, 3) / dt**2
     return np.linalg.norm(d, axis=-1), np.linalg.norm(a, axis=-1)
 
 
 @dataclass
 class Limits:
-    """Per-arm limits (left, right): step ε_sync (m per tick), v_max (m/s), a_max (m/s²), box (6,) (m)."""
+    """Per-arm limits (left, right): step ε_sync (m per tick), v_max (m/s), a_max (m/s²), box (6,) (m), and
+    the rate (Hz) of the ticks they govern (the tick period that turns v_max, a_max into per-tick limits)."""
 
     step: np.ndarray
     speed: np.ndarray
     accel: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    rate_hz: float = FRAME_RATE_HZ
 
     def __post_init__(self) -> None:
         self.step, self.speed, self.accel = (np.asarray(x, float).reshape(2) for x in
                                              (self.step, self.speed, self.accel))
         self.lo, self.hi = np.asarray(self.lo, float).reshape(6), np.asarray(self.hi, float).reshape(6)
+        self.rate_hz = float(self.rate_hz)
         if not (np.all(self.step > 0) and np.all(self.speed > 0) and np.all(self.accel > 0)
-                and np.all(self.hi > self.lo)):
-            raise ValueError(f"Limits: step, speed, accel must be > 0 and hi > lo, got {self.to_dict()}")
+                and np.all(self.hi > self.lo) and 0 < self.rate_hz < math.inf):
+            raise ValueError(f"Limits: step, speed, accel, rate_hz must be > 0 and hi > lo, got "
+                             f"{self.to_dict()}")
+
+    @property
+    def dt(self) -> float:
+        """The tick period (s)."""
+        return 1.0 / self.rate_hz
 
     @classmethod
     def from_trials(cls, trials: Sequence[Trial], q: float = 0.999, margin: float = 0.01,
@@ -74,9 +85,10 @@ class Limits:
         """The training users' own motion: q-quantile of per-tick step and speed, ``accel_q``-quantile
         (None: q) of the acceleration, per arm, and the box of all their positions ± ``margin`` metres.
 
-        Why the acceleration defaults to the training maximum: it is a second difference of 30 Hz
-        positions, and the surgeons break their own p99.9 once in a thousand ticks; each time the command
-        lags for several ticks more (chosen on validation user C, ``experiments/governor``,
+        The trials' own rate (they must share one) is the limits' ``rate_hz``: speed and acceleration are
+        per second of that recording. Why the acceleration defaults to the training maximum: it is a second
+        difference of the positions, and the surgeons break their own p99.9 once in a thousand ticks; each
+        time the command lags for several ticks more (chosen on validation user C, ``experiments/governor``,
         selection 3). The step (ε_sync) stays the p99.9: it is the study's own constraint, and the study
         states it as one number for both arms: ``shared_step`` (default) gives both arms the larger arm's
         p99.9 (Knot_Tying: 3.93 mm, where the left arm's own is 3.19), so neither arm is cut below what
@@ -84,21 +96,28 @@ class Limits:
         the raw estimate's, C's traces 100-101, damped velocity, per arm → shared: c1 1.833 → 1.405, c3
         1.295 → 1.203, c5 1.168 → 1.110, c6 1.194 → 1.170 (the pooled p99.9 of both arms, 3.62 mm: 1.642,
         1.287, 1.145, 1.194); BENCHMARKS.md "governor excess"."""
-        steps, accels = zip(*(_arm_steps(t.psm_position) for t in trials), strict=True)
+        rates = {float(t.rate_hz) for t in trials}
+        if len(rates) != 1:
+            raise ValueError(f"Limits.from_trials: the trials must share one rate, got {sorted(rates)} Hz")
+        rate = rates.pop()
+        steps, accels = zip(*(_arm_steps(t.psm_position, 1.0 / rate) for t in trials), strict=True)
         step = np.quantile(np.concatenate(steps), q, axis=0)
         if shared_step:
             step = np.full(2, step.max())
         pos = np.concatenate([t.psm_position for t in trials])
         accel = np.quantile(np.concatenate(accels), q if accel_q is None else accel_q, axis=0)
-        return cls(step=step, speed=step / DT, accel=accel,
-                   lo=pos.min(axis=0) - margin, hi=pos.max(axis=0) + margin)
+        return cls(step=step, speed=step * rate, accel=accel,
+                   lo=pos.min(axis=0) - margin, hi=pos.max(axis=0) + margin, rate_hz=rate)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k).tolist() for k in ("step", "speed", "accel", "lo", "hi")}
+        return {**{k: getattr(self, k).tolist() for k in ("step", "speed", "accel", "lo", "hi")},
+                "rate_hz": self.rate_hz}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Limits:
-        return cls(**{k: d[k] for k in ("step", "speed", "accel", "lo", "hi")})
+        """``to_dict``'s output; a file written before the rate was recorded is JIGSAWS' (30 Hz)."""
+        return cls(**{k: d[k] for k in ("step", "speed", "accel", "lo", "hi")},
+                   rate_hz=d.get("rate_hz", FRAME_RATE_HZ))
 
 
 def count_violations(command: np.ndarray, limits: Limits) -> int:
@@ -106,8 +125,8 @@ def count_violations(command: np.ndarray, limits: Limits) -> int:
     c = np.asarray(command, float)
     bad = np.any((c < limits.lo) | (c > limits.hi), axis=1)
     if len(c) > 1:
-        steps, accels = _arm_steps(c)
-        bad[1:] |= np.any((steps > limits.step) | (steps > limits.speed * DT), axis=1)
+        steps, accels = _arm_steps(c, limits.dt)
+        bad[1:] |= np.any((steps > limits.step) | (steps > limits.speed * limits.dt), axis=1)
         if len(c) > 2:
             bad[2:] |= np.any(accels > limits.accel, axis=1)
     return int(bad.sum())
@@ -230,10 +249,18 @@ class Governor:
 
     def reset(self) -> None:
         lim = self.limits
-        s = np.minimum(lim.step, lim.speed * DT)
-        A = lim.accel * DT**2
+        s = np.minimum(lim.step, lim.speed * lim.dt)
+        A = lim.accel * lim.dt**2
         self._arms = [_Arm(float(s[a]), float(A[a]), lim.lo[3 * a:3 * a + 3].tolist(),
                            lim.hi[3 * a:3 * a + 3].tolist()) for a in range(2)]
+
+    def start_at(self, command: np.ndarray) -> None:
+        """Start (after ``reset``) at rest at the (6,) ``command``, clipped into the box, instead of at the
+        first packet: a patient side taking over a robot that already stands somewhere."""
+        c = np.asarray(command, float).reshape(6).tolist()
+        for a, arm in enumerate(self._arms):
+            arm.c = arm.clip(c[3 * a:3 * a + 3])
+            arm.u = [0.0, 0.0, 0.0]
 
     def step(self, estimate: np.ndarray, radius: np.ndarray, received: bool) -> tuple[np.ndarray, np.ndarray]:
         """Consume one tick; return the (6,) command and the (2,) state codes (``STATES``)."""
