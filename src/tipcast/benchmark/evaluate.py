@@ -166,7 +166,7 @@ def safety_columns(streams: Sequence[ReceivedStream], estimates: Sequence[np.nda
     truths = [s.truth for s in streams]
     out: dict = {}
     if safety.intervals:
-        out.update(interval_metrics(truths, done, receiveds, alpha=bound.alpha))
+        out.update(interval_metrics(truths, done, receiveds, alpha=bound.alpha, rate_hz=bound.rate_hz))
     if governed:
         out.update(governor_metrics(truths, done, receiveds, limits))
     return out, done

@@ -105,7 +105,7 @@ def safety_summary(live: dict, safety: LiveSafety, same_pattern: SafetyTrace) ->
     and the same computed offline on the live receive pattern (must agree to float precision)."""
     rec, truth = live["received"], live["truth"]
     trace = SafetyTrace(live["estimates"], live["radius"], live["command"], live["state"])
-    m = interval_metrics([truth], [trace], [rec], alpha=safety.bound.alpha)
+    m = interval_metrics([truth], [trace], [rec], alpha=safety.bound.alpha, rate_hz=safety.bound.rate_hz)
     g = governor_metrics([truth], [trace], [rec], safety.limits)
     n_pairs = live["state"].size
     seconds = {name: float((live["state"] == code).sum() * DT / 2) for code, name in enumerate(STATES)}

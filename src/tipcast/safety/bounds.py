@@ -71,6 +71,7 @@ Only the radius is on the critical path; the O(H) shadow work of a tick runs in 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -78,11 +79,11 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.kinematics.schema import SCHEMA
-from tipcast.protocol.metrics import GAP_BINS
+from tipcast.kinematics.schema import FRAME_RATE_HZ, SCHEMA
+from tipcast.protocol.metrics import GAP_BINS, gap_bins
 from tipcast.safety.shadow import ShadowReference, arm_norms
 
-#: upper edge (inclusive) of each Mondrian bin of k; the last bin is open
+#: upper edge (inclusive) of each Mondrian bin of k at 30 Hz; the last bin is open (``bin_edges``: any rate)
 BIN_EDGES = np.array([hi for _, _, hi in GAP_BINS[:-1]])
 #: β per bin, chosen on user C (see above): 0.4, and 0.2 in the open bin 31+
 DEFAULT_POWER = (0.4,) * (len(GAP_BINS) - 1) + (0.2,)
@@ -100,9 +101,18 @@ REMOVED = {"carry": True, "theta_at_anchor": False}
 DEFAULT_SCALE_POWER = (0.5,) * len(GAP_BINS)
 
 
-def k_bin(k: np.ndarray | int) -> np.ndarray:
-    """Index of the GAP_BINS bin of k >= 1 (vectorised)."""
-    return np.searchsorted(BIN_EDGES, np.asarray(k), side="left")
+@functools.lru_cache(maxsize=16)
+def bin_edges(rate_hz: float = FRAME_RATE_HZ) -> np.ndarray:
+    """Upper edges (inclusive, ticks) of the Mondrian bins at ``rate_hz``: the gap bins, whose edges are in
+    seconds (``protocol.metrics.gap_bins``); at 30 Hz ``BIN_EDGES``."""
+    out = np.array([hi for _, _, hi in gap_bins(rate_hz)[:-1]])
+    out.flags.writeable = False  # shared by the cache
+    return out
+
+
+def k_bin(k: np.ndarray | int, rate_hz: float = FRAME_RATE_HZ) -> np.ndarray:
+    """Index of the gap bin of k >= 1 ticks at ``rate_hz`` (vectorised)."""
+    return np.searchsorted(bin_edges(float(rate_hz)), np.asarray(k), side="left")
 
 
 def conformal_quantile(scores: np.ndarray, alpha: float) -> float:
@@ -136,7 +146,8 @@ class ConformalBound:
 
     ``gain``, ``tau``: the damped-velocity reference (σ's shadows); ``config``: ``BoundConfig``;
     ``quantiles`` (one per GAP_BINS bin) and ``sigma_default`` (2,) come from ``calibrate``;
-    ``sigma_default`` stands in for σ until the stream's first 1-step shadow.
+    ``sigma_default`` stands in for σ until the stream's first 1-step shadow; ``rate_hz``: the rate of the
+    ticks it bounds (its bins are in seconds, ``k_bin``).
     """
 
     #: what the online update checks (module docstring): always the bounded estimator's own shadows
@@ -144,8 +155,11 @@ class ConformalBound:
 
     def __init__(self, gain: float, tau: float, config: BoundConfig | None = None,
                  quantiles: Sequence[float] | None = None,
-                 sigma_default: np.ndarray | Sequence | None = None) -> None:
+                 sigma_default: np.ndarray | Sequence | None = None, rate_hz: float = FRAME_RATE_HZ) -> None:
         c = BoundConfig() if config is None else config
+        self.rate_hz = float(rate_hz)
+        if not 0 < self.rate_hz < math.inf:
+            raise ValueError(f"ConformalBound: rate_hz must be > 0, got {rate_hz}")
         if not 0.0 < c.alpha < 1.0:
             raise ValueError(f"ConformalBound: alpha must be in (0, 1), got {c.alpha}")
         if c.gamma < 0 or c.feedback_horizon < 1:
@@ -174,9 +188,13 @@ class ConformalBound:
         self.quantiles = None if quantiles is None else np.asarray(quantiles, float)
         self.sigma_default = np.full(2, 1e-3) if sigma_default is None else np.asarray(sigma_default, float)
         # one-hot (bin, horizon): which Mondrian bin the shadow of each horizon h = 1..H_fb checks
-        h_bins = k_bin(np.arange(1, c.feedback_horizon + 1))
+        h_bins = self.k_bin(np.arange(1, c.feedback_horizon + 1))
         self._bin_of_h = (np.arange(len(GAP_BINS))[:, None] == h_bins[None, :]).astype(float)
         self.reset()
+
+    def k_bin(self, k: np.ndarray | int) -> np.ndarray:
+        """The bin index of k >= 1 ticks at this bound's rate."""
+        return k_bin(k, self.rate_hz)
 
     @property
     def calibrated(self) -> bool:
@@ -198,7 +216,7 @@ class ConformalBound:
         k = np.asarray(k)
         col = np.minimum(k, self.scale_horizon) - 1
         rows = scales[col] if scales.ndim == 2 else scales[np.arange(len(k)), col]
-        beta = self.scale_power[k_bin(k)]
+        beta = self.scale_power[self.k_bin(k)]
         return rows ** (beta[..., None] if beta.ndim else beta)
 
     @property
@@ -238,7 +256,7 @@ class ConformalBound:
 
     def _radius(self, k: int, sigma: np.ndarray, theta: np.ndarray) -> np.ndarray:
         assert self.quantiles is not None
-        b = int(k_bin(k))
+        b = int(self.k_bin(k))
         r = self.quantiles[b] * sigma ** self.power[b] * float(self.k_factor(k)) * np.exp(theta[b])
         return r * self.scale_factor(self._s_anchor, k) if self.scaled else r
 
@@ -345,7 +363,7 @@ class ConformalBound:
         sig = np.where(np.isnan(sigma), self.sigma_default, sigma)
         q = self.quantiles
         assert q is not None
-        hb = k_bin(np.arange(1, H + 1))
+        hb = self.k_bin(np.arange(1, H + 1))
         h = np.arange(1, H + 1)
         r = q[hb, None] * sig ** self.power[hb, None] * self.k_factor(h)[:, None]
         if scales is not None:  # (H, H_s, 2): the anchor h ticks back's scales, at its step h
@@ -367,7 +385,7 @@ class ConformalBound:
                 "tau": self.reference.tau, "feedback": self.feedback, **REMOVED,
                 "bins": [label for label, _, _ in GAP_BINS],
                 "quantiles": None if self.quantiles is None else [float(q) for q in self.quantiles],
-                "sigma_default": self.sigma_default.tolist()}
+                "sigma_default": self.sigma_default.tolist(), "rate_hz": self.rate_hz}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ConformalBound:
@@ -387,7 +405,9 @@ class ConformalBound:
                              feedback_horizon=d["feedback_horizon"],
                              scale_power=_as_tuple(d.get("scale_power", 0.0)),
                              scale_horizon=d.get("scale_horizon", 0))
-        return cls(d["gain"], d["tau"], config, quantiles=d["quantiles"], sigma_default=d["sigma_default"])
+        # a file written before the rate was recorded bounds JIGSAWS' 30 Hz ticks
+        return cls(d["gain"], d["tau"], config, quantiles=d["quantiles"], sigma_default=d["sigma_default"],
+                   rate_hz=d.get("rate_hz", FRAME_RATE_HZ))
 
 
 def _as_tuple(x: float | Sequence[float]) -> float | tuple[float, ...]:

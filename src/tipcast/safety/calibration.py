@@ -72,6 +72,7 @@ class BoundSchema(FileSchema):
     quantiles: Annotated[list[Quantile], Field(min_length=N_BINS, max_length=N_BINS)]
     ref_quantiles: Annotated[list[Quantile], Field(min_length=N_BINS, max_length=N_BINS)] | None = None
     sigma_default: Annotated[list[Positive], Field(min_length=2, max_length=2)]
+    rate_hz: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)] = FRAME_RATE_HZ  # older files: 30 Hz
 
     @field_validator("bins")
     @classmethod
@@ -143,7 +144,7 @@ def calibrate_bound(est: Estimator, split: Split, alpha: float = 0.05,
     # an estimator with an error head gets its scales as a second difficulty score (DEFAULT_SCALE_POWER)
     steps = est.error_head_steps
     config = BoundConfig(alpha=alpha, scale_power=DEFAULT_SCALE_POWER if steps else 0.0, scale_horizon=steps)
-    bound = ConformalBound(ref.gain_, ref.tau_, config)
+    bound = ConformalBound(ref.gain_, ref.tau_, config, rate_hz=split.val[0].rate_hz)
     return calibrate(bound, cal, est)
 
 

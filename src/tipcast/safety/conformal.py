@@ -11,9 +11,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from tipcast.estimators.base import Estimator
-from tipcast.network.stream import ReceivedStream, frames_since_received, last_received_index
+from tipcast.network.stream import ReceivedStream, frames_since_received, last_received_index, stream_rate
 from tipcast.protocol.metrics import GAP_BINS
-from tipcast.safety.bounds import ConformalBound, conformal_quantile, k_bin
+from tipcast.safety.bounds import ConformalBound, conformal_quantile
 from tipcast.safety.shadow import arm_norms
 
 
@@ -22,6 +22,9 @@ def calibration_scores(bound: ConformalBound, streams: Sequence[ReceivedStream],
     """Per (lost tick, arm) of the calibration streams: k, error ‖p̂ − p‖ and σ (NaN where unscored yet),
     plus the (n_streams, 2) σ at each stream's end (for ``sigma_default``)."""
     ks, errs, sigmas, finals = [], [], [], []
+    if streams and stream_rate(streams, "calibrate") != bound.rate_hz:
+        raise ValueError(f"calibrate: streams at {stream_rate(streams)} Hz for a bound of {bound.rate_hz} Hz "
+                         "ticks (its bins are in seconds: make it with the streams' rate)")
     for s in streams:
         est = estimator.estimate(s)
         received = estimator.admitted(s)  # a frame the estimator's gate refuses is a lost tick here too
@@ -81,7 +84,7 @@ def fit_quantiles(bound: ConformalBound, k: np.ndarray, err: np.ndarray, sigma: 
     bound.sigma_default = np.where(np.isnan(default), 1e-3, default)
     arm = np.tile([0, 1], len(k) // 2)
     sigma = np.where(np.isnan(sigma), bound.sigma_default[arm], sigma)
-    bins = k_bin(k)
+    bins = bound.k_bin(k)
     scale = np.maximum(sigma, 1e-9) ** bound.power[bins] * bound.k_factor(k)
     if bound.scaled:
         if head is None or len(head) != len(err):

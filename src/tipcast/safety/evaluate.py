@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tipcast.estimators.base import Estimator
+from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.network.stream import ReceivedStream, frames_since_received
 from tipcast.protocol.metrics import GAP_BINS
 from tipcast.safety.bounds import ConformalBound, k_bin
@@ -79,14 +80,16 @@ def _rmse_mm(err: np.ndarray) -> float:
 
 
 def interval_metrics(truths: Sequence[np.ndarray], traces: Sequence[SafetyTrace],
-                     receiveds: Sequence[np.ndarray], alpha: float = 0.05) -> dict:
-    """Coverage and sharpness of the bound on the lost (step, arm) pairs, pooled over the streams."""
+                     receiveds: Sequence[np.ndarray], alpha: float = 0.05,
+                     rate_hz: float = FRAME_RATE_HZ) -> dict:
+    """Coverage and sharpness of the bound on the lost (step, arm) pairs, pooled over the streams (at
+    ``rate_hz``: the bins are in seconds)."""
     k = np.concatenate([frames_since_received(r) for r in receiveds])
     err = np.concatenate([arm_norms(tr.estimate - y) for y, tr in zip(truths, traces, strict=True)])
     rad = np.concatenate([tr.radius for tr in traces])
     lost = k >= 1
     k, err, rad = np.repeat(k[lost], 2), err[lost].ravel(), rad[lost].ravel()
-    bins = k_bin(k)
+    bins = k_bin(k, rate_hz)
     oracle = np.empty_like(err)
     by_gap = {}
     for b, (label, _, _) in enumerate(GAP_BINS):

@@ -9,7 +9,7 @@ import numpy as np
 from tipcast.kinematics.schema import SCHEMA
 from tipcast.network.stream import ReceivedStream, last_received_index
 from tipcast.protocol.metrics import GAP_BINS
-from tipcast.safety.bounds import ConformalBound, k_bin
+from tipcast.safety.bounds import ConformalBound
 from tipcast.safety.shadow import arm_norms
 
 
@@ -49,6 +49,8 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
     (``Estimator.lost_tables``); its anchors' forecasts are the shadows then. ``scales`` (T, H_s, 2): with
     an error head (``bound.scaled``), the estimator's ``error_scale_tables``."""
     _check_inputs(bound, tables, scales, "bound_stream")
+    if float(stream.trial.rate_hz) != bound.rate_hz:  # its bins are in seconds: another rate, other ticks
+        raise ValueError(f"bound_stream: a {stream.trial.rate_hz} Hz stream, a bound of {bound.rate_hz} Hz")
     bound.reset()
     T = len(stream)
     received = np.asarray(stream.received, bool)
@@ -70,7 +72,7 @@ def bound_stream(bound: ConformalBound, stream: ReceivedStream, estimates: np.nd
         _adapt_offline(bound, err, ok, sigma1, theta_at, scales)
     k = np.arange(T) - last
     kl = np.maximum(k[lost], 1)
-    b = k_bin(kl)
+    b = bound.k_bin(kl)
     sig = np.where(np.isnan(sigma1[lost]), bound.sigma_default, sigma1[lost])
     th = theta_at[last[lost], b]
     out[lost] = (bound.quantiles[b, None] * sig ** bound.power[b, None] * bound.k_factor(kl)[:, None]
@@ -98,7 +100,7 @@ def _adapt_offline(bound: ConformalBound, err: np.ndarray, ok: np.ndarray, sigma
     """``ConformalBound._adapt`` at every received tick with a shadow, in order, on the whole stream's
     arrays; fills ``theta_at`` (θ after each tick) and leaves ``bound.theta`` at the stream's end."""
     T, H = ok.shape
-    hb = k_bin(np.arange(1, H + 1))
+    hb = bound.k_bin(np.arange(1, H + 1))
     q = bound.quantiles
     assert q is not None
     # σ_1 right after each anchor, row h−1 for the anchor h ticks back (``anchor_sigma``), NaN → default
