@@ -85,8 +85,7 @@ RULES = ("hedge", "stack")
 
 
 class CombinedEstimator(Estimator):
-    """``CombinedEstimator(neural=NeuralEstimator.from_checkpoint(run))``, then
-    ``fit(train_streams, weight_streams=val_streams)``."""
+    """``CombinedEstimator(neural=NeuralEstimator.from_checkpoint(run)).fit(train, weight_streams=val)``."""
 
     name = "combined"
 
@@ -157,13 +156,14 @@ class CombinedEstimator(Estimator):
         scale2 = np.array([self.loss_scale**2 * np.median(x.mean(axis=0)) if len(x) else 1.0 for x in e2])
         scale2 = np.maximum(scale2, 1e-12)
         fitted.update(scale2_=scale2, ref_=reference_index(fitted["bounded_"]))
-        # γ is per 1/30 s: γ^(30/rate) per tick keeps the memory's length in seconds (exactly γ at 30 Hz)
-        gammas = tuple(g ** (FRAME_RATE_HZ / rate) for g in
-                       (DISCOUNT_GRID if self.discount is None else (self.discount,)))
+        # γ and η are per 1/30 s (exactly themselves at 30 Hz): γ^(30/rate) per tick keeps the memory's length
+        # in seconds, and η·30/rate the weights' sharpness, since L then sums rate/30 times as many ticks
+        w = FRAME_RATE_HZ / rate
+        gammas = tuple(g**w for g in (DISCOUNT_GRID if self.discount is None else (self.discount,)))
         if self.rule == "stack":
             return {**fitted, **fit_stack(pieces, nb, J, fitted["ref_"], fitted["bounded_"], gammas,
                                           self.prior_ticks)}
-        etas = ETA_GRID if self.eta is None else (self.eta,)
+        etas = tuple(e * w for e in (ETA_GRID if self.eta is None else (self.eta,)))
         return {**fitted, **hedge.fit_hedge(pieces, e2, scale2, etas, gammas, self.prior_ticks)}
 
     def fitted_params(self) -> dict[str, float]:
