@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
+from tipcast.kinematics.schema import FRAME_RATE_HZ, ticks
 from tipcast.kinematics.trial import Trial
 from tipcast.network.conditions import CONDITIONS, study_matrix
 from tipcast.network.delay import DelayConfig
@@ -24,9 +25,17 @@ from tipcast.network.loss import LossModel
 from tipcast.network.stream import FEATURE_NAMES, ReceivedStream, trace_rng
 from tipcast.network.tc import parse_tc
 
-PACKET_INTERVAL_S = 1.0 / 30.0
-#: Time constant of the running loss-rate feature, in packets (1 s at 30 Hz).
+#: JIGSAWS' packet interval (one packet per 30 Hz frame); ``transmit`` uses the trial's own rate
+PACKET_INTERVAL_S = 1.0 / FRAME_RATE_HZ
+#: Time constant of the running loss-rate feature (s); ``loss_rate_window`` gives it in packets at a rate
+LOSS_RATE_TAU_S = 1.0
+#: the same in packets at 30 Hz
 LOSS_RATE_WINDOW = 30
+
+
+def loss_rate_window(rate_hz: float = FRAME_RATE_HZ) -> int:
+    """The running loss rate's time constant in packets at ``rate_hz`` (``LOSS_RATE_TAU_S``: 30 at 30 Hz)."""
+    return ticks(LOSS_RATE_TAU_S, rate_hz, minimum=1)
 
 
 @dataclass(frozen=True)
@@ -132,12 +141,14 @@ def simulate_trace(condition: str | ChannelConfig, n: int, seed: int, name: str 
     return _simulate(cfg, n, trace_rng(cfg.key, name, seed))
 
 
-def network_features(trace: ChannelTrace) -> np.ndarray:
-    """(n, 3) per-tick features ``FEATURE_NAMES``, causal: row t uses packets with sequence number <= t.
+def network_features(trace: ChannelTrace, rate_hz: float = FRAME_RATE_HZ) -> np.ndarray:
+    """(n, 3) per-tick features ``FEATURE_NAMES``, causal: row t uses packets with sequence number <= t;
+    one packet per tick at ``rate_hz``.
 
     - ``loss_rate``: exponentially weighted mean of "packet k not available at its tick" over k <= t,
-      weight (1 - 1/30)^(t - k) (time constant 1 s), normalised by the weights' sum so the first ticks
-      are a plain running mean. Packet k's fate is known at tick k (arrived by then, or not: lost/late).
+      weight (1 - 1/W)^(t - k) (time constant 1 s: W = ``loss_rate_window(rate_hz)``, 30 at 30 Hz),
+      normalised by the weights' sum so the first ticks are a plain running mean. Packet k's fate is
+      known at tick k (arrived by then, or not: lost/late).
     - ``latency_s``: delay (arrival - send) of the newest received packet k <= t; 0 before the first.
     - ``jitter_s``: RFC 3550 interarrival jitter J += (|D| - J) / 16 over the received packets k <= t,
       taken in sequence order (the same as arrival order unless packets were reordered; sequence order
@@ -148,7 +159,7 @@ def network_features(trace: ChannelTrace) -> np.ndarray:
     if n == 0:
         return feats
     missing = (~trace.received).astype(float)
-    alpha = 1.0 / LOSS_RATE_WINDOW
+    alpha = 1.0 / loss_rate_window(rate_hz)
     num = lfilter([alpha], [1.0, alpha - 1.0], missing)
     den = 1.0 - (1.0 - alpha) ** np.arange(1, n + 1)
     feats[:, 0] = num / den
@@ -172,5 +183,5 @@ def transmit(trial: Trial, condition: str | ChannelConfig, seed: int) -> Receive
     """Send ``trial`` through one realisation of ``condition``; reproducible from (condition, trial, seed)."""
     cfg = resolve_condition(condition)
     trace = _simulate(cfg, len(trial), trace_rng(cfg.key, trial.name, seed), 1.0 / trial.rate_hz)
-    return ReceivedStream(trial=trial, received=trace.received, features=network_features(trace),
-                          condition=cfg.key, seed=seed)
+    return ReceivedStream(trial=trial, received=trace.received,
+                          features=network_features(trace, trial.rate_hz), condition=cfg.key, seed=seed)

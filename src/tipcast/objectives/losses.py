@@ -47,11 +47,9 @@ import torch
 from pydantic import Field, model_validator
 from torch import nn
 
+from tipcast.kinematics.schema import DT
 from tipcast.models.params import Params
 from tipcast.objectives.constraints import box_penalty, hinge2, norm_penalty, step_penalty
-
-DT = 1.0 / 30.0  # JIGSAWS kinematics rate: 30 Hz
-
 
 NonNeg = Annotated[float, Field(ge=0)]
 Positive = Annotated[float, Field(gt=0)]
@@ -61,7 +59,7 @@ class ObjectiveConfig(Params):
     """Every weight of the objective; a weight of 0 switches its term off (and skips computing it)."""
 
     mode: Literal["full", "split"] = "full"  # "full": L above; "split": L_dec + w_enc·L_enc
-    dt: Positive = DT
+    dt: Positive = DT  # the tick period (s): JIGSAWS' 1/30 s unless the recording's rate is given
     coord_weights: tuple[NonNeg, ...] | None = None  # per-coordinate weights of L_pos (None: all 1)
     # motion regularisers (full mode): α·E + γ·‖a‖², E = λv‖v‖² + λω‖ω‖²
     alpha: NonNeg = 0.0

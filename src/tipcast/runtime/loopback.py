@@ -2,17 +2,18 @@
 
 (The two sender processes are in ``runtime.senders``; this module starts them and runs the patient.)
 
-- The **surgeon** replays a trial at 30 Hz: packet t (``runtime.packet`` format) leaves at t0 + t/30.
+- The **surgeon** replays a trial at its rate (JIGSAWS: 30 Hz): packet t (``runtime.packet`` format)
+  leaves at t0 + t · Δt, Δt = 1 / ``trial.rate_hz``.
 - The **network** applies one realisation of the channel, ``tipcast.network.simulate_trace(condition,
   len(trial), seed, trial.name)``, the very trace ``transmit`` uses offline: the k-th datagram from the
   surgeon is dropped if the trace loses packet k (netem draws per packet in arrival order, so does this),
   else held for its delay and forwarded; jitter reorders packets as it would on a real path. With
   ``garbage_rate`` it also sends that many bad datagrams per second (``runtime.garbage``) to the patient.
 - The **patient** is a ``tipcast.Pipeline`` (receive checks, gated estimator, bound, governor) on its own
-  30 Hz clock: tick t fires at t0 + t/30 + playout, ``Pipeline.tick`` uses packet t (if it is there) and
-  returns estimate, radius and command. A tick misses its deadline if its command is ready later than
-  ``budget_s`` after the tick's time. Right after it comes ``Pipeline.prepare`` (a neural estimator's
-  forecast for the next tick).
+  clock at the same rate: tick t fires at t0 + t · Δt + playout, ``Pipeline.tick`` uses packet t (if it is
+  there) and returns estimate, radius and command. A tick misses its deadline if its command is ready
+  later than ``budget_s`` (default: one tick) after the tick's time. Right after it comes
+  ``Pipeline.prepare`` (a neural estimator's forecast for the next tick).
 
 Authenticated by default: without a key the harness makes a fresh random one (``secrets``) that only its
 own processes get; unauthenticated packets are accepted only with ``insecure=True``. Anyone on the host
@@ -40,11 +41,11 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.kinematics.schema import DT
+from tipcast.kinematics.schema import ticks
 from tipcast.kinematics.trial import Trial
 from tipcast.runtime.pipeline import Pipeline
 from tipcast.runtime.receiver import Receiver
-from tipcast.runtime.senders import MAX_BURST, NS, TICK_NS, network, surgeon
+from tipcast.runtime.senders import MAX_BURST, NS, network, surgeon, tick_ns
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +76,8 @@ class DemoConfig:
     insecure: bool = False  # accept unauthenticated packets (anyone on the host can then inject positions)
     garbage_rate: float = 0.0  # bad datagrams per second sent to the patient's port by the network process
     playout_s: float | None = None  # None: the channel's deadline (or max delay) + LOOPBACK_MARGIN_S
-    budget_s: float = DT  # an estimate must be ready within this long after its tick (next tick by default)
+    budget_s: float | None = None  # an estimate must be ready within this long (s) after its tick (None: by
+    # the next tick, one period of the trial's rate)
     startup_timeout_s: float = 60.0
     seed: int = 0  # garbage randomness
     rcvbuf_bytes: int = RCVBUF_BYTES
@@ -214,7 +216,8 @@ class _Children:
 
 
 def _make_children(ctx: Any, frames: np.ndarray, lost: np.ndarray, delay_s: np.ndarray, config: DemoConfig,
-                   surgeon_sock: socket.socket, net_sock: socket.socket, dest: tuple[str, int]) -> _Children:
+                   surgeon_sock: socket.socket, net_sock: socket.socket, dest: tuple[str, int],
+                   period_ns: int) -> _Children:
     t0_ns = ctx.Value("q", 0)
     go, done = ctx.Event(), ctx.Event()
     ready_s, ready_n = ctx.Event(), ctx.Event()
@@ -223,16 +226,17 @@ def _make_children(ctx: Any, frames: np.ndarray, lost: np.ndarray, delay_s: np.n
     procs = [
         ctx.Process(target=surgeon, name="tipcast-surgeon", daemon=True,
                     args=(surgeon_sock, net_sock.getsockname(), frames, config.key, t0_ns, ready_s, go,
-                          results, timeout)),
+                          results, timeout, period_ns)),
         ctx.Process(target=network, name="tipcast-network", daemon=True,
                     args=(net_sock, dest, lost, delay_s, config.key, config.garbage_rate, config.seed, t0_ns,
-                          ready_n, go, done, results, timeout)),
+                          ready_n, go, done, results, timeout, period_ns)),
     ]
     return _Children(procs, t0_ns, go, done, [ready_s, ready_n], results)
 
 
-def _patient_loop(patient: PatientSocket, pipeline: Pipeline, n: int, t0: int, playout_ns: int) -> dict:
-    """The 30 Hz clock: tick t at t0 + t/30 + playout; per-tick estimates, timings and features."""
+def _patient_loop(patient: PatientSocket, pipeline: Pipeline, n: int, t0: int, playout_ns: int,
+                  period_ns: int) -> dict:
+    """The tick clock: tick t at t0 + t · period + playout; per-tick estimates, timings and features."""
     receiver = pipeline.receiver
     out = {"estimates": np.empty((n, 6)), "received": np.zeros(n, dtype=bool),
            "features": np.empty((n, len(receiver.last_features))),
@@ -244,7 +248,7 @@ def _patient_loop(patient: PatientSocket, pipeline: Pipeline, n: int, t0: int, p
            "state": np.zeros((n, 2), dtype=np.int8)}
     streaming = pipeline.streaming
     for t in range(n):
-        due = t0 + t * TICK_NS + playout_ns
+        due = t0 + t * period_ns + playout_ns
         patient.wait_and_drain(due, receiver, out["latencies"])
         start = time.perf_counter_ns()
         tick = pipeline.tick()  # estimate + bound + governor: the latency the robot sees
@@ -284,7 +288,9 @@ def run_loopback(trial: Trial, pipeline: Pipeline, lost: np.ndarray, delay_s: np
     ``on_listen(address, config)`` is called once the patient's socket is bound, before anything is sent.
     """
     config = config.with_session_key()
-    n = min(len(trial), max(1, int(round(config.seconds / DT))))
+    period_ns = tick_ns(trial.rate_hz)  # the trial's own tick: packets and the patient's clock
+    budget_s = period_ns / NS if config.budget_s is None else config.budget_s
+    n = min(len(trial), ticks(config.seconds, trial.rate_hz, minimum=1))
     delay_s = np.nan_to_num(np.asarray(delay_s, dtype=float)[:n], nan=0.0)  # a trace has nan where lost
     lost = np.asarray(lost, dtype=bool)[:n]
     playout_s = config.playout_s if config.playout_s is not None else playout_delay(deadline_s, delay_s)
@@ -300,13 +306,13 @@ def run_loopback(trial: Trial, pipeline: Pipeline, lost: np.ndarray, delay_s: np
         if on_listen is not None:
             on_listen(patient.address, config)
         children = _make_children(ctx, np.ascontiguousarray(trial.frames[:n]), lost, delay_s, config,
-                                  surgeon_sock, net_sock, patient.address)
+                                  surgeon_sock, net_sock, patient.address, period_ns)
         t0 = children.start(config.startup_timeout_s)
         surgeon_sock.close()  # the children hold their own copies now
         net_sock.close()
         pipeline.use_key(config.key, insecure=config.insecure)
         receiver = pipeline.receiver
-        live = _patient_loop(patient, pipeline, n, t0, round(playout_s * NS))
+        live = _patient_loop(patient, pipeline, n, t0, round(playout_s * NS), period_ns)
         _drain_stragglers(patient, receiver, live["latencies"], children.done,
                           float(np.max(delay_s, initial=0.0)))
         receiver.expect_up_to(n - 1)  # the surgeon sends 0 .. n-1: trailing never-accepted ones are gaps
@@ -320,12 +326,12 @@ def run_loopback(trial: Trial, pipeline: Pipeline, lost: np.ndarray, delay_s: np
 
     lateness_ns = live["lateness_ns"]
     return {
-        "n_ticks": n, "playout_ms": playout_s * 1e3, "budget_ms": config.budget_s * 1e3,
+        "n_ticks": n, "playout_ms": playout_s * 1e3, "budget_ms": budget_s * 1e3,
         "authenticated": config.key is not None,
         "estimates": live["estimates"], "received": live["received"], "features": live["features"],
         "radius": live["radius"], "command": live["command"], "state": live["state"],
         "truth": trial.psm_position[:n],
-        "deadline_misses": int((lateness_ns > round(config.budget_s * NS)).sum()),
+        "deadline_misses": int((lateness_ns > round(budget_s * NS)).sum()),
         "estimate_latency": _percentiles(live["compute_ns"]),
         "tick_work": _percentiles(live["work_ns"]),
         "tick_lateness": _percentiles(np.maximum(lateness_ns, 0)),

@@ -113,7 +113,7 @@ class Pipeline:
         self.adaptive, self.r_max, self.capacity = adaptive, r_max, capacity
         self.safety = LiveSafety(bound, limits, adaptive, r_max)
         self.safety.bound.theta = bound.theta  # LiveSafety copies the calibration; its online state θ too
-        self.streaming = StreamingEstimator(estimator, capacity, safety=self.safety)
+        self.streaming = StreamingEstimator(estimator, capacity, safety=self.safety, rate_hz=self.rate_hz)
         self.receiver = Receiver(self.streaming, key=key, insecure=key is None)
         self.checkpoint: Path | None = None  # the network's checkpoint file, for ``save``
         self.backend = "eager"

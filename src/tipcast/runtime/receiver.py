@@ -27,9 +27,10 @@ At its tick, the gate may still refuse a stored packet that jumps too far from t
 every implausible packet by the gate's reason, ``stats.clamped`` the estimates clipped to the box.
 
 A send time is used for the network features (latency, jitter) only if it is sane: within
-``SEND_TIME_WINDOW_S`` of the receiver's clock and within ``SEND_TIME_JITTER_S`` of where the sender's 30 Hz
-clock puts that sequence number (from the last sane packet). Otherwise the packet is still used, its send
-time is not (a send time of -2^63 once set the jitter feature to ~2e9 s for hundreds of ticks).
+``SEND_TIME_WINDOW_S`` of the receiver's clock and within ``SEND_TIME_JITTER_S`` of where the sender's clock
+(one packet per tick at ``StreamingEstimator.rate_hz``) puts that sequence number (from the last sane
+packet). Otherwise the packet is still used, its send time is not (a send time of -2^63 once set the
+jitter feature to ~2e9 s for hundreds of ticks).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tipcast.kinematics.schema import FRAME_RATE_HZ
-from tipcast.network.channel import LOSS_RATE_WINDOW
+from tipcast.network.channel import loss_rate_window
 from tipcast.network.stream import FEATURE_NAMES
 from tipcast.runtime.packet import REASONS, Packet, PacketError, ReplayWindow, decode
 from tipcast.runtime.streaming import LATE, STORED, StreamingEstimator
@@ -52,8 +53,8 @@ log = logging.getLogger(__name__)
 #: A send time further than this (s) from the receiver's clock is not a latency: another clock, a corrupt or
 #: a forged field. Loopback latencies are milliseconds, any real path's well under a second.
 SEND_TIME_WINDOW_S = 5.0
-#: Send times follow the sequence numbers at 30 Hz; one further than this (s) from that schedule (extended
-#: from the last sane packet) is not sender jitter (a scheduler hiccup is milliseconds).
+#: Send times follow the sequence numbers at the ticks' rate; one further than this (s) from that schedule
+#: (extended from the last sane packet) is not sender jitter (a scheduler hiccup is milliseconds).
 SEND_TIME_JITTER_S = 1.0
 _NS = 1_000_000_000
 
@@ -96,15 +97,15 @@ class NetworkFeatureTracker:
 
     ``tipcast.network.network_features`` computes them offline from a channel trace; this is the same
     recursion one tick at a time, from what a live receiver measures:
-    - loss_rate: exponentially weighted mean of "packet t not there at tick t", weight (1 - 1/30)^age,
-      normalised by the weights' sum (``LOSS_RATE_WINDOW`` = 30 packets = 1 s);
+    - loss_rate: exponentially weighted mean of "packet t not there at tick t", weight (1 - 1/W)^age,
+      normalised by the weights' sum (W = ``loss_rate_window(rate_hz)``: 1 s of packets, 30 at 30 Hz);
     - latency_s: one-way latency (arrival - send timestamp) of the newest packet used at its tick;
     - jitter_s: RFC 3550 interarrival jitter J += (|D| - J) / 16 over the packets used, in sequence order.
     Live latency needs sender and receiver on one time base (true on loopback: both use CLOCK_MONOTONIC).
     """
 
-    def __init__(self) -> None:
-        self._alpha = 1.0 / LOSS_RATE_WINDOW
+    def __init__(self, rate_hz: float = FRAME_RATE_HZ) -> None:
+        self._alpha = 1.0 / loss_rate_window(rate_hz)
         self.reset()
 
     def reset(self) -> None:
@@ -148,7 +149,7 @@ class Receiver:
         self.insecure = insecure
         # The window must cover the whole buffer, so a duplicate of any packet still buffered is caught.
         self.window = ReplayWindow(replay_window or streaming.capacity)
-        self.features = NetworkFeatureTracker()
+        self.features = NetworkFeatureTracker(streaming.rate_hz)
         self.stats = ReceiverStats()
         self._latency_s = np.zeros(streaming.capacity)  # per ring slot: latency of the buffered packet
         #: latency (s) of the last valid datagram handled (for the demo's latency percentiles)
@@ -201,7 +202,7 @@ class Receiver:
         sane = abs(latency_ns) <= SEND_TIME_WINDOW_S * _NS
         if sane and self._send_ref is not None:
             ref_seq, ref_ns = self._send_ref
-            expected = ref_ns + (seq - ref_seq) * _NS / FRAME_RATE_HZ
+            expected = ref_ns + (seq - ref_seq) * _NS / self.streaming.rate_hz  # one packet per tick
             sane = abs(send_ns - expected) <= SEND_TIME_JITTER_S * _NS
         if not sane:
             self.stats.insane_send_times += 1

@@ -14,12 +14,18 @@ from typing import Any
 
 import numpy as np
 
-from tipcast.kinematics.schema import DT
+from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.runtime.garbage import garbage_kinds, make_garbage
 from tipcast.runtime.packet import encode
 
 NS = 1_000_000_000
-TICK_NS = round(DT * NS)
+#: one tick at JIGSAWS' 30 Hz in ns; ``tick_ns`` gives it at any rate
+TICK_NS = round(NS / FRAME_RATE_HZ)
+
+
+def tick_ns(rate_hz: float = FRAME_RATE_HZ) -> int:
+    """The tick period at ``rate_hz``, in whole nanoseconds (``TICK_NS`` at 30 Hz)."""
+    return round(NS / rate_hz)
 #: At most this many datagrams are read per wake-up, so a flood cannot hold a tick back.
 MAX_BURST = 256
 
@@ -30,8 +36,10 @@ def _wait_until(deadline_ns: int) -> None:
 
 
 def surgeon(sock: socket.socket, dest: tuple[str, int], frames: np.ndarray, key: bytes | None,
-             t0_ns: Any, ready: Any, go: Any, results: Any, timeout_s: float) -> None:
-    """Send frame t at t0 + t/30 (a sleep per packet; lateness is measured, not assumed)."""
+             t0_ns: Any, ready: Any, go: Any, results: Any, timeout_s: float,
+             period_ns: int = TICK_NS) -> None:
+    """Send frame t at t0 + t · ``period_ns`` (the recording's tick; a sleep per packet; lateness is
+    measured, not assumed)."""
     ready.set()
     if not go.wait(timeout_s):
         results.put(("surgeon", {"error": "no start signal"}))
@@ -39,7 +47,7 @@ def surgeon(sock: socket.socket, dest: tuple[str, int], frames: np.ndarray, key:
     t0 = t0_ns.value
     sent, lateness = 0, []
     for t in range(len(frames)):
-        due = t0 + t * TICK_NS
+        due = t0 + t * period_ns
         _wait_until(due)
         now = time.monotonic_ns()
         lateness.append(now - due)
@@ -54,14 +62,14 @@ class _Channel:
     """The network process's state: the trace's verdict per surgeon datagram, a delay heap, garbage times."""
 
     def __init__(self, lost: np.ndarray, delay_s: np.ndarray, key: bytes | None, garbage_rate: float,
-                 seed: int, t0: int) -> None:
+                 seed: int, t0: int, period_ns: int = TICK_NS) -> None:
         self.lost, self.delay_s, self.key, self.n = lost, delay_s, key, len(lost)
         self.rng = np.random.default_rng(seed)
         self.kinds = garbage_kinds(key)
-        self.end = t0 + self.n * TICK_NS
+        self.end = t0 + self.n * period_ns
         # Poisson garbage times over the stream's duration
-        n_garbage = int(self.rng.poisson(garbage_rate * self.n * DT)) if garbage_rate > 0 else 0
-        self.garbage_at = sorted((t0 + self.rng.integers(0, max(self.n, 1) * TICK_NS, n_garbage)).tolist())
+        n_garbage = int(self.rng.poisson(garbage_rate * self.n * period_ns / NS)) if garbage_rate > 0 else 0
+        self.garbage_at = sorted((t0 + self.rng.integers(0, max(self.n, 1) * period_ns, n_garbage)).tolist())
         self.heap: list[tuple[int, int, bytes]] = []
         self.k = self.dropped = self.delivered = self.extra = 0
         self.garbage_sent: dict[str, int] = {}
@@ -105,13 +113,13 @@ class _Channel:
 
 def network(sock: socket.socket, dest: tuple[str, int], lost: np.ndarray, delay_s: np.ndarray,
              key: bytes | None, garbage_rate: float, seed: int, t0_ns: Any, ready: Any, go: Any, done: Any,
-             results: Any, timeout_s: float) -> None:
+             results: Any, timeout_s: float, period_ns: int = TICK_NS) -> None:
     """Drop / delay the surgeon's datagrams per the trace, forward them to ``dest``; inject garbage."""
     ready.set()
     if not go.wait(timeout_s):
         results.put(("network", {"error": "no start signal"}))
         return
-    ch = _Channel(lost, delay_s, key, garbage_rate, seed, t0_ns.value)
+    ch = _Channel(lost, delay_s, key, garbage_rate, seed, t0_ns.value, period_ns)
     hard_deadline = ch.end + round((float(np.max(delay_s, initial=0.0)) + 2.0) * NS)
     sock.settimeout(0.0)
     while (now := time.monotonic_ns()) < hard_deadline:
@@ -132,4 +140,4 @@ def network(sock: socket.socket, dest: tuple[str, int], lost: np.ndarray, delay_
     results.put(("network", ch.report()))
 
 
-__all__ = ["MAX_BURST", "NS", "TICK_NS", "network", "surgeon"]
+__all__ = ["MAX_BURST", "NS", "TICK_NS", "network", "surgeon", "tick_ns"]

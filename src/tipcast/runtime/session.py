@@ -37,7 +37,6 @@ import numpy as np
 from tipcast.estimators import make_estimator
 from tipcast.estimators.base import Estimator
 from tipcast.kinematics import load_or_synthesize, split_by_user
-from tipcast.kinematics.schema import DT
 from tipcast.kinematics.splits import Split
 from tipcast.kinematics.trial import Trial
 from tipcast.network import CONDITIONS, network_features, resolve_condition, simulate_trace
@@ -108,13 +107,14 @@ def safety_summary(live: dict, safety: LiveSafety, same_pattern: SafetyTrace) ->
     m = interval_metrics([truth], [trace], [rec], alpha=safety.bound.alpha, rate_hz=safety.bound.rate_hz)
     g = governor_metrics([truth], [trace], [rec], safety.limits)
     n_pairs = live["state"].size
-    seconds = {name: float((live["state"] == code).sum() * DT / 2) for code, name in enumerate(STATES)}
+    dt = safety.limits.dt  # the ticks' period (the limits' rate: the trial's)
+    seconds = {name: float((live["state"] == code).sum() * dt / 2) for code, name in enumerate(STATES)}
     finite = np.isfinite(live["radius"]) & np.isfinite(same_pattern.radius)  # ∞ before the first packet
     radius_diff = np.abs(live["radius"][finite] - same_pattern.radius[finite])
     return {
         "alpha": safety.bound.alpha, "adaptive": safety.adaptive, "r_max_mm": 1e3 * safety.governor.r_max,
         "state_seconds": seconds,  # per arm on average (each tick has a state per arm)
-        "state_fraction": {k: v / (n_pairs * DT / 2) for k, v in seconds.items()},
+        "state_fraction": {k: v / (n_pairs * dt / 2) for k, v in seconds.items()},
         "coverage_lost": m["coverage_lost"], "radius_mean_mm": m["radius_mean_mm"],
         "coverage_by_gap": m["coverage_by_gap"],
         "cmd_max_step_mm": g["cmd_max_step_mm"], "truth_step_p999_mm": g["truth_step_p999_mm"],
@@ -265,15 +265,16 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
     if on_calibrate is not None:
         on_calibrate(source)
     r_max = None if r_max_mm is None else r_max_mm / 1e3
-    pipeline = Pipeline(est, bound, limits, adaptive=adaptive, r_max=r_max)
+    pipeline = Pipeline(est, bound, limits, adaptive=adaptive, r_max=r_max, rate_hz=trial.rate_hz)
     safety = pipeline.safety
     cfg = resolve_condition(condition)
     trace = simulate_trace(cfg, len(trial), trace_seed, trial.name)  # = transmit(trial, condition, seed)
     live = run_loopback(trial, pipeline, trace.lost, trace.delay_s, cfg.deadline_s, config, on_listen)
     n = live["n_ticks"]
 
-    offline_stream = ReceivedStream(trial=trial, received=trace.received, features=network_features(trace),
-                                    condition=cfg.key, seed=trace_seed)
+    offline_stream = ReceivedStream(trial=trial, received=trace.received,
+                                    features=network_features(trace, trial.rate_hz), condition=cfg.key,
+                                    seed=trace_seed)
     offline = est.estimate(offline_stream)[:n]  # causal: the first n estimates only use the first n packets
     same_stream = _same_pattern_stream(trial, live)
     same = est.estimate(same_stream)
@@ -284,13 +285,13 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
                                same_tables if bound.feedback == "own" else None, same_scales)
     mean, std = training_stats(split.train)
     truth = live["truth"]
-    m_live = compute_metrics(truth, live["estimates"], live["received"], mean, std)
-    m_off = compute_metrics(truth, offline, trace.received[:n], mean, std)
+    m_live = compute_metrics(truth, live["estimates"], live["received"], mean, std, trial.rate_hz)
+    m_off = compute_metrics(truth, offline, trace.received[:n], mean, std, trial.rate_hz)
     counters = invariants(live)
     summary = {
         "trial": trial.name, "data": "synthetic" if data is None else str(data), "condition": cfg.key,
         "trace_seed": trace_seed, "estimator": est.name, "checkpoint": checkpoint,
-        "seconds": n * DT, "ticks": n, "authenticated": live["authenticated"],
+        "seconds": n * (1.0 / trial.rate_hz), "ticks": n, "authenticated": live["authenticated"],
         "garbage_rate_per_s": config.garbage_rate, "playout_ms": live["playout_ms"],
         "budget_ms": live["budget_ms"],
         "rmse_lost_mm": m_live["rmse_lost_mm"], "rmse_all_mm": m_live["rmse_all_mm"],

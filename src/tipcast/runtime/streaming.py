@@ -1,4 +1,5 @@
-"""Streaming estimation: any ``Estimator`` driven by a live 30 Hz tick clock instead of a whole stream.
+"""Streaming estimation: any ``Estimator`` driven by a live tick clock (the recording's rate; 30 Hz for
+JIGSAWS) instead of a whole stream.
 
 Packets arrive whenever the network delivers them: out of order, duplicated, late or never. The
 ``StreamingEstimator`` keeps the ones that may still be used in a fixed ring of ``capacity`` slots keyed by
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tipcast.estimators.base import Estimator
-from tipcast.kinematics.schema import N_COLUMNS
+from tipcast.kinematics.schema import FRAME_RATE_HZ, N_COLUMNS
 from tipcast.safety import STATES, ConformalBound, Governor, Limits
 
 #: Outcomes of ``StreamingEstimator.offer``.
@@ -106,13 +107,16 @@ class StreamingEstimator:
 
     ``capacity`` bounds how far ahead of the current tick a packet may arrive (a packet for tick
     ``t + capacity`` or later would need a slot still owned by an earlier tick, so it is refused as
-    ``too_early``). At 30 Hz the default 256 slots are 8.5 s, far beyond any playout deadline.
+    ``too_early``). At 30 Hz the default 256 slots are 8.5 s, far beyond any playout deadline (at 1 kHz,
+    0.26 s: give more). ``rate_hz``: the ticks' rate (the receiver's send-time schedule and loss-rate
+    feature are in seconds).
     """
 
     def __init__(self, estimator: Estimator, capacity: int = 256, first_tick: int = 0,
-                 safety: LiveSafety | None = None) -> None:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
+                 safety: LiveSafety | None = None, rate_hz: float = FRAME_RATE_HZ) -> None:
+        if capacity < 1 or not rate_hz > 0:
+            raise ValueError(f"capacity must be >= 1 and rate_hz > 0, got {capacity}, {rate_hz}")
+        self.rate_hz = float(rate_hz)
         self.estimator = estimator
         self.capacity = capacity
         self._frames = np.zeros((capacity, N_COLUMNS))

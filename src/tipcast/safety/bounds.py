@@ -193,8 +193,13 @@ class ConformalBound:
         self.reset()
 
     def k_bin(self, k: np.ndarray | int) -> np.ndarray:
-        """The bin index of k >= 1 ticks at this bound's rate."""
-        return k_bin(k, self.rate_hz)
+        """The Mondrian bin of k >= 1 ticks: the protocol's bins *in ticks* (1, 2, ..., 31+) at every rate,
+        not the report's bins in seconds. Why: the scores must be exchangeable within a bin, and the first
+        ticks after a packet differ most (at 250 Hz the first 33 ms bin holds k = 1..8, whose errors differ
+        ~10x; a real loss is mostly k = 1 while calibration and the online update see every k): bins in
+        seconds covered 97.1-99.6 % on c1..c6 at 250 Hz, these 94.6-95.2 % (experiments/rates). The growth
+        over time beyond the bins is k^ρ; ``rate_hz`` still ties the calibration to its ticks."""
+        return k_bin(k)
 
     @property
     def calibrated(self) -> bool:

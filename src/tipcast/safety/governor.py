@@ -106,7 +106,8 @@ class Limits:
             step = np.full(2, step.max())
         pos = np.concatenate([t.psm_position for t in trials])
         accel = np.quantile(np.concatenate(accels), q if accel_q is None else accel_q, axis=0)
-        return cls(step=step, speed=step * rate, accel=accel,
+        # step / Δt (not step · rate): at 30 Hz the same floats as the limits always had
+        return cls(step=step, speed=step / (1.0 / rate), accel=accel,
                    lo=pos.min(axis=0) - margin, hi=pos.max(axis=0) + margin, rate_hz=rate)
 
     def to_dict(self) -> dict[str, Any]:

@@ -43,8 +43,11 @@ def project_delta(proj, delta: torch.Tensor, prior: torch.Tensor, anchor: torch.
 class ExtraTerms:
     """``tipcast.objectives.TipcastObjective`` terms other than L_pos, in metres (see module docstring)."""
 
-    def __init__(self, terms: dict[str, Any]) -> None:
-        self.objective = TipcastObjective(ObjectiveConfig(**terms))
+    def __init__(self, terms: dict[str, Any], rate_hz: float | None = None) -> None:
+        # the acceleration terms' Δt: the training recording's tick when its rate is given (a ``dt`` in the
+        # config wins); JIGSAWS' 1/30 s otherwise
+        given = {} if rate_hz is None or "dt" in terms else {"dt": 1.0 / rate_hz}
+        self.objective = TipcastObjective(ObjectiveConfig(**{**terms, **given}))
 
     def __call__(self, pred_m: torch.Tensor, truth_m: torch.Tensor, lost: torch.Tensor,
                  anchor_m: torch.Tensor, net: torch.Tensor, **latents: torch.Tensor) -> torch.Tensor:
