@@ -21,6 +21,7 @@ import numpy as np  # noqa: E402
 from tipcast.benchmark.grid import R_MAX_SWEEP_MM, CellCache, CellKey  # noqa: E402
 from tipcast.benchmark.results import Results, Row, condition_sets  # noqa: E402
 from tipcast.io import save_figure
+from tipcast.kinematics.schema import FRAME_RATE_HZ  # noqa: E402
 from tipcast.kinematics.splits import Split  # noqa: E402
 from tipcast.network import transmit  # noqa: E402
 from tipcast.network.plot import plot_loss_figure  # noqa: E402
@@ -78,6 +79,13 @@ def fig2_loss_channel(split: Split, condition: str, path: Path, steps: int = 100
     return Path(plot_loss_figure(stream, path, steps=steps, title=title))
 
 
+def tick_label(arrays: dict) -> str:
+    """The x label of a figure in ticks: their length in ms at the arrays' rate (``rate_hz``; prediction
+    files written before it was stored are JIGSAWS' 30 Hz)."""
+    rate = float(arrays.get("rate_hz", FRAME_RATE_HZ))
+    return f"time step ({1e3 / rate:.4g} ms, {rate:g} Hz)"
+
+
 def _window(received: np.ndarray, width: int) -> int:
     """Start of the ``width``-step window with the most lost steps after the first packet (first on ties)."""
     first = int(np.argmax(received)) if received.any() else 0
@@ -123,7 +131,7 @@ def fig4_predictions(preds: list[tuple[str, dict]], condition: str, path: Path, 
         f"Predicted vs true under {condition}: trial {str(ref['trial'])}, trace 0, steps {s}–{e - 1}\n"
         f"(the {width}-step window with the most lost steps)"
     )
-    axes[-1].set_xlabel("time step (1/30 s)")
+    axes[-1].set_xlabel(tick_label(ref))
     return _save(fig, path)
 
 
@@ -232,7 +240,7 @@ def fig_safety_burst(preds: list[tuple[str, dict]], condition: str, path: Path, 
             eax.plot(t[held], np.zeros(held.sum()), "|", color="tab:red", ms=8, label="holding (r > r_max)")
         _shade_lost(eax, rec[s:e], t0=s, label=None)
         eax.set_ylabel("left arm 3-D error (mm)")
-        eax.set_xlabel("time step (1/30 s)")
+        eax.set_xlabel(tick_label(preds[0][1]))
         eax.grid(alpha=0.3)
         eax.legend(fontsize=7, loc="upper left")
     fig.suptitle("Error bound and governor through the longest burst of the first test trial")
@@ -317,7 +325,7 @@ def write_all(
 
 
 def fig_combination_weights(ticks: np.ndarray, weights: np.ndarray, names: list[str], received: np.ndarray,
-                            horizon: int, path: Path) -> Path:
+                            horizon: int, path: Path, rate_hz: float = FRAME_RATE_HZ) -> Path:
     """The combination's weights in force at each tick (the bin of that tick's k), one line per candidate,
     over a burst.
 
@@ -333,7 +341,7 @@ def fig_combination_weights(ticks: np.ndarray, weights: np.ndarray, names: list[
     for a, n in zip(starts, lengths, strict=True):
         if n > horizon:
             ax.axvline(ticks[0] + a + horizon, color="k", ls=":", lw=1.2, label=f"k = H = {horizon}")
-    ax.set_xlabel("tick (30 Hz)")
+    ax.set_xlabel(tick_label({"rate_hz": rate_hz}))
     ax.set_ylabel("weight")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title("combined: candidate weights over a b2 burst (bin of k at each tick)")

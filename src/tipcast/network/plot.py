@@ -17,7 +17,7 @@ def plot_loss_figure(stream: ReceivedStream, path: Path | str, steps: int = 1000
     """Draw the loss pattern of ``stream`` over its first ``steps`` ticks above the left PSM's x, y, z.
 
     Original positions are drawn as lines, the corrupted stream as the receiver has it (a lost packet
-    is all zeros); loss intervals are shaded grey. Positions in mm, time in steps (30 Hz). Written
+    is all zeros); loss intervals are shaded grey. Positions in mm, time in steps at the trial's rate. Written
     atomically (tmp file, then rename).
     """
     import matplotlib
@@ -57,7 +57,8 @@ def plot_loss_figure(stream: ReceivedStream, path: Path | str, steps: int = 1000
         for a, n_lost in zip(starts, lengths, strict=True):
             ax.axvspan(a - 0.5, a + n_lost - 0.5, color="0.5", alpha=0.25, lw=0)
     axes[1].legend(loc="lower right", fontsize=8, ncol=2, framealpha=0.95, markerscale=3)
-    axes[-1].set_xlabel("time step (30 Hz)")
+    rate = stream.trial.rate_hz
+    axes[-1].set_xlabel(f"time step ({1e3 / rate:.4g} ms, {rate:g} Hz)")
     axes[-1].set_xlim(0, max(n - 1, 1))
     fig.tight_layout()
 

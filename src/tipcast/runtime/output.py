@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tipcast.io import save_figure
-from tipcast.kinematics.schema import DT, TARGET_NAMES
+from tipcast.kinematics.schema import FRAME_RATE_HZ, TARGET_NAMES
 
 
 def _pct(d: dict) -> str:
@@ -86,7 +86,8 @@ def plot_summary(s: dict, path: str) -> None:
     import matplotlib.pyplot as plt
 
     a = s["arrays"]
-    t = np.arange(len(a["truth"])) * DT
+    # seconds; a summary written before the rate was stored is JIGSAWS' 30 Hz
+    t = np.arange(len(a["truth"])) * (1.0 / s.get("rate_hz", FRAME_RATE_HZ))
     fig, axes = plt.subplots(6, 1, figsize=(10, 11), sharex=True)
     lost = ~a["received"]
     for i, ax in enumerate(axes):

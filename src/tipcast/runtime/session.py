@@ -291,7 +291,8 @@ def loopback_session(data: str | None = None, trial_name: str | None = None, con
     summary = {
         "trial": trial.name, "data": "synthetic" if data is None else str(data), "condition": cfg.key,
         "trace_seed": trace_seed, "estimator": est.name, "checkpoint": checkpoint,
-        "seconds": n * (1.0 / trial.rate_hz), "ticks": n, "authenticated": live["authenticated"],
+        "seconds": n * (1.0 / trial.rate_hz), "ticks": n, "rate_hz": trial.rate_hz,
+        "authenticated": live["authenticated"],
         "garbage_rate_per_s": config.garbage_rate, "playout_ms": live["playout_ms"],
         "budget_ms": live["budget_ms"],
         "rmse_lost_mm": m_live["rmse_lost_mm"], "rmse_all_mm": m_live["rmse_all_mm"],
