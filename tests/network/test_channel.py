@@ -104,6 +104,23 @@ def test_feature_values():
     assert f[:, 0].mean() == pytest.approx(0.5, abs=0.03) and f[:, 0].min() >= 0 and f[:, 0].max() <= 1
 
 
+def test_loss_rate_time_constant_is_one_second_at_any_rate():
+    """The running loss rate forgets over 1 s: 30 packets at 30 Hz (as always), 250 at 250 Hz; a step from
+    no loss to all lost reaches 1 − 1/e after 1 s at both rates; the live tracker agrees."""
+    from tipcast.network.channel import loss_rate_window
+    from tipcast.runtime.receiver import NetworkFeatureTracker
+
+    assert loss_rate_window(30.0) == 30 and loss_rate_window(250.0) == 250
+    for rate in (30.0, 250.0):
+        n = int(20 * rate)
+        tr = simulate_trace(ChannelConfig(name="none"), n, 0)
+        tr = dataclasses.replace(tr, received=np.arange(n) < 10 * rate)  # 10 s received, then all lost
+        f = network_features(tr, rate)[:, 0]
+        assert f[int(11 * rate) - 1] == pytest.approx(1 - np.exp(-1), abs=0.01)
+        live = NetworkFeatureTracker(rate)
+        np.testing.assert_allclose([live.on_tick(bool(r))[0] for r in tr.received], f, rtol=1e-12, atol=1e-15)
+
+
 def test_rfc3550_jitter_known_case():
     """Transit times alternating 10 ms / 30 ms: |D| = 20 ms each step, J -> 20 ms, J_1 = 20/16 ms."""
     send = np.arange(200) / 30

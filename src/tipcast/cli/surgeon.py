@@ -16,7 +16,7 @@ from tipcast.cli.options import load_trials, positive
 from tipcast.cli.patient import _key, parse_address
 from tipcast.io import write_json
 from tipcast.kinematics import split_by_user
-from tipcast.kinematics.schema import FRAME_RATE_HZ
+from tipcast.kinematics.schema import ticks
 from tipcast.runtime.session import pick_trial
 
 _HELP = """Send a recording's frames to a patient at the recording's rate, as HMAC-authenticated packets.
@@ -54,15 +54,16 @@ def surgeon_command(
         positive(seconds, "--seconds")
     trials = load_trials(data, task)
     chosen = pick_trial(trials, split_by_user(trials).test, trial)
-    n = len(chosen) if seconds is None else min(len(chosen), max(1, round(seconds * FRAME_RATE_HZ)))
+    rate = chosen.rate_hz  # the recording's own rate: its packets are its frames
+    n = len(chosen) if seconds is None else min(len(chosen), ticks(seconds, rate, minimum=1))
     stopped: list[bool] = []
     previous = {sig: signal.signal(sig, lambda *_: stopped.append(True))
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    typer.echo(f"tipcast surgeon: {chosen.name} ({n} frames, {n / FRAME_RATE_HZ:.1f} s) -> "
+    typer.echo(f"tipcast surgeon: {chosen.name} ({n} frames, {n / rate:.1f} s) -> "
                f"{dest[0]}:{dest[1]}, condition {condition}", err=True)
     try:
         report = send_recording(chosen.frames[:n], dest, key_bytes, channel, seed=seed, name=chosen.name,
-                                first_seq=first_seq, stop=lambda: bool(stopped))
+                                first_seq=first_seq, rate_hz=rate, stop=lambda: bool(stopped))
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

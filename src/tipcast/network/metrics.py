@@ -41,7 +41,7 @@ def trace_statistics(lost: np.ndarray) -> dict[str, float]:
 
 @dataclass(frozen=True)
 class BurstGapMetrics:
-    """RFC 3611 section 4.7.2 burst/gap metrics (as fractions and packets, plus ms at 30 Hz).
+    """RFC 3611 section 4.7.2 burst/gap metrics (as fractions and packets, plus ms at the packet interval).
 
     ``burst_density``: fraction of packets lost within bursts; ``gap_density``: fraction LOST within gaps
     (RFC meaning; the protocol's "gap density" is the received fraction). Durations are means, in packets
