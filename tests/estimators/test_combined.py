@@ -7,12 +7,18 @@ import copy
 import numpy as np
 import pytest
 import torch
-from tests.estimators.helpers import bursty_received, make_stream, make_trial, random_walk_trial
+from tests.estimators.helpers import (
+    bursty_received,
+    make_stream,
+    make_trial,
+    random_walk_trial,
+    training_streams,
+)
 from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stats_for
 
 from tipcast.estimators import ESTIMATORS, NAMES, make_estimator
 from tipcast.estimators.base import NotFittedError
-from tipcast.estimators.combined import DEFAULT_CLASSICAL, CombinedEstimator, combination_bins
+from tipcast.estimators.combined import DEFAULT_CLASSICAL, ETA_GRID, CombinedEstimator, combination_bins
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.schema import DT
 from tipcast.kinematics.splits import split_by_user
@@ -258,3 +264,32 @@ def test_calibrate_bound_works_on_it() -> None:
     ce = make_estimator("combined").fit(fit_streams(split.train), weight_streams=fit_streams(split.val))
     bound = calibrate_bound(ce, split)
     assert bound.calibrated and np.isfinite(bound.quantiles).all() and (bound.quantiles > 0).all()
+
+
+def test_times_are_seconds_at_any_rate_and_old_files_load():
+    """K_max, the shadow spacing, the bins and the memory are the same seconds at 30 and 250 Hz (exactly the
+    old tick counts at 30 Hz), and a pipeline file written with the tick-counted parameters loads."""
+    import dataclasses
+
+    from tipcast.runtime.persist import Decoder, Encoder, decode_estimator, encode_estimator
+
+    rng = np.random.default_rng(3)
+    streams = training_streams(rng)
+    ce = CombinedEstimator(classical=("hold-last", "damped-velocity")).fit(streams)
+    assert (ce.rate_hz_, ce.k_max_, ce.shadow_every_) == (30.0, 60, 8)
+    assert ce.bins_[:6] == [(1, 1), (2, 2), (3, 3), (4, 4), (5, 5), (6, 7)] and ce.bins_[-1] == (31, 60)
+    assert ce.discount_[0] == 0.999 and set(ce.tuning_["eta"]) == set(ETA_GRID)
+    fast = [dataclasses.replace(s, trial=dataclasses.replace(s.trial, rate_hz=250.0)) for s in streams]
+    cf = CombinedEstimator(classical=("hold-last", "damped-velocity")).fit(fast)
+    assert (cf.k_max_, cf.shadow_every_) == (500, 67) and cf.bins_[0] == (1, 8) and cf.bins_[-1] == (251, 500)
+    assert cf.discount_[0] == pytest.approx(0.999 ** (30 / 250))  # memory: the same seconds
+    assert max(cf.tuning_["eta"]) == pytest.approx(max(ETA_GRID) * 30 / 250)
+    with pytest.raises(ValueError, match="one rate"):
+        CombinedEstimator(classical=("hold-last",)).fit(streams[:1] + fast[1:])
+    # a file from before: k_max / shadow_every in ticks of 30 Hz, no tick counts among the fitted values
+    d = encode_estimator(ce, Encoder("", "eager"))
+    d["params"] = {**{k: v for k, v in d["params"].items() if not k.endswith("_s")}, "k_max": 60,
+                   "shadow_every": 8}
+    d["fitted"] = {k: v for k, v in d["fitted"].items() if k not in ("rate_hz_", "k_max_", "shadow_every_")}
+    old = decode_estimator(d, Decoder(None, None))
+    np.testing.assert_array_equal(old.estimate(streams[0]), ce.estimate(streams[0]))

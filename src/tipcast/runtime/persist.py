@@ -25,6 +25,7 @@ import numpy as np
 from tipcast.estimators.base import Estimator
 from tipcast.estimators.gate import PlausibilityGate
 from tipcast.estimators.registry import make_estimator
+from tipcast.kinematics.schema import FRAME_RATE_HZ
 
 
 class PersistError(ValueError):
@@ -126,12 +127,25 @@ def decode_estimator(d: dict[str, Any], dec: Decoder) -> Estimator:
     """The fitted estimator ``encode_estimator`` wrote."""
     if "__neural__" in d:
         return dec(d)
+    params, fitted = _in_seconds(d.get("name"), dec(d["params"]), dec(d["fitted"]))
     try:
-        est = make_estimator(d["name"], **dec(d["params"]))
+        est = make_estimator(d["name"], **params)
     except (KeyError, TypeError) as exc:
         raise PersistError(f"estimator {d.get('name')!r}: {exc}") from None
-    _restore(est, dec(d["fitted"]))
+    _restore(est, fitted)
     return est
+
+
+def _in_seconds(name: str | None, params: dict[str, Any], fitted: dict[str, Any]
+                ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A ``combined`` saved before its times were in seconds counted K_max and the shadow spacing in
+    ticks of a 30 Hz stream: the same numbers as seconds, and the fitted tick counts they imply."""
+    if name != "combined" or "k_max" not in params:
+        return params, fitted
+    params = dict(params)
+    k_max, every = int(params.pop("k_max")), int(params.pop("shadow_every", 8))
+    params.update(k_max_s=k_max / FRAME_RATE_HZ, shadow_every_s=every / FRAME_RATE_HZ)
+    return params, {"rate_hz_": FRAME_RATE_HZ, "k_max_": k_max, "shadow_every_": every, **fitted}
 
 
 __all__ = ["Decoder", "Encoder", "PersistError", "decode_estimator", "encode_estimator"]
