@@ -5,8 +5,9 @@ validation user C only (trace seeds 100-102; the weights are fitted on C's fit s
 Variants (patched in here, not shipped): ``union`` (the combination's bins are the union of the bins in
 seconds and the JIGSAWS bins in ticks: k = 1..5 ticks alone at any rate), ``outage`` (shadow anchors also at
 every last packet before a loss, at most one per m ticks: the real outages' context), ``real`` (the starting
-losses from C's real lost ticks where a bin has >= 50), ``eta-per-tick`` (η per tick, not per 1/30 s);
-``main`` (everything in ticks) is this script's ``seconds`` run with ``PYTHONPATH`` on main's tree.
+losses from C's real lost ticks where a bin has >= 50), ``context`` (every bin twice: anchors with and
+without a loss in the second before them; the batched path only), ``eta-per-tick`` (η per tick, not per
+1/30 s); ``main`` (everything in ticks) is this script's ``seconds`` run with ``PYTHONPATH`` on main's tree.
 
 Usage: ``PYTHONPATH=src python experiments/rates/variants.py --rates 100,250 --variants seconds,union``.
 """
@@ -70,6 +71,27 @@ def outage_pieces(cands, laws, bins, K, m, far_weight, stream):  # noqa: ANN001,
         shadow_laws.np.flatnonzero = real_flatnonzero
 
 
+def context_bins(horizon: int, k_max: int, rate_hz: float = 30.0) -> list[tuple[int, int]]:
+    """Every bin twice: the second copy is for anchors with a loss in the second before them."""
+    bins = ORIGINAL["bins"](horizon, k_max, rate_hz)
+    return bins + bins
+
+
+def context_pieces(cands, laws, bins, K, m, far_weight, stream):  # noqa: ANN001, ANN201
+    """``stream_pieces`` with each sample's bin moved to the first copy when its anchor had no loss in the
+    second before it (``context_bins``)."""
+    p = ORIGINAL["pieces"](cands, laws, bins, K, m, far_weight, stream)
+    rec = stream.received
+    window = max(1, round(stream.trial.rate_hz))  # 1 s of ticks
+    lost_before = np.convolve((~rec).astype(float), np.ones(window))[:len(rec)] > 0  # a loss in (t-1s, t]
+    nb = len(bins) // 2
+    anchor = p["t"] - p["k"]
+    p["bin"] = np.where(lost_before[anchor], p["bin"], p["bin"] - nb)
+    last = np.maximum.accumulate(np.where(rec, np.arange(len(rec)), -1))
+    p["bin_lost"] = np.where(lost_before[last[p["lost"]]], p["bin_lost"], p["bin_lost"] - nb)
+    return p
+
+
 def real_init_fit(pieces, e2, scale2, etas, gammas, prior_ticks=None):  # noqa: ANN001, ANN201
     """``fit_hedge``, then the starting losses from the weight streams' real lost ticks (bins with >= 50)
     and η, γ chosen again from that start."""
@@ -104,6 +126,8 @@ def patch(variant: str, rate: float = 30.0) -> None:
         else ORIGINAL["etas"]
     cmod.combination_bins = union_bins if "union" in parts else ORIGINAL["bins"]
     cmod.stream_pieces = outage_pieces if "outage" in parts else ORIGINAL["pieces"]
+    if "context" in parts:
+        cmod.combination_bins, cmod.stream_pieces = context_bins, context_pieces
     hedge.fit_hedge = real_init_fit if "real" in parts else ORIGINAL["fit"]
 
 
