@@ -73,7 +73,7 @@ from tipcast.network.stream import ReceivedStream, stream_rate
 LEVELING = ("hold-last", "damped-velocity")
 #: the defaults, selected on user C of Knot_Tying and Needle_Passing (``experiments/combined``,
 #: its selection and grid): damped velocity beside the model (hold-last cost up to 6 points on Knot_Tying's
-#: b3), one discount γ = 0.999 for every bin (a memory of ~1000 scored ticks; η still chosen per bin): the
+#: b3), one discount γ = 0.999 for every bin (a memory of ~1000 ticks of 1/30 s; η still per bin): the
 #: smallest worst-condition ratio to the bare model over both tasks' user C (1.012)
 DEFAULT_CLASSICAL = ("damped-velocity",)
 DEFAULT_DISCOUNT = 0.999  # per 1/30 s (one JIGSAWS tick)
@@ -136,7 +136,7 @@ class CombinedEstimator(Estimator):
             # unguarded inside: the combination's own gate admits the frames they see and clips the output
             # (the same refusals; one gate instead of one per candidate on the critical path)
             c.set_gate(None)
-        rate = stream_rate(streams, 'combined')
+        rate = stream_rate(streams, "combined")
         K, m = ticks(self.k_max_s, rate, minimum=1), ticks(self.shadow_every_s, rate, minimum=1)
         H = cands[0].feature_config.horizon if self.neural is not None else K
         bins = combination_bins(H, K, rate)
