@@ -1,4 +1,4 @@
-"""Speed augmentation: a training trial replayed faster or slower, resampled at the same 30 Hz.
+"""Speed augmentation: a training trial replayed faster or slower, resampled at its own rate (JIGSAWS: 30 Hz).
 
 Why: the validation user C moves 1.5× faster than the training users on Knot_Tying, and Needle_Passing's
 users 0.75× as fast, so a network trained on one task's training users meets other time scales of the same
