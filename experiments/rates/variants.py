@@ -71,9 +71,12 @@ def outage_pieces(cands, laws, bins, K, m, far_weight, stream):  # noqa: ANN001,
         shadow_laws.np.flatnonzero = real_flatnonzero
 
 
+CONTEXT_ON_UNION = [False]
+
+
 def context_bins(horizon: int, k_max: int, rate_hz: float = 30.0) -> list[tuple[int, int]]:
     """Every bin twice: the second copy is for anchors with a loss in the second before them."""
-    bins = ORIGINAL["bins"](horizon, k_max, rate_hz)
+    bins = (union_bins if CONTEXT_ON_UNION[0] else ORIGINAL["bins"])(horizon, k_max, rate_hz)
     return bins + bins
 
 
@@ -127,6 +130,7 @@ def patch(variant: str, rate: float = 30.0) -> None:
     cmod.combination_bins = union_bins if "union" in parts else ORIGINAL["bins"]
     cmod.stream_pieces = outage_pieces if "outage" in parts else ORIGINAL["pieces"]
     if "context" in parts:
+        CONTEXT_ON_UNION[0] = "union" in parts
         cmod.combination_bins, cmod.stream_pieces = context_bins, context_pieces
     hedge.fit_hedge = real_init_fit if "real" in parts else ORIGINAL["fit"]
 
