@@ -26,7 +26,7 @@ from tipcast.runtime.demo import DemoConfig, format_summary, loopback_session, p
 from tipcast.runtime.export import BACKENDS
 from tipcast.runtime.packet import load_key
 
-_HELP = """Stream a trial over UDP through a lossy channel and estimate it live on a 30 Hz clock.
+_HELP = """Stream a trial over UDP through a lossy channel and estimate it live on the trial's clock.
 
 Example: tipcast demo --condition c3 --seconds 10
 

@@ -11,7 +11,7 @@ from tipcast.kinematics.schema import FRAME_RATE_HZ, N_COLUMNS, SCHEMA
 
 @dataclass(frozen=True)
 class Trial:
-    """One trial: ``frames`` is T x 76 (float64, metres / m/s), sampled at 30 Hz.
+    """One trial: ``frames`` is T x 76 (float64, metres / m/s), sampled at ``rate_hz`` (JIGSAWS: 30 Hz).
 
     ``user`` is the JIGSAWS user letter (B..I), ``skill`` the self-reported level (N/I/E) and
     ``grs`` the global rating score from the meta file (None for synthetic trials without one).

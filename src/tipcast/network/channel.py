@@ -1,10 +1,11 @@
 """The channel: loss model + delay + playout deadline, and ``transmit(trial, condition, seed)``.
 
-Timing: packet t (sequence number t) is sent at t / 30 s. It arrives at send + delay unless the loss
-model drops it. With a playout deadline D the receiver uses packet t at its tick, t / 30 + D; a packet
-that arrives later counts as lost ("late"). Without a deadline (``deadline_s=None``, the default) only
-the loss model loses packets. Reordering needs no special handling: the receiver indexes packets by
-sequence number, so a packet overtaken by a later one is simply used at its own tick.
+Timing: packet t (sequence number t) is sent at t · Δt (Δt = 1 / the trial's rate; JIGSAWS: 1/30 s). It
+arrives at send + delay unless the loss model drops it. With a playout deadline D the receiver uses packet
+t at its tick, t · Δt + D; a packet that arrives later counts as lost ("late"). Without a deadline
+(``deadline_s=None``, the default) only the loss model loses packets. Reordering needs no special
+handling: the receiver indexes packets by sequence number, so a packet overtaken by a later one is simply
+used at its own tick.
 
 The protocol's presets c1..c6, b1..b3 are loss-only (no delay, no deadline), exactly as PROTOCOL.md
 writes them; their latency and jitter feature columns are therefore zero.
@@ -101,7 +102,7 @@ class ChannelTrace:
     """One channel realisation for n packets."""
 
     lost: np.ndarray       # (n,) bool: dropped by the loss model
-    send_s: np.ndarray     # (n,) send times, t / 30
+    send_s: np.ndarray     # (n,) send times, t · Δt
     arrival_s: np.ndarray  # (n,) arrival times (nan where lost)
     received: np.ndarray   # (n,) bool: arrived and not late
     deadline_s: float | None

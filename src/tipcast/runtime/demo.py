@@ -1,6 +1,6 @@
 """The loopback demo, in three parts (this module gathers their public names for ``tipcast demo``):
 
-- ``runtime.loopback``: the socket harness (surgeon and network processes, the patient's 30 Hz loop);
+- ``runtime.loopback``: the socket harness (surgeon and network processes, the patient's tick loop);
 - ``runtime.session``: the session (data, fitted estimator, channel trace, live run, offline scores,
   invariants and failures);
 - ``runtime.output``: the summary text and the plot.

@@ -1,4 +1,4 @@
-"""The demo's two sender processes: the surgeon (30 Hz packets) and the network (the channel trace).
+"""The demo's two sender processes: the surgeon (one packet per tick) and the network (the channel trace).
 
 Both run in ``spawn``ed children of ``runtime.loopback``; they get their sockets, the frames / trace, the
 shared key and the start signal as arguments, and put one report dict on the results queue.
