@@ -7,12 +7,18 @@ import copy
 import numpy as np
 import pytest
 import torch
-from tests.estimators.helpers import bursty_received, make_stream, make_trial, random_walk_trial
+from tests.estimators.helpers import (
+    bursty_received,
+    make_stream,
+    make_trial,
+    random_walk_trial,
+    training_streams,
+)
 from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stats_for
 
 from tipcast.estimators import ESTIMATORS, NAMES, make_estimator
 from tipcast.estimators.base import NotFittedError
-from tipcast.estimators.combined import DEFAULT_CLASSICAL, CombinedEstimator, combination_bins
+from tipcast.estimators.combined import DEFAULT_CLASSICAL, ETA_GRID, CombinedEstimator, combination_bins
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.schema import DT
 from tipcast.kinematics.splits import split_by_user
@@ -46,8 +52,8 @@ def fitted(request) -> tuple[CombinedEstimator, list]:
     train = [random_stream(t, rng) for t in trials[:2]]
     val = [random_stream(t, rng) for t in trials[2:3]]
     # every classical candidate (not the default's two): each shadow law is exercised
-    ce = CombinedEstimator(neural=_neural(**request.param), classical=tuple(ESTIMATORS), k_max=12,
-                           shadow_every=3).fit(train, weight_streams=val)
+    ce = CombinedEstimator(neural=_neural(**request.param), classical=tuple(ESTIMATORS), k_max_s=12 / 30,
+                           shadow_every_s=3 / 30).fit(train, weight_streams=val)
     return ce, [random_stream(trials[3], rng, condition="t") for _ in range(2)]
 
 
@@ -128,9 +134,9 @@ def test_shadow_forecast_is_what_the_candidate_outputs_had_the_packets_been_lost
     p = ce._pieces(ce.__dict__, full)
     s = 60  # a shadow anchor (60 % shadow_every == 0)
     rec = np.ones(len(trial), bool)
-    rec[s + 1:s + 1 + ce.k_max] = False
+    rec[s + 1:s + 1 + ce.k_max_] = False
     lost = ce.estimate_all(make_stream(trial, rec, streams[0].features))
-    for k in range(1, ce.k_max + 1):
+    for k in range(1, ce.k_max_ + 1):
         (row,) = np.flatnonzero((p["t"] == s + k) & (p["k"] == k))
         for j, name in enumerate(ce.names_):
             np.testing.assert_allclose(p["tab"][row, j], lost[name][s + k], rtol=0, atol=1e-9)
@@ -152,8 +158,8 @@ def test_converges_to_the_right_candidate() -> None:
     rng = np.random.default_rng(0)
     train = [make_stream(moving, bursty_received(rng, T))]  # velocity gain fits to 1 here
     still = make_stream(_linear_motion(T, 0 * v, v, "T_C001"), bursty_received(rng, T))  # hold-last right
-    ce = CombinedEstimator(classical=("hold-last", "velocity"), eta=1.0, discount=0.9, k_max=10,
-                           shadow_every=4).fit(train, weight_streams=[still])
+    ce = CombinedEstimator(classical=("hold-last", "velocity"), eta=1.0, discount=0.9, k_max_s=10 / 30,
+                           shadow_every_s=4 / 30).fit(train, weight_streams=[still])
     assert ce.candidates_[1].gain_ == pytest.approx(1.0)
     test = make_stream(_linear_motion(T, v, v, "T_E001"), np.ones(T, bool))
     w = ce.weights(test)[:, :, 1]  # (T, bins): the velocity candidate's weight
@@ -169,9 +175,9 @@ def test_converges_to_the_right_candidate() -> None:
     # past k_max no shadow vouches for a candidate: only the saturating ones (here hold-last) keep weight
     rec[250:290] = False
     est = ce.estimate(make_stream(test.trial, rec))
-    far = est[250 + ce.k_max:290]
+    far = est[250 + ce.k_max_:290]
     np.testing.assert_array_equal(far, np.broadcast_to(test.truth[249], far.shape))
-    assert np.abs(est[250 + ce.k_max - 1] - test.truth[249]).max() > 1e-4  # at k = k_max still velocity
+    assert np.abs(est[250 + ce.k_max_ - 1] - test.truth[249]).max() > 1e-4  # at k = k_max still velocity
 
 
 def test_bins_split_at_the_horizon() -> None:
@@ -182,12 +188,12 @@ def test_bins_split_at_the_horizon() -> None:
 
 
 def test_contract() -> None:
-    ce = CombinedEstimator(classical=("hold-last", "damped-velocity"), k_max=8)
+    ce = CombinedEstimator(classical=("hold-last", "damped-velocity"), k_max_s=8 / 30)
     with pytest.raises(NotFittedError):
         ce.estimate(make_stream(random_walk_trial(np.random.default_rng(0), 50), np.ones(50, bool)))
     assert not hasattr(ce, "eta_")
-    assert ce.get_params()["k_max"] == 8
-    for bad in ({"k_max": 0}, {"eta": -1.0}, {"discount": 1.0}, {"neural": None, "classical": ()}):
+    assert ce.get_params()["k_max_s"] == 8 / 30
+    for bad in ({"k_max_s": 0}, {"eta": -1.0}, {"discount": 1.0}, {"neural": None, "classical": ()}):
         with pytest.raises(ValueError):
             CombinedEstimator(**bad)
     rng = np.random.default_rng(0)
@@ -196,7 +202,7 @@ def test_contract() -> None:
     assert ce.names_ == ("hold-last", "damped-velocity")
     assert ce.eta_.shape == ce.discount_.shape == (len(ce.bins_),)
     assert set(ce.fitted_params()) >= {"eta_1-1", "discount_1-1"}
-    ce.set_params(k_max=6)
+    ce.set_params(k_max_s=6 / 30)
     assert not hasattr(ce, "eta_")
 
 
@@ -243,7 +249,7 @@ def test_registry_name_and_default_candidates() -> None:
     # the default: the model and damped velocity (both level off: allowed past k_max)
     trials = short_trials(3, T=160)
     rng = np.random.default_rng(2)
-    ce = make_estimator("combined", neural=_neural(), k_max=12).fit(
+    ce = make_estimator("combined", neural=_neural(), k_max_s=12 / 30).fit(
         [random_stream(t, rng) for t in trials[:2]], weight_streams=[random_stream(trials[2], rng)])
     assert ce.names_ == ("neural", "damped-velocity") and ce.bounded_.all()
     assert (ce.discount_ == 0.999).all()
@@ -258,3 +264,32 @@ def test_calibrate_bound_works_on_it() -> None:
     ce = make_estimator("combined").fit(fit_streams(split.train), weight_streams=fit_streams(split.val))
     bound = calibrate_bound(ce, split)
     assert bound.calibrated and np.isfinite(bound.quantiles).all() and (bound.quantiles > 0).all()
+
+
+def test_times_are_seconds_at_any_rate_and_old_files_load():
+    """K_max, the shadow spacing, the bins and the memory are the same seconds at 30 and 250 Hz (exactly the
+    old tick counts at 30 Hz), and a pipeline file written with the tick-counted parameters loads."""
+    import dataclasses
+
+    from tipcast.runtime.persist import Decoder, Encoder, decode_estimator, encode_estimator
+
+    rng = np.random.default_rng(3)
+    streams = training_streams(rng)
+    ce = CombinedEstimator(classical=("hold-last", "damped-velocity")).fit(streams)
+    assert (ce.rate_hz_, ce.k_max_, ce.shadow_every_) == (30.0, 60, 8)
+    assert ce.bins_[:6] == [(1, 1), (2, 2), (3, 3), (4, 4), (5, 5), (6, 7)] and ce.bins_[-1] == (31, 60)
+    assert ce.discount_[0] == 0.999 and set(ce.tuning_["eta"]) == set(ETA_GRID)
+    fast = [dataclasses.replace(s, trial=dataclasses.replace(s.trial, rate_hz=250.0)) for s in streams]
+    cf = CombinedEstimator(classical=("hold-last", "damped-velocity")).fit(fast)
+    assert (cf.k_max_, cf.shadow_every_) == (500, 67) and cf.bins_[0] == (1, 8) and cf.bins_[-1] == (251, 500)
+    assert cf.discount_[0] == pytest.approx(0.999 ** (30 / 250))  # memory: the same seconds
+    assert max(cf.tuning_["eta"]) == pytest.approx(max(ETA_GRID) * 30 / 250)
+    with pytest.raises(ValueError, match="one rate"):
+        CombinedEstimator(classical=("hold-last",)).fit(streams[:1] + fast[1:])
+    # a file from before: k_max / shadow_every in ticks of 30 Hz, no tick counts among the fitted values
+    d = encode_estimator(ce, Encoder("", "eager"))
+    d["params"] = {**{k: v for k, v in d["params"].items() if not k.endswith("_s")}, "k_max": 60,
+                   "shadow_every": 8}
+    d["fitted"] = {k: v for k, v in d["fitted"].items() if k not in ("rate_hz_", "k_max_", "shadow_every_")}
+    old = decode_estimator(d, Decoder(None, None))
+    np.testing.assert_array_equal(old.estimate(streams[0]), ce.estimate(streams[0]))

@@ -1,10 +1,11 @@
 """The channel: loss model + delay + playout deadline, and ``transmit(trial, condition, seed)``.
 
-Timing: packet t (sequence number t) is sent at t / 30 s. It arrives at send + delay unless the loss
-model drops it. With a playout deadline D the receiver uses packet t at its tick, t / 30 + D; a packet
-that arrives later counts as lost ("late"). Without a deadline (``deadline_s=None``, the default) only
-the loss model loses packets. Reordering needs no special handling: the receiver indexes packets by
-sequence number, so a packet overtaken by a later one is simply used at its own tick.
+Timing: packet t (sequence number t) is sent at t · Δt (Δt = 1 / the trial's rate; JIGSAWS: 1/30 s). It
+arrives at send + delay unless the loss model drops it. With a playout deadline D the receiver uses packet
+t at its tick, t · Δt + D; a packet that arrives later counts as lost ("late"). Without a deadline
+(``deadline_s=None``, the default) only the loss model loses packets. Reordering needs no special
+handling: the receiver indexes packets by sequence number, so a packet overtaken by a later one is simply
+used at its own tick.
 
 The protocol's presets c1..c6, b1..b3 are loss-only (no delay, no deadline), exactly as PROTOCOL.md
 writes them; their latency and jitter feature columns are therefore zero.
@@ -17,6 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.signal import lfilter
 
+from tipcast.kinematics.schema import FRAME_RATE_HZ, ticks
 from tipcast.kinematics.trial import Trial
 from tipcast.network.conditions import CONDITIONS, BurstGapConfig, study_matrix
 from tipcast.network.delay import DelayConfig
@@ -24,9 +26,17 @@ from tipcast.network.loss import LossModel
 from tipcast.network.stream import FEATURE_NAMES, ReceivedStream, trace_rng
 from tipcast.network.tc import parse_tc
 
-PACKET_INTERVAL_S = 1.0 / 30.0
-#: Time constant of the running loss-rate feature, in packets (1 s at 30 Hz).
+#: JIGSAWS' packet interval (one packet per 30 Hz frame); ``transmit`` uses the trial's own rate
+PACKET_INTERVAL_S = 1.0 / FRAME_RATE_HZ
+#: Time constant of the running loss-rate feature (s); ``loss_rate_window`` gives it in packets at a rate
+LOSS_RATE_TAU_S = 1.0
+#: the same in packets at 30 Hz
 LOSS_RATE_WINDOW = 30
+
+
+def loss_rate_window(rate_hz: float = FRAME_RATE_HZ) -> int:
+    """The running loss rate's time constant in packets at ``rate_hz`` (``LOSS_RATE_TAU_S``: 30 at 30 Hz)."""
+    return ticks(LOSS_RATE_TAU_S, rate_hz, minimum=1)
 
 
 @dataclass(frozen=True)
@@ -134,7 +144,7 @@ class ChannelTrace:
     """One channel realisation for n packets."""
 
     lost: np.ndarray       # (n,) bool: dropped by the loss model
-    send_s: np.ndarray     # (n,) send times, t / 30
+    send_s: np.ndarray     # (n,) send times, t · Δt
     arrival_s: np.ndarray  # (n,) arrival times (nan where lost)
     received: np.ndarray   # (n,) bool: arrived and not late
     deadline_s: float | None
@@ -175,12 +185,14 @@ def simulate_trace(condition: str | ChannelConfig, n: int, seed: int, name: str 
     return _simulate(cfg, n, trace_rng(cfg.key, name, seed))
 
 
-def network_features(trace: ChannelTrace) -> np.ndarray:
-    """(n, 3) per-tick features ``FEATURE_NAMES``, causal: row t uses packets with sequence number <= t.
+def network_features(trace: ChannelTrace, rate_hz: float = FRAME_RATE_HZ) -> np.ndarray:
+    """(n, 3) per-tick features ``FEATURE_NAMES``, causal: row t uses packets with sequence number <= t;
+    one packet per tick at ``rate_hz``.
 
     - ``loss_rate``: exponentially weighted mean of "packet k not available at its tick" over k <= t,
-      weight (1 - 1/30)^(t - k) (time constant 1 s), normalised by the weights' sum so the first ticks
-      are a plain running mean. Packet k's fate is known at tick k (arrived by then, or not: lost/late).
+      weight (1 - 1/W)^(t - k) (time constant 1 s: W = ``loss_rate_window(rate_hz)``, 30 at 30 Hz),
+      normalised by the weights' sum so the first ticks are a plain running mean. Packet k's fate is
+      known at tick k (arrived by then, or not: lost/late).
     - ``latency_s``: delay (arrival - send) of the newest received packet k <= t; 0 before the first.
     - ``jitter_s``: RFC 3550 interarrival jitter J += (|D| - J) / 16 over the received packets k <= t,
       taken in sequence order (the same as arrival order unless packets were reordered; sequence order
@@ -191,7 +203,7 @@ def network_features(trace: ChannelTrace) -> np.ndarray:
     if n == 0:
         return feats
     missing = (~trace.received).astype(float)
-    alpha = 1.0 / LOSS_RATE_WINDOW
+    alpha = 1.0 / loss_rate_window(rate_hz)
     num = lfilter([alpha], [1.0, alpha - 1.0], missing)
     den = 1.0 - (1.0 - alpha) ** np.arange(1, n + 1)
     feats[:, 0] = num / den
@@ -215,5 +227,5 @@ def transmit(trial: Trial, condition: str | ChannelConfig, seed: int) -> Receive
     """Send ``trial`` through one realisation of ``condition``; reproducible from (condition, trial, seed)."""
     cfg = resolve_condition(condition)
     trace = _simulate(cfg, len(trial), trace_rng(cfg.key, trial.name, seed), 1.0 / trial.rate_hz)
-    return ReceivedStream(trial=trial, received=trace.received, features=network_features(trace),
-                          condition=cfg.key, seed=seed)
+    return ReceivedStream(trial=trial, received=trace.received,
+                          features=network_features(trace, trial.rate_hz), condition=cfg.key, seed=seed)
