@@ -114,6 +114,7 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     data = None if a.tiny else a.data.resolve()
     traces, conditions = (1, "c3") if a.tiny else (a.traces, a.conditions)
+    rates = "native" if a.tiny else a.rates
     report = {"command": "python experiments/other_robot/run.py " + " ".join(argv or sys.argv[1:]),
               "rates": {}}
     with tempfile.TemporaryDirectory() as tmp:
@@ -121,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
         report["trials"] = write_arm_files(raw, data=data)
         print(tipcast("inspect", str(raw), "--files", "{user}_{rep}_{arm}", "--time", "2",
                       "--position", "3,4,5", "--unit", "um")[-3000:])
-        for rate in a.rates.split(","):
+        for rate in rates.split(","):
             ds = Path(tmp) / f"ds_{rate}"
             extra = [] if rate == "native" else ["--rate", rate]
             tipcast("import", str(raw), "--files", "{user}_{rep}_{arm}", "--time", "2", "--position", "3,4,5",

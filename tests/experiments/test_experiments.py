@@ -27,6 +27,7 @@ TINY = {
     "engine": "all workers:",
     "governor": "| cond | cmd/raw lost RMSE |",
     "linear_ceiling": "| k | inputs | val C ratio | test E,I ratio |",
+    "other_robot": "combined/best",
     "long_bursts": "| stage_long | 128 | 128 |",
     "trace_noise": "| estimator | condition |",
     "training_data": "| NP combined, speed augment |",
