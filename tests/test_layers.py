@@ -30,8 +30,12 @@ LAYERS = {
     "network": 3,
     "kinematics": 2,
     "io": 1,
+    "keyfile": 0.5,  # reading a key file, standard library only: the CLI checks --key before any heavy import
 }
-MAX_LOCAL_IMPORTS = 11  # +1: cli/patient.py loads the optional ROS extra (cyclonedds) only for --ros
+# +1: cli/patient_run.py loads the optional ROS extra (cyclonedds) only for --ros; +2: cli/patient.py and
+# cli/surgeon.py load their heavy half after the flags and the key are checked; +1: cli/surgeon_run.py
+# loads the ROS extra only for --ros-input
+MAX_LOCAL_IMPORTS = 14
 
 
 def _imports(path: Path) -> list[tuple[str, bool, int]]:

@@ -18,13 +18,11 @@ Standard library and pydantic only, so every layer may import it.
 
 from __future__ import annotations
 
-import os
-import stat
-from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from tipcast.keyfile import read_capped  # re-exported: moved there, a stdlib-only module the CLI loads
 from tipcast.models.params import describe
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -55,38 +53,6 @@ def checked(schema: type[S], data: Any, source: str, what: str) -> S:
         parts = describe(exc).split("; ")  # one line, and a short one: the first few fields
         more = f"; and {len(parts) - MAX_FIELDS} more" if len(parts) > MAX_FIELDS else ""
         raise ValueError(f"{source}: not a usable {what}: {'; '.join(parts[:MAX_FIELDS])}{more}") from None
-
-
-def read_capped(path: Path | str, max_bytes: int, what: str) -> tuple[bytes, os.stat_result]:
-    """At most ``max_bytes`` + 1 bytes of the regular file ``path`` (one more than allowed, so the caller
-    sees a file that is too long), and its ``fstat``; anything but a regular file is a ``ValueError`` at once.
-
-    Opened with ``O_NONBLOCK``: opening a FIFO for reading would otherwise wait for a writer forever.
-    ``fstat`` of the open descriptor (not ``stat`` of the name) so the file checked is the file read."""
-    path = Path(path)
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
-    except OSError as exc:
-        raise ValueError(f"cannot read {what} {path}: {exc.strerror}") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a directory" if stat.S_ISDIR(st.st_mode)
-                    else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
-                    else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
-            raise ValueError(f"{what} {path} is {kind}, not a regular file")
-        chunks, left = [], max_bytes + 1
-        while left > 0:
-            chunk = os.read(fd, left)
-            if not chunk:
-                break
-            chunks.append(chunk)
-            left -= len(chunk)
-        return b"".join(chunks), st
-    except OSError as exc:
-        raise ValueError(f"cannot read {what} {path}: {exc.strerror}") from None
-    finally:
-        os.close(fd)
 
 
 __all__ = ["FileSchema", "Finite", "Fraction", "NonNegative", "Positive", "checked", "read_capped"]

@@ -13,8 +13,10 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from tipcast.cli.main import app
+from tipcast.cli.app import COMMANDS as LAZY
+from tipcast.cli.main import app, load_all
 
+load_all()  # the commands are imported when they run (cli.app.LazyGroup); here every one is walked
 COMMANDS = sorted(typer.main.get_command(app).commands)
 WIDE = {"TERMINAL_WIDTH": "200", "COLUMNS": "200"}  # rich would otherwise wrap an example line at 80
 
@@ -60,3 +62,11 @@ def test_each_commands_example_names_the_command_and_only_options_it_has(name: s
     # option in the example exits 2 here
     res = CliRunner().invoke(app, [*args[1:], "--help"], env=WIDE)
     assert res.exit_code == 0, res.output
+
+
+def test_the_lazy_command_table_matches_each_commands_module_and_first_line() -> None:
+    infos = {info.name: info for info in app.registered_commands}
+    assert set(LAZY) == set(infos) == set(COMMANDS)
+    for name, (module, line) in LAZY.items():
+        assert infos[name].callback.__module__ == module, name
+        assert _doc(name).split("\n\n")[0] == line, name

@@ -20,6 +20,10 @@ the operator is away, every tick holds, packets or not; when they are back, the 
 surgeon that comes back far ahead (its packets ``too_early`` for the ring) is rejoined: the pipeline
 restarts at its sequence number with the governor at rest at the last command.
 
+``measured`` (the ROS sink's ``PSMn/measured_cp``, the robot's own pose, read between ticks): each sample
+is recorded (``Recorder.measured``) and its distance to the last command of that arm is reported; a
+message that is not a usable pose is a counted drop.
+
 Stops ``seconds`` after it starts listening (waiting for the surgeon included) or when ``stop()`` is
 called (the CLI's SIGINT/SIGTERM handler), and returns the summary.
 """
@@ -39,6 +43,7 @@ from typing import Protocol
 import numpy as np
 
 from tipcast.bridge.live import CommandSnapshot, LivePipeline
+from tipcast.bridge.poses import unpack_pose
 from tipcast.bridge.sinks import NullSink, Sink, TickOut
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.runtime.loopback import RCVBUF_BYTES, PatientSocket
@@ -83,6 +88,8 @@ class Recorder(Protocol):
 
     def frame(self, tick: SafeTick) -> None: ...
 
+    def measured(self, t_ns: int, arm: int, data: bytes) -> None: ...
+
 
 def _pct(x: np.ndarray) -> dict[str, float]:
     if len(x) == 0:
@@ -98,11 +105,15 @@ class Patient:
     def __init__(self, config: PatientConfig, pipeline: LivePipeline, sink: Sink | None = None,
                  snapshot: CommandSnapshot | None = None, recorder: Recorder | None = None,
                  on_listen: Callable[[tuple[str, int]], None] | None = None,
-                 operator: Callable[[], bool | None] | None = None) -> None:
+                 operator: Callable[[], bool | None] | None = None,
+                 measured: Callable[[], list[tuple[int, bytes]]] | None = None) -> None:
         self.cfg, self.pipe, self.sink = config, pipeline, sink or NullSink()
         self.snapshot, self.recorder, self.on_listen = snapshot, recorder, on_listen
         self.operator = operator  # the operator's presence (None: unknown); away -> hold
         self.operator_away_events = 0
+        self.measured = measured  # (arm, XCDR1 bytes) of the robot's own poses since the last call
+        self._measured_mm: tuple[list[float], list[float]] = ([], [])  # per arm: |command - measured|
+        self.measured_dropped = 0
         self._stop = False
         self.period_ns = round(NS / config.tick_rate)
         self.frame_ns = NS / config.frame_rate_hz
@@ -269,9 +280,22 @@ class Patient:
             if away and not pipe.safety.away:
                 self.operator_away_events += 1
             pipe.safety.away = away
+        if self.measured is not None:
+            self._compare_measured(out.command, now)
         if not pipe.hold and now - self.last_valid_ns > self.cfg.watchdog_s * NS:
             pipe.hold = True
             self.watchdog_trips += 1
+
+    def _compare_measured(self, command: np.ndarray, now: int) -> None:
+        for arm, data in self.measured():  # type: ignore[misc]
+            if self.recorder is not None:
+                self.recorder.measured(now, arm, data)
+            pose = unpack_pose(data)
+            if pose is None or arm not in (0, 1):
+                self.measured_dropped += 1
+                continue
+            d = math.dist(pose[1], command[3 * arm:3 * arm + 3].tolist())
+            self._measured_mm[arm].append(d * 1e3)
 
     def run(self) -> dict:
         cfg = self.cfg
@@ -366,7 +390,18 @@ class Patient:
             "datagrams": rx["datagrams"], "rejected": rx["rejected"], "rejected_by_reason":
                 rx["rejected_by_reason"], "late": rx["late"], "on_time": rx["on_time"],
             "kernel_drops": rx["kernel_drops"], "outcomes": dict(self.outcomes),
+            **({} if self.measured is None else {"measured": self._measured_summary()}),
         }
+
+    def _measured_summary(self) -> dict:
+        """The robot's own poses against the commands: samples per arm, drops, distance percentiles (mm)."""
+        out: dict = {"dropped": self.measured_dropped}
+        for name, d in zip(("left", "right"), self._measured_mm, strict=True):
+            v = np.asarray(d, dtype=float)
+            out[name] = {"samples": len(v), **({"p50_mm": float(np.percentile(v, 50)),
+                                                "p99_mm": float(np.percentile(v, 99)),
+                                                "max_mm": float(v.max())} if len(v) else {})}
+        return out
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Per frame tick: seq, estimate, radius, command, state, received (for tests and offline scoring)."""

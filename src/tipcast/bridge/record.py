@@ -11,6 +11,8 @@ Topics (every message in CDR with its ROS 2 type, so ``ros2 bag``, Foxglove and 
 ``/tipcast/state``         std_msgs/msg/UInt8MultiArray     per frame tick: the governor's states (2)
 ``/tipcast/command``       std_msgs/msg/Float64MultiArray   per frame tick: the governed command (6)
 ``/PSM1/servo_cp`` ...     geometry_msgs/msg/PoseStamped    every tick: what was sent to the robot
+``/PSM1/measured_cp`` ...  geometry_msgs/msg/PoseStamped    with --measured: the robot's own pose, the
+                                                            bytes as read from DDS (read between ticks)
 =========================  ===============================  =============================================
 
 Log times are one clock for all topics: the wall clock at start plus the monotonic time since, so a
@@ -73,6 +75,8 @@ class BagRecorder:
         w.write(clock, self._wall0, _array(_U8, np.frombuffer(struct.pack("<qq", self._wall0, self._mono0),
                                                               dtype=np.uint8)))
         self._last = self._wall0
+        self._arms = arms
+        self._measured: dict[int, object] = {}
 
     def _now(self) -> int:
         # a tick: strictly after everything recorded before it, so the replay keeps the patient's order
@@ -85,6 +89,17 @@ class BagRecorder:
         t = self._wall0 + arrival_ns - self._mono0
         self._last = max(self._last, t)
         self._writer.write(self._rx, t, _array(_U8, np.frombuffer(data, dtype=np.uint8)))
+
+    def measured(self, t_ns: int, arm: int, data: bytes) -> None:
+        """A ``measured_cp`` sample of arm ``arm`` (0 left, 1 right) read at monotonic time ``t_ns``."""
+        if arm not in (0, 1):
+            return
+        if arm not in self._measured:
+            self._measured[arm] = self._writer.add_connection(f"/{self._arms[arm]}/measured_cp", _POSE,
+                                                              typestore=TYPES)
+        t = self._wall0 + t_ns - self._mono0
+        self._last = max(self._last, t)
+        self._writer.write(self._measured[arm], t, bytes(data))
 
     def frame(self, tick: SafeTick, t: int | None = None) -> None:
         """A frame tick's estimate, bound, state and command."""

@@ -32,8 +32,9 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from cyclonedds._clayer import ddspy_write  # the C write under DataWriter.write (see RosSink)
-from cyclonedds.core import Policy, Qos
+# the C write under DataWriter.write and the C take under DataReader.take (see RosSink)
+from cyclonedds._clayer import ddspy_take, ddspy_write
+from cyclonedds.core import InstanceState, Policy, Qos, SampleState, ViewState
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
@@ -49,6 +50,7 @@ from tipcast.bridge.messages import (
     PoseStampedPacker,
     UInt8MultiArray,
 )
+from tipcast.bridge.poses import unpack_bool
 from tipcast.bridge.sinks import TickOut
 
 #: ROS 2's default QoS (rmw_qos_profile_default) plus XCDR1, the representation ROS 2 reads
@@ -76,6 +78,7 @@ class RosConfig:
     arms: tuple[str, str] = ("PSM2", "PSM1")  # (left, right): dVRK's MTML drives PSM2, MTMR PSM1
     prefix: str = "tipcast"
     operator_topic: str | None = None  # e.g. "console/operator_present": subscribe it (see RosSink)
+    measured: bool = False  # subscribe each arm's <arm>/measured_cp, the robot's own pose (see RosSink)
 
 
 def topic_name(name: str) -> str:
@@ -84,6 +87,18 @@ def topic_name(name: str) -> str:
 
 
 IDENTITY = [0.0, 0.0, 0.0, 1.0]
+ANY_SAMPLE = SampleState.Any | ViewState.Any | InstanceState.Any
+TAKE = 64  # samples taken per reader and poll
+
+
+def take_raw(reader: DataReader) -> list[bytes] | None:
+    """The XCDR1 bytes of the samples waiting in ``reader`` (None on a DDS error: the caller counts it).
+    Raw, not ``DataReader.take``: tipcast decodes what others publish itself (``poses``), so that a
+    malformed message is a counted drop and never an exception in the patient's loop."""
+    got = ddspy_take(reader._ref, ANY_SAMPLE, TAKE)
+    if isinstance(got, int):
+        return None
+    return [data for data, info in got if info.valid_data]
 
 
 class RosSink:
@@ -118,9 +133,13 @@ class RosSink:
         self._pending: TickOut | None = None
         self._reader = None
         self.operator_present: bool | None = None  # None: not subscribed, or nothing heard yet
+        self.dropped = 0  # messages read from the domain that were not a usable Bool / PoseStamped
         if self.config.operator_topic:
             topic = Topic(dp, topic_name(self.config.operator_topic), Bool, qos=q)
             self._reader = DataReader(dp, topic, qos=q)
+        measured_arms = self.config.arms if self.config.measured else ()
+        self._measured = [DataReader(dp, Topic(dp, topic_name(f"{arm}/measured_cp"), PoseStamped, qos=q),
+                                     qos=q) for arm in measured_arms]
 
     def pose_bytes(self, tick: TickOut) -> list[bytes]:
         """The XCDR1 bytes of the tick's two PoseStamped (what goes on the wire; the golden test's input)."""
@@ -157,15 +176,26 @@ class RosSink:
     def poll_operator(self) -> bool | None:
         """The last ``operator_present`` heard (None if never): read between ticks, off the tick path."""
         if self._reader is not None:
-            for sample in self._reader.take(N=16):
-                if isinstance(sample, Bool):
-                    self.operator_present = bool(sample.data)
+            for data in take_raw(self._reader) or []:
+                value = unpack_bool(data)
+                if value is None:
+                    self.dropped += 1
+                else:
+                    self.operator_present = value
         return self.operator_present
+
+    def poll_measured(self) -> list[tuple[int, bytes]]:
+        """(arm index 0 left / 1 right, XCDR1 bytes) of each ``measured_cp`` sample since the last poll
+        (the patient decodes, records and compares them, between ticks)."""
+        out = []
+        for a, reader in enumerate(self._measured):
+            out += [(a, data) for data in take_raw(reader) or []]
+        return out
 
     def close(self) -> None:
         self.flush()
         # cyclonedds deletes the entities with the participant when it is garbage collected
-        self._poses, self._reader = [], None
+        self._poses, self._reader, self._measured = [], None, []
 
 
 __all__ = ["ROS_DEFAULT_QOS", "RosConfig", "RosSink", "domain_id", "topic_name"]

@@ -23,8 +23,6 @@ from typing import Any
 import typer
 from typer.core import TyperGroup
 
-from tipcast.estimators.base import NotFittedError
-
 USAGE, FAILURE = 2, 1
 
 
@@ -48,7 +46,11 @@ def one_line(text: str) -> str:
 def classify(exc: Exception) -> tuple[str, int]:
     """(message, exit code) of an exception raised by a command."""
     text = one_line(str(exc))
-    if isinstance(exc, NotFittedError):  # a ValueError too, but never the user's mistake
+    # looked up, not imported: the estimators load numpy and scipy, and an exception can only be a
+    # NotFittedError if a command has already imported them
+    base = sys.modules.get("tipcast.estimators.base")
+    # (a NotFittedError is a ValueError too, but never the user's mistake)
+    if base is not None and isinstance(exc, base.NotFittedError):
         return f"internal error ({type(exc).__name__}: {text})", FAILURE
     if isinstance(exc, ValueError | FileNotFoundError):
         return text or type(exc).__name__, USAGE

@@ -1,26 +1,14 @@
 """The ``tipcast`` command (console script ``tipcast.cli.main:app``; also ``python -m tipcast``).
 
-Importing the command modules registers each sub-command on ``tipcast.cli.app.app``.
+Each sub-command's module is imported when that command runs (``tipcast.cli.app.LazyGroup``), so this
+module loads typer and nothing heavy: ``tipcast --help`` and a bad flag answer at once.
 """
 
 from __future__ import annotations
 
-from tipcast.cli import (  # noqa: F401  (imported for their @app.command side effect)
-    bench_latency,
-    benchmark,
-    demo,
-    evaluate,
-    export,
-    import_data,
-    patient,
-    simulate,
-    surgeon,
-    train,
-    tune,
-)
-from tipcast.cli.app import app
+from tipcast.cli.app import app, load_all
 
-__all__ = ["app", "main"]
+__all__ = ["app", "load_all", "main"]
 
 
 def main() -> None:

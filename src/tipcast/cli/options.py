@@ -10,6 +10,7 @@ from pathlib import Path
 
 import typer
 
+from tipcast.cli.checks import positive as positive  # re-exported: the light checks live there
 from tipcast.estimators.registry import NAMES
 from tipcast.kinematics import KinematicsError, Split, Trial, load_or_synthesize, split_by_user
 from tipcast.network import ChannelConfig, TcParseError, parse_tc, resolve_condition
@@ -75,13 +76,6 @@ def netem(text: str, option: str = "--netem") -> ChannelConfig:
     except TcParseError as exc:
         raise typer.BadParameter(str(exc), param_hint=option) from None
     return ChannelConfig(loss=spec.loss, delay=spec.delay, deadline_s=spec.deadline_s, name=text.strip())
-
-
-def positive(value: float, option: str) -> float:
-    """A duration or rate that must be > 0 (typer's ``min=`` is inclusive)."""
-    if not value > 0:
-        raise typer.BadParameter(f"must be > 0, got {value:g}", param_hint=option)
-    return value
 
 
 # The largest counts and durations a command takes: far above any real use, below what would exhaust the

@@ -49,8 +49,8 @@ from pathlib import Path
 import numpy as np
 
 from tipcast.io import write_bytes
+from tipcast.keyfile import KEY_MAX_BYTES, KEY_MIN_BYTES, load_key  # re-exported (the CLI's light path)
 from tipcast.kinematics.schema import N_COLUMNS
-from tipcast.validation import read_capped
 
 MAGIC = b"TPC1"
 VERSION = 1
@@ -94,32 +94,6 @@ class Packet:
     send_time_ns: int
     values: np.ndarray  # (76,) float64
     authenticated: bool = False  # True when the tag was verified with a key
-
-
-#: A key file holds 16..64 raw bytes (HMAC-SHA256 hashes a longer key down to 32 first: more adds nothing),
-#: plus at most one trailing newline; it is read with this cap, so /dev/zero or a huge file cannot fill memory
-KEY_MIN_BYTES, KEY_MAX_BYTES = 16, 64
-
-
-def load_key(path: Path | str) -> bytes:
-    """Read a shared HMAC key file: 16..64 raw bytes (one trailing newline is stripped).
-
-    Refused at once, with one line naming the file (a ``ValueError``): anything but a regular file (a FIFO
-    would hang the read, ``/dev/zero`` fill the memory; ``tipcast.validation.read_capped``), a key of the
-    wrong size, and a file that others than its owner may read or write, as ssh refuses an unprotected
-    private key (the line gives the fix, ``chmod 600``)."""
-    path = Path(path)
-    data, st = read_capped(path, KEY_MAX_BYTES + 2, "key file")
-    key = data[:-2] if data.endswith(b"\r\n") else data[:-1] if data.endswith(b"\n") else data
-    if len(key) > KEY_MAX_BYTES:
-        more = "more than " if len(data) > KEY_MAX_BYTES + 2 else ""
-        raise ValueError(f"key file {path}: key is {more}{len(key)} bytes, at most {KEY_MAX_BYTES}")
-    if len(key) < KEY_MIN_BYTES:
-        raise ValueError(f"key file {path}: key is {len(key)} bytes, need at least {KEY_MIN_BYTES}")
-    if st.st_mode & 0o077:
-        raise ValueError(f"key file {path} is accessible by others (mode {st.st_mode & 0o777:04o}); "
-                         f"run: chmod 600 {path}")
-    return key
 
 
 def save_key(path: Path | str, key: bytes) -> Path:
