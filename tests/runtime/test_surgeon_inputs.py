@@ -108,8 +108,8 @@ def test_surgeon_sends_a_bag_or_dataset_at_its_rate(kind: str, bag: Path, tmp_pa
 
 def test_surgeon_with_a_wrong_trial_is_one_line_listing_choices(bag: Path, tmp_path: Path) -> None:
     key_path, _ = key_file(tmp_path)
-    res = CliRunner().invoke(app, ["surgeon", "--to", "127.0.0.1:9", "--key", str(key_path), "--data", str(bag),
-                                   "--trial", "nope"])
+    res = CliRunner().invoke(app, ["surgeon", "--to", "127.0.0.1:9", "--key", str(key_path),
+                                   "--data", str(bag), "--trial", "nope"])
     assert res.exit_code == 2, res.output
     last = [line for line in res.output.splitlines() if line.strip()][-1]
     assert last.startswith("error: ") and "--trial" in last and "choose one of run" in last, res.output
