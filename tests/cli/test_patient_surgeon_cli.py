@@ -28,7 +28,14 @@ def key(tmp_path: Path) -> Path:
     (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--jsonl", "a", "--csv", "b"], "not both"),
     (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--estimator", "nope"], "nope"),
     (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--operator-topic", "x"], "--ros"),
+    (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--measured"], "--ros"),
+    (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--frame-rate", "0"], "--frame-rate"),
     (["surgeon", "--to", "127.0.0.1", "--key", "{key}"], "HOST:PORT"),
+    (["surgeon", "--to", "127.0.0.1:9", "--key", "{key}", "--ros-input", "a/b", "--data", "x"], "not both"),
+    (["surgeon", "--to", "127.0.0.1:9", "--key", "{key}", "--ros-input", "a/b", "--condition", "c3"], "none"),
+    (["surgeon", "--to", "127.0.0.1:9", "--key", "{key}", "--rate", "100"], "--ros-input"),
+    (["surgeon", "--to", "127.0.0.1:9", "--key", "{key}", "--ros-input", "nowhere/x"], "left="),
+    (["surgeon", "--to", "127.0.0.1:9", "--key", "{key}", "--data", "{missing}"], "--data"),
     (["surgeon", "--to", "127.0.0.1:9", "--key", "{key}", "--condition", "c9"], "c9"),
 ])
 def test_bad_input_is_one_line_exit_2(args: list[str], words: str, key: Path, tmp_path: Path) -> None:
