@@ -32,12 +32,14 @@ def test_measured_cp_is_recorded_and_compared(dds_env: dict[str, str], tmp_path:
     sink = RosSink(RosConfig(measured=True))
     recorder = BagRecorder(tmp_path / "run.mcap")
     pub = subprocess.Popen([sys.executable, "-I", str(PUBLISHER), "--topic", "rt/PSM1/measured_cp",
-                            "--rate", "100", "--seconds", "3"], env=dds_env, stderr=subprocess.PIPE, text=True)
+                            "--rate", "100", "--seconds", "3"], env=dds_env, stderr=subprocess.PIPE,
+                           text=True)
     assert pub.stderr is not None and "publisher ready" in pub.stderr.readline()
     thread, _ = surgeon_thread(trial.frames[:120], port, key, None, delay_s=0.3)
     try:
-        patient = Patient(PatientConfig(port=port, rate_hz=100.0, seconds=4.0), LivePipeline(model.load(), key),
-                          FanOut([sink]), recorder=recorder, measured=sink.poll_measured)
+        patient = Patient(PatientConfig(port=port, rate_hz=100.0, seconds=4.0),
+                          LivePipeline(model.load(), key), FanOut([sink]), recorder=recorder,
+                          measured=sink.poll_measured)
         summary = patient.run()
     finally:
         recorder.close()
