@@ -38,7 +38,7 @@ def unpack_pose(data: bytes) -> Pose | None:
     if len(data) < 4 + _HEAD.size or data[:4] != b"\x00\x01\x00\x00":  # CDR little endian, XCDR1
         return None
     sec, nsec, n = _HEAD.unpack_from(data, 4)
-    if not 0 < n <= MAX_FRAME_ID or nsec >= 1_000_000_000:
+    if not 0 < n <= MAX_FRAME_ID or nsec >= 1_000_000_000 or sec < 0:  # a time before 1970: corrupt
         return None
     end = 4 + _HEAD.size + n
     if end > len(data) or data[end - 1] != 0:
