@@ -44,6 +44,7 @@ import numpy as np
 
 from tipcast.bridge.live import CommandSnapshot, LivePipeline
 from tipcast.bridge.poses import unpack_pose
+from tipcast.bridge.realtime import QuietGC, background_thread_priority, spin_until
 from tipcast.bridge.sinks import NullSink, Sink, TickOut
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.runtime.loopback import RCVBUF_BYTES, PatientSocket
@@ -67,6 +68,11 @@ class PatientConfig:
     first_packet_timeout_s: float | None = None  # None: wait as long as ``seconds`` allows (or forever)
     background_prepare: bool = True  # the deferred work in a worker thread (see the module docstring)
     rcvbuf_bytes: int = RCVBUF_BYTES
+    # 1 kHz (bridge.realtime): spin the last spin_s before each deadline, the prepare worker at this much
+    # lower priority (nice), no automatic garbage collection during the loop (collected between ticks)
+    spin_s: float = 0.0002
+    worker_nice: int = 10
+    quiet_gc: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "seconds", "budget_s"):
@@ -118,6 +124,8 @@ class Patient:
         self.period_ns = round(NS / config.tick_rate)
         self.frame_ns = NS / config.frame_rate_hz
         self.budget_ns = round((config.budget_s or 1.0 / config.tick_rate) * NS)
+        self.spin_ns = round(config.spin_s * NS)
+        self._gc = QuietGC(False)
         self.outcomes: Counter[str] = Counter()
         self.last_valid_ns = 0
         self.anchor: tuple[int, int] | None = None  # (seq, due time of that frame's tick, ns)
@@ -219,10 +227,12 @@ class Patient:
         self.pipe.receiver.stats.kernel_drops = sock.kernel_drops
 
     def _wait(self, sock: PatientSocket, until_ns: int) -> None:
-        while (rem := until_ns - time.monotonic_ns()) > 0 and not self._stop:
+        wake = until_ns - self.spin_ns  # sleep until shortly before the deadline, then spin (bridge.realtime)
+        while (rem := wake - time.monotonic_ns()) > 0 and not self._stop:
             if select.select([sock.sock], [], [], min(rem / NS, 0.1))[0]:
                 self._drain(sock)
         self._drain(sock)
+        spin_until(until_ns)
 
     # -- ticking -----------------------------------------------------------------------------------------
     def _tick(self, due: int, t_s: float) -> bool:
@@ -305,14 +315,17 @@ class Patient:
         self.end_ns = None if cfg.seconds is None else self.listen_ns + round(cfg.seconds * NS)
         switch = sys.getswitchinterval()
         if cfg.background_prepare:
-            self._pool = ThreadPoolExecutor(1, thread_name_prefix="tipcast-prepare")
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="tipcast-prepare",
+                                            initializer=background_thread_priority,
+                                            initargs=(cfg.worker_nice,))
             # the worker's Python (a combined estimator's weighting) holds the GIL: let the tick take it
             # back within 0.1 ms instead of the default 5 ms
             sys.setswitchinterval(1e-4)
         try:
             if self.on_listen is not None:
                 self.on_listen(sock.address)
-            self._loop(sock)
+            with QuietGC(cfg.quiet_gc) as self._gc:
+                self._loop(sock)
             self._settle()
         finally:
             if self._pool is not None:
@@ -358,6 +371,7 @@ class Patient:
             if newest > j:  # ticks j .. newest-1 cannot run on time any more: skipped, counted as misses
                 self._missed_skipped += newest - j
                 j = newest
+            self._gc.idle(t0 + round(j * NS / rate) - time.monotonic_ns())  # off the critical path
 
     # -- the report --------------------------------------------------------------------------------------
     def summary(self, sock: PatientSocket) -> dict:
@@ -376,7 +390,7 @@ class Patient:
             "frame_rate_hz": self.cfg.frame_rate_hz, "playout_ms": self.cfg.playout_s * 1e3,
             "budget_ms": self.budget_ns / 1e6, "estimator": self.pipe.pipeline.estimator.name,
             "ticks": ticks, "deadline_misses": misses, "miss_fraction": misses / ticks if ticks else 0.0,
-            "skipped_ticks": self._missed_skipped,
+            "skipped_ticks": self._missed_skipped, "gc_collections": self._gc.collections,
             "tick_latency_ms": _pct(lat),  # tick's due time -> its command published
             "tick_work_ms": _pct(work),  # the critical path's own time (receive excluded)
             "frames": n_frames, "frames_received": int(received.sum()),

@@ -1,0 +1,79 @@
+"""What a 1 kHz tick loop in Python needs from the process around it (``bridge.patient`` uses each):
+
+- ``background_thread_priority``: the worker thread that runs the deferred ``prepare`` (a network's
+  forecast, ~10 ms) gets a lower CPU priority than the tick thread (Linux: per-thread nice). On a core
+  shared by both, the kernel then hands the core to the tick thread as soon as its deadline wakes it,
+  instead of letting it wait for the worker's time slice (milliseconds: the skipped ticks of
+  experiments/bridge_1khz). Raising one's own nice needs no privilege.
+- ``QuietGC``: the cyclic garbage collector off during the loop (``gc.freeze`` moves everything built at
+  start-up, the model included, out of its reach; ``gc.disable`` stops collections triggered by an
+  allocation, which land on whichever tick allocates), and a young-generation collection run between
+  ticks when there is time for it (``idle``), so cycles are still freed.
+- ``spin_until``: sleeping (select) wakes up late by the timer slack and the scheduler's latency (tens to
+  hundreds of µs); the last ``spin_s`` before a deadline is spent spinning on the clock instead.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import os
+import threading
+import time
+
+NS = 1_000_000_000
+GC_YOUNG_EVERY_NS = 50_000_000  # a young collection at most every 50 ms (JIGSAWS' frames: every ~2 frames)
+GC_NEEDS_NS = 300_000  # ... and only with this much time before the next tick is due
+
+
+def background_thread_priority(nice: int) -> None:
+    """Lower the calling thread's CPU priority by ``nice`` (a ``ThreadPoolExecutor`` initializer); where
+    the platform cannot, nothing changes (the loop still works, with more jitter)."""
+    if nice <= 0:
+        return
+    with contextlib.suppress(AttributeError, OSError):
+        tid = threading.get_native_id()  # Linux: a thread's nice is its own (PRIO_PROCESS of its id)
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+
+
+class QuietGC:
+    """``with QuietGC(): loop`` (see the module docstring); ``idle(ns_left)`` between ticks."""
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.collections = 0
+        self._was_enabled = gc.isenabled()
+        self._last = 0
+
+    def __enter__(self) -> QuietGC:
+        if self.enabled:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            self._last = time.monotonic_ns()
+        return self
+
+    def idle(self, ns_left: int) -> None:
+        """Between ticks, ``ns_left`` before the next one is due: a young collection if one is due."""
+        if not self.enabled or ns_left < GC_NEEDS_NS:
+            return
+        now = time.monotonic_ns()
+        if now - self._last >= GC_YOUNG_EVERY_NS:
+            gc.collect(0)
+            self.collections += 1
+            self._last = now
+
+    def __exit__(self, *exc: object) -> None:
+        if self.enabled:
+            gc.unfreeze()
+            if self._was_enabled:
+                gc.enable()
+
+
+def spin_until(deadline_ns: int) -> None:
+    """Busy-wait on the monotonic clock until ``deadline_ns`` (the caller sleeps until shortly before)."""
+    while time.monotonic_ns() < deadline_ns:
+        pass
+
+
+__all__ = ["QuietGC", "background_thread_priority", "spin_until"]
