@@ -140,6 +140,7 @@ class Patient:
         # per tick (appended: a run's length is not known in advance)
         self._lat: list[int] = []
         self._work: list[int] = []
+        self._busy: list[bool] = []  # was the worker's prepare running when the tick started? (profiling)
         self._missed_skipped = 0
         self._frame_cmds: list[np.ndarray] = []
         self._frame_state: list[np.ndarray] = []
@@ -358,6 +359,7 @@ class Patient:
                 break
             self._wait(sock, due)
             start = time.perf_counter_ns()
+            busy = self._pending is not None
             ran = self._tick(due, (due - t0) / NS)
             done = time.monotonic_ns()
             if self.pipe.last is not None:
@@ -365,6 +367,7 @@ class Patient:
                     self.first_command_ns = done
                 self._lat.append(done - due)
                 self._work.append(time.perf_counter_ns() - start)
+                self._busy.append(busy)
                 self._after(ran, done)
             j += 1
             newest = int((time.monotonic_ns() - t0) * rate / NS)  # the newest tick already due
@@ -376,6 +379,7 @@ class Patient:
     # -- the report --------------------------------------------------------------------------------------
     def summary(self, sock: PatientSocket) -> dict:
         lat, work = np.asarray(self._lat, dtype=np.int64), np.asarray(self._work, dtype=np.int64)
+        busy = np.asarray(self._busy, dtype=bool)
         ticks = len(lat) + self._missed_skipped
         misses = int((lat > self.budget_ns).sum()) + self._missed_skipped
         state = np.asarray(self._frame_state).reshape(-1, 2)
@@ -393,6 +397,9 @@ class Patient:
             "skipped_ticks": self._missed_skipped, "gc_collections": self._gc.collections,
             "tick_latency_ms": _pct(lat),  # tick's due time -> its command published
             "tick_work_ms": _pct(work),  # the critical path's own time (receive excluded)
+            # where the misses come from: the ticks that started while the worker's prepare ran
+            "ticks_while_preparing": int(busy.sum()),
+            "misses_while_preparing": int((lat[busy] > self.budget_ns).sum()),
             "frames": n_frames, "frames_received": int(received.sum()),
             "state_fraction": {name: float((state == code).mean()) if n_frames else 0.0
                                for code, name in enumerate(STATES)},
