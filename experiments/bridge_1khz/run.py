@@ -114,7 +114,8 @@ def run_kind(kind: str, seconds: float, work: Path, env: dict, hosts: netns.TwoH
             "miss_fraction": summary["miss_fraction"], "skipped_ticks": summary["skipped_ticks"],
             "frames": summary["frames"], "frames_received": summary["frames_received"],
             "limit_violations": summary["limit_violations"], "observer": seen,
-            **{k: summary.get(k) for k in ("ticks_while_preparing", "misses_while_preparing", "gc_collections")},
+            **{k: summary.get(k) for k in ("ticks_while_preparing", "misses_while_preparing",
+                                           "gc_collections")},
             "loadavg_before": load_before, "loadavg_after": load_after}
 
 
