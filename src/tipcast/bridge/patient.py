@@ -70,7 +70,7 @@ class PatientConfig:
     rcvbuf_bytes: int = RCVBUF_BYTES
     # 1 kHz (bridge.realtime): spin the last spin_s before each deadline, the prepare worker at this much
     # lower priority (nice), no automatic garbage collection during the loop (collected between ticks)
-    spin_s: float = 0.0002
+    spin_s: float = 0.0001
     worker_nice: int = 10
     quiet_gc: bool = True
 
@@ -359,7 +359,7 @@ class Patient:
                 break
             self._wait(sock, due)
             start = time.perf_counter_ns()
-            busy = self._pending is not None
+            busy = self._pending is not None and not self._pending.done()
             ran = self._tick(due, (due - t0) / NS)
             done = time.monotonic_ns()
             if self.pipe.last is not None:
