@@ -1,0 +1,40 @@
+"""``tipcast.bridge.realtime``: what the 1 kHz loop asks of the process (worker priority, gc, spin)."""
+
+from __future__ import annotations
+
+import gc
+import os
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from tipcast.bridge.realtime import QuietGC, background_thread_priority, spin_until
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="no per-thread nice on this platform")
+def test_the_worker_thread_alone_gets_the_lower_priority() -> None:
+    main = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    with ThreadPoolExecutor(1, initializer=background_thread_priority, initargs=(10,)) as pool:
+        worker = pool.submit(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())).result()
+    assert worker == min(19, main + 10)
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == main  # the tick thread's unchanged
+
+
+def test_quiet_gc_stops_automatic_collections_and_collects_when_idle() -> None:
+    assert gc.isenabled()
+    with QuietGC() as quiet:
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+        quiet.idle(10_000)  # too little slack: nothing
+        assert quiet.collections == 0
+        quiet._last -= 10**9  # a collection is due
+        quiet.idle(10**6)
+        assert quiet.collections == 1
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_spin_until_returns_at_the_deadline() -> None:
+    t = time.monotonic_ns() + 200_000
+    spin_until(t)
+    assert time.monotonic_ns() >= t
