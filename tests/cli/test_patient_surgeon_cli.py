@@ -30,6 +30,7 @@ def key(tmp_path: Path) -> Path:
     (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--operator-topic", "x"], "--ros"),
     (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--measured"], "--ros"),
     (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--frame-rate", "0"], "--frame-rate"),
+    (["patient", "--listen", "127.0.0.1:0", "--key", "{key}", "--cpu", "4096"], "CPU 4096"),
     (["surgeon", "--to", "127.0.0.1", "--key", "{key}"], "HOST:PORT"),
     (["surgeon", "--to", "127.0.0.1:9", "--key", "{key}", "--ros-input", "a/b", "--data", "x"], "not both"),
     (["surgeon", "--to", "127.0.0.1:9", "--key", "{key}", "--ros-input", "a/b", "--condition", "c3"], "none"),

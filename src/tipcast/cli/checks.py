@@ -4,6 +4,7 @@ estimators or cyclonedds, so a bad flag answers at once (tests/cli/test_startup.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import typer
@@ -34,4 +35,17 @@ def positive(value: float, option: str) -> float:
     return value
 
 
-__all__ = ["parse_address", "positive", "read_key"]
+def pin_to_cpu(cpu: int | None, option: str = "--cpu") -> None:
+    """Run this process (and every thread it starts later) on CPU ``cpu`` only: the 1 kHz patient on one
+    core and the surgeon on another (docs/ROBOT.md). A CPU this process may not use names the choices."""
+    if cpu is None:
+        return
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if cpu not in allowed:
+        raise typer.BadParameter(f"CPU {cpu} is not available; this process may use "
+                                 f"{', '.join(map(str, allowed)) or 'none (no affinity on this platform)'}",
+                                 param_hint=option)
+    os.sched_setaffinity(0, {cpu})
+
+
+__all__ = ["parse_address", "pin_to_cpu", "positive", "read_key"]

@@ -12,7 +12,7 @@ from typing import Annotated
 import typer
 
 from tipcast.cli.app import app
-from tipcast.cli.checks import parse_address, positive, read_key
+from tipcast.cli.checks import parse_address, pin_to_cpu, positive, read_key
 
 _HELP = """Listen for the surgeon's authenticated packets and command the robot, one tick at a time.
 
@@ -79,6 +79,8 @@ def patient_command(
                                            "record it, report the command-vs-measured distance")] = False,
     frame_rate: Annotated[float, typer.Option("--frame-rate", help="the surgeon's packet rate, Hz (its "
                                               "recording's rate)")] = 30.0,
+    cpu: Annotated[int | None, typer.Option(min=0, help="run on this CPU only (the surgeon on another)")
+                   ] = None,
     realtime: Annotated[int | None, typer.Option(min=1, max=99, help="run the loop under SCHED_FIFO at this "
                                                  "priority (Linux; needs CAP_SYS_NICE)")] = None,
 ) -> None:
@@ -89,6 +91,7 @@ def patient_command(
     _check(estimator, checkpoint, jsonl, csv_path, rate, seconds, watchdog_s, frame_rate)
     host, port = parse_address(listen, "--listen")
     key_bytes = read_key(key)
+    pin_to_cpu(cpu)  # before any thread starts (DDS, the prepare worker): they inherit it
     # local: numpy, the estimators and the ROS extra load only once the flags and the key are good
     from tipcast.cli.patient_run import PatientArgs, run
 

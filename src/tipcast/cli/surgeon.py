@@ -12,7 +12,7 @@ from typing import Annotated
 import typer
 
 from tipcast.cli.app import app
-from tipcast.cli.checks import parse_address, positive, read_key
+from tipcast.cli.checks import parse_address, pin_to_cpu, positive, read_key
 
 _HELP = """Send a recording's frames to a patient at the recording's rate, as HMAC-authenticated packets.
 
@@ -48,6 +48,8 @@ def surgeon_command(
     first_seq: Annotated[int, typer.Option("--first-seq", min=0, help="sequence number of the first frame")
                          ] = 0,
     json_path: Annotated[Path | None, typer.Option("--json", help="write the report as JSON here")] = None,
+    cpu: Annotated[int | None, typer.Option(min=0, help="run on this CPU only (the patient on another)")
+                   ] = None,
 ) -> None:
     dest = parse_address(to, "--to")
     channel = None if condition.strip().lower() == "none" else condition
@@ -61,6 +63,7 @@ def surgeon_command(
         if value is not None:
             positive(value, name)
     key_bytes = read_key(key)
+    pin_to_cpu(cpu)
     # local: numpy, the readers and cyclonedds load only once the flags and the key are good
     from tipcast.cli.surgeon_run import SurgeonArgs, run
 
