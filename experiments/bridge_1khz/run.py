@@ -49,14 +49,14 @@ def _pin(cpu: int):  # noqa: ANN202
 
 
 def run_kind(kind: str, seconds: float, work: Path, env: dict, hosts: netns.TwoHosts | None,
-             realtime: int | None = None) -> dict:
+             realtime: int | None = None, spin_us: float = 0.0) -> dict:
     key = work / "key"
     key.write_bytes(secrets.token_bytes(32))
     key.chmod(0o600)
     data = JIGSAWS if (JIGSAWS / "Knot_Tying").is_dir() else None
     robot = [sys.executable, "-m", "tipcast.cli.robot"]
     patient_args = ["patient", "--key", str(key), "--rate", "1000", "--ros", "--seconds", str(seconds + 25),
-                    "--json", str(work / f"{kind}.json"), "--watchdog-s", "1.0"]
+                    "--json", str(work / f"{kind}.json"), "--watchdog-s", "1.0", "--spin-us", str(spin_us)]
     if realtime is not None:
         patient_args += ["--realtime", str(realtime)]
     if kind == "damped":
@@ -125,6 +125,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--netns", action="store_true", help="two network namespaces over veth (root)")
     ap.add_argument("--realtime", type=int, default=None, help="the patient under SCHED_FIFO (priority)")
+    ap.add_argument("--spin-us", type=float, default=0.0, help="the patient's --spin-us")
     ap.add_argument("--out", type=Path, default=HERE / "results.json")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="tipcast-1khz-"))
@@ -135,7 +136,8 @@ def main() -> None:
     results = []
     with (netns.TwoHosts() if args.netns else _Null()) as hosts:
         for kind in args.kinds.split(","):
-            r = run_kind(kind, args.seconds, work, env, hosts if args.netns else None, args.realtime)
+            r = run_kind(kind, args.seconds, work, env, hosts if args.netns else None, args.realtime,
+                         args.spin_us)
             results.append(r)
             lat = r["tick_latency_ms"]
             print(f"{kind:9s} ticks {r['ticks']:6d}  latency p50 {lat['p50_ms']:.3f} p99 {lat['p99_ms']:.3f} "
@@ -145,7 +147,8 @@ def main() -> None:
                   f"load {r['loadavg_before'][0]:.1f}->{r['loadavg_after'][0]:.1f}", flush=True)
     doc = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "machine": {
         "cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.processor()},
-        "seconds": args.seconds, "netns": args.netns, "realtime": args.realtime, "results": results}
+        "seconds": args.seconds, "netns": args.netns, "realtime": args.realtime, "spin_us": args.spin_us,
+        "results": results}
     args.out.write_text(json.dumps(doc, indent=2) + "\n")
 
 

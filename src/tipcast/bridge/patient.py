@@ -68,9 +68,10 @@ class PatientConfig:
     first_packet_timeout_s: float | None = None  # None: wait as long as ``seconds`` allows (or forever)
     background_prepare: bool = True  # the deferred work in a worker thread (see the module docstring)
     rcvbuf_bytes: int = RCVBUF_BYTES
-    # 1 kHz (bridge.realtime): spin the last spin_s before each deadline, the prepare worker at this much
-    # lower priority (nice), no automatic garbage collection during the loop (collected between ticks)
-    spin_s: float = 0.0001
+    # 1 kHz (bridge.realtime): spin the last spin_s before each deadline (off by default: on a shared core
+    # the spinning costs the process its scheduling priority), the prepare worker at this much lower
+    # priority (nice), no automatic garbage collection during the loop (collected between ticks)
+    spin_s: float = 0.0
     worker_nice: int = 10
     quiet_gc: bool = True
 

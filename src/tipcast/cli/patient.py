@@ -81,6 +81,8 @@ def patient_command(
                                               "recording's rate)")] = 30.0,
     cpu: Annotated[int | None, typer.Option(min=0, help="run on this CPU only (the surgeon on another)")
                    ] = None,
+    spin_us: Annotated[float, typer.Option("--spin-us", min=0, max=1e5, help="spin (not sleep) the last "
+                                           "this many µs before each tick: on a core of its own")] = 0.0,
     realtime: Annotated[int | None, typer.Option(min=1, max=99, help="run the loop under SCHED_FIFO at this "
                                                  "priority (Linux; needs CAP_SYS_NICE)")] = None,
 ) -> None:
@@ -99,4 +101,4 @@ def patient_command(
                     ros=ros, jsonl=jsonl, csv_path=csv_path, seconds=seconds, json_path=json_path,
                     record=record, estimator=estimator, checkpoint=checkpoint, backend=backend,
                     pipeline=pipeline, data=data, task=task, watchdog_s=watchdog_s, playout_ms=playout_ms,
-                    operator_topic=operator_topic, measured=measured, realtime=realtime))
+                    operator_topic=operator_topic, measured=measured, realtime=realtime, spin_us=spin_us))

@@ -48,6 +48,7 @@ class PatientArgs:
     operator_topic: str | None
     measured: bool
     realtime: int | None
+    spin_us: float = 0.0
 
 
 def _model(a: PatientArgs) -> Pipeline:
@@ -98,7 +99,8 @@ def run(a: PatientArgs) -> None:
     # (an unknown --backend is refused where the checkpoint is loaded: importing the list loads torch)
     model = _model(a)
     config = PatientConfig(host=a.host, port=a.port, rate_hz=a.rate, frame_rate_hz=a.frame_rate,
-                           seconds=a.seconds, watchdog_s=a.watchdog_s, playout_s=a.playout_ms / 1e3)
+                           seconds=a.seconds, watchdog_s=a.watchdog_s, playout_s=a.playout_ms / 1e3,
+                           spin_s=a.spin_us / 1e6)
     snapshot = None if a.pipeline is None else CommandSnapshot(a.pipeline / "last_command.bin")
     sinks = _sinks(a)
     recorder = None if a.record is None else ros_extra("--record").BagRecorder(a.record)
