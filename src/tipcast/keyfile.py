@@ -51,7 +51,7 @@ def load_key(path: Path | str) -> bytes:
     """Read a shared HMAC key file: 16..64 raw bytes (one trailing newline is stripped).
 
     Refused at once, with one line naming the file (a ``ValueError``): anything but a regular file (a FIFO
-    would hang the read, ``/dev/zero`` fill the memory; ``tipcast.validation.read_capped``), a key of the
+    would hang the read, ``/dev/zero`` fill the memory; ``read_capped`` above), a key of the
     wrong size, and a file that others than its owner may read or write, as ssh refuses an unprotected
     private key (the line gives the fix, ``chmod 600``)."""
     path = Path(path)
