@@ -198,3 +198,22 @@ def test_operator_away_holds_while_packets_arrive_then_rejoins(model_and_trial, 
     # packets kept arriving meanwhile (the surgeon sends 5 s), and afterwards the command rejoined
     assert "rejoining" in names[held[-1]:]
     assert count_violations(a["command"], model.limits) == 0
+
+
+def test_command_between_frames_equals_numpy_s_clip(model_and_trial) -> None:
+    """``command_at`` computes in plain floats (the tick path); the numbers are numpy's, bit for bit."""
+    from tipcast.runtime.packet import encode
+
+    model, trial = model_and_trial
+    key = b"k" * 32
+    pipe = LivePipeline(model.load(), key)
+    pipe.start(0)
+    for seq in range(40):
+        pipe.handle_datagram(encode(seq, 0, trial.frames[seq], key), 10**9 + seq * 33_000_000)
+        pipe.frame_tick()
+        pipe.prepare(seq)
+        last, prev = pipe.last.command, pipe.prev_command
+        for f in (0.0, 0.25, 0.5, 0.99, 1.0, 3.0):
+            want = (last if f <= 0 or prev is None or np.any(pipe.last.state == 0)
+                    else np.clip(last + min(f, 1.0) * (last - prev), pipe.limits.lo, pipe.limits.hi))
+            np.testing.assert_array_equal(pipe.command_at(f), want)

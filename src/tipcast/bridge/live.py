@@ -169,6 +169,11 @@ class LivePipeline:
         self.last: SafeTick | None = None
         self.last_seq = -1  # the frame of ``last``
         self.prev_command: np.ndarray | None = None
+        # command_at's per-frame cache: the frame tick it was made for, (command, step) as plain floats
+        self._step_of: SafeTick | None = None
+        self._step: tuple[list[float], list[float]] | None = None
+        lo, hi = np.broadcast_to(self.limits.lo, (6,)), np.broadcast_to(self.limits.hi, (6,))
+        self._lo, self._hi = lo.tolist(), hi.tolist()
         self.started = False
         self.rejoined_from: np.ndarray | None = None
 
@@ -198,6 +203,7 @@ class LivePipeline:
             self.safety.start_at(command)
         self.rejoined_from = None if command is None else np.array(command, float)
         self.last, self.prev_command, self.started = None, None, True
+        self._step_of = None
 
     def handle_datagram(self, data: bytes, arrival_ns: int) -> str:
         """One datagram through the receiver's checks: "on_time", "late" or the rejection reason."""
@@ -211,6 +217,7 @@ class LivePipeline:
         """Run the pipeline for frame ``next_frame`` (the critical path: estimate, radius, command)."""
         self.receiver.tick()
         self.prev_command = None if self.last is None else self.last.command
+        self._step_of = None
         assert self.streaming.last is not None
         self.last = self.streaming.last
         return self.last
@@ -219,11 +226,18 @@ class LivePipeline:
         """The command ``fraction`` of a frame after the last frame tick (see the module docstring)."""
         last = self.last
         assert last is not None, "no frame tick yet"
-        if self.prev_command is None or fraction <= 0.0 or np.any(last.state == WAITING):
+        if self._step_of is not last:  # once per frame: the step as plain floats (every tick reads it)
+            self._step_of = last
+            moving = self.prev_command is not None and not np.any(last.state == WAITING)
+            self._step = None if not moving else (last.command.tolist(),
+                                                  (last.command - self.prev_command).tolist())
+        if self._step is None or fraction <= 0.0:
             return last.command
+        # plain floats, not numpy: ~2 µs instead of ~15 µs for six values, on every tick between frames
         f = min(fraction, 1.0)
-        c = last.command + f * (last.command - self.prev_command)
-        return np.clip(c, self.limits.lo, self.limits.hi)
+        c, d = self._step
+        return np.array([min(max(ci + f * di, lo), hi)
+                         for ci, di, lo, hi in zip(c, d, self._lo, self._hi, strict=True)])
 
     def prepare(self, frame_seq: int | None = None) -> None:
         """Between ticks, after a frame tick: the estimator's and the bound's deferred work, and the
