@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -38,3 +39,37 @@ def test_spin_until_returns_at_the_deadline() -> None:
     t = time.monotonic_ns() + 200_000
     spin_until(t)
     assert time.monotonic_ns() >= t
+
+
+def _count_calls(stop: threading.Event, counter: list[int]) -> None:
+    def step() -> None:
+        counter[0] += 1
+
+    while not stop.is_set():
+        step()
+
+
+def test_the_tick_gate_holds_the_workers_python_while_closed_and_never_for_long() -> None:
+    from tipcast.bridge.realtime import GATE_MAX_WAIT_S, TickGate, prepare_worker
+
+    gate, stop, counter = TickGate(), threading.Event(), [0]
+    with ThreadPoolExecutor(1, initializer=prepare_worker, initargs=(0, gate)) as pool:
+        fut = pool.submit(_count_calls, stop, counter)
+        try:
+            time.sleep(0.05)
+            assert counter[0] > 0  # open: the worker runs
+            gate.close()
+            time.sleep(0.01)  # the worker reaches its next call and waits
+            before = counter[0]
+            time.sleep(GATE_MAX_WAIT_S / 2)
+            assert counter[0] - before <= 1  # closed: it waits (at most the call under way finishes)
+            time.sleep(GATE_MAX_WAIT_S * 12)
+            assert counter[0] > before  # a gate left closed slows it (a call per wait), never stops it
+            gate.open()
+            time.sleep(0.02)
+            assert counter[0] > before + 100  # open again: full speed
+        finally:
+            gate.open()
+            stop.set()
+            fut.result(timeout=5)
+    assert sys.getprofile() is None  # the hook is the worker's only

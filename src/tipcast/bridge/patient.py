@@ -44,7 +44,7 @@ import numpy as np
 
 from tipcast.bridge.live import CommandSnapshot, LivePipeline
 from tipcast.bridge.poses import unpack_pose
-from tipcast.bridge.realtime import QuietGC, background_thread_priority, spin_until
+from tipcast.bridge.realtime import QuietGC, TickGate, prepare_worker, spin_until
 from tipcast.bridge.sinks import NullSink, Sink, TickOut
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.runtime.loopback import RCVBUF_BYTES, PatientSocket
@@ -73,6 +73,7 @@ class PatientConfig:
     # priority (nice), no automatic garbage collection during the loop (collected between ticks)
     spin_s: float = 0.0
     worker_nice: int = 10
+    tick_gate: bool = True  # the worker's Python waits while a tick runs (bridge.realtime.TickGate)
     quiet_gc: bool = True
 
     def __post_init__(self) -> None:
@@ -127,6 +128,7 @@ class Patient:
         self.budget_ns = round((config.budget_s or 1.0 / config.tick_rate) * NS)
         self.spin_ns = round(config.spin_s * NS)
         self._gc = QuietGC(False)
+        self._gate = TickGate()
         self.outcomes: Counter[str] = Counter()
         self.last_valid_ns = 0
         self.anchor: tuple[int, int] | None = None  # (seq, due time of that frame's tick, ns)
@@ -193,6 +195,7 @@ class Patient:
         """Wait for the worker's prepare, then hand the pipeline what arrived meanwhile."""
         if self._pending is None:
             return
+        self._gate.open()  # the worker must not wait for the tick that waits for it
         self._pending.result()  # re-raises the worker's exception, if any
         self._pending = None
         held, self._held = self._held, []
@@ -233,6 +236,7 @@ class Patient:
         while (rem := wake - time.monotonic_ns()) > 0 and not self._stop:
             if select.select([sock.sock], [], [], min(rem / NS, 0.1))[0]:
                 self._drain(sock)
+        self._gate.close()  # from here to the publish, the worker's Python waits (bridge.realtime)
         self._drain(sock)
         spin_until(until_ns)
 
@@ -317,9 +321,9 @@ class Patient:
         self.end_ns = None if cfg.seconds is None else self.listen_ns + round(cfg.seconds * NS)
         switch = sys.getswitchinterval()
         if cfg.background_prepare:
+            gate = self._gate if cfg.tick_gate else None
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="tipcast-prepare",
-                                            initializer=background_thread_priority,
-                                            initargs=(cfg.worker_nice,))
+                                            initializer=prepare_worker, initargs=(cfg.worker_nice, gate))
             # the worker's Python (a combined estimator's weighting) holds the GIL: let the tick take it
             # back within 0.1 ms instead of the default 5 ms
             sys.setswitchinterval(1e-4)
@@ -361,7 +365,10 @@ class Patient:
             self._wait(sock, due)
             start = time.perf_counter_ns()
             busy = self._pending is not None and not self._pending.done()
-            ran = self._tick(due, (due - t0) / NS)
+            try:
+                ran = self._tick(due, (due - t0) / NS)
+            finally:
+                self._gate.open()
             done = time.monotonic_ns()
             if self.pipe.last is not None:
                 if self.first_command_ns is None:

@@ -5,6 +5,14 @@
   shared by both, the kernel then hands the core to the tick thread as soon as its deadline wakes it,
   instead of letting it wait for the worker's time slice (milliseconds: the skipped ticks of
   experiments/bridge_1khz). Raising one's own nice needs no privilege.
+- ``TickGate``: the worker's Python waits while a tick runs. The GIL goes to a thread that asks for it
+  after the switch interval (0.1 ms in the patient), so without the gate the worker's Python (combined's
+  shadow table, ~4 ms per frame) takes the GIL back from the tick thread every 0.1 ms of its critical
+  path. With it, the worker thread has a profile hook (``sys.setprofile``: called on every function call
+  and return in that thread only) that blocks while the gate is closed: from the tick thread's wake-up
+  to its publish, the worker gets the GIL at most until its next call, then gives it back and waits.
+  Each wait is bounded (``GATE_MAX_WAIT_S``), so a gate left closed slows the worker (a call per wait),
+  never stops it.
 - ``QuietGC``: the cyclic garbage collector off during the loop (``gc.freeze`` moves everything built at
   start-up, the model included, out of its reach; ``gc.disable`` stops collections triggered by an
   allocation, which land on whichever tick allocates), and a young-generation collection run between
@@ -18,12 +26,14 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import sys
 import threading
 import time
 
 NS = 1_000_000_000
 GC_YOUNG_EVERY_NS = 50_000_000  # a young collection at most every 50 ms (JIGSAWS' frames: every ~2 frames)
 GC_NEEDS_NS = 300_000  # ... and only with this much time before the next tick is due
+GATE_MAX_WAIT_S = 0.05  # the longest a worker waits at a closed gate (a tick is < 1 ms)
 
 
 def background_thread_priority(nice: int) -> None:
@@ -34,6 +44,38 @@ def background_thread_priority(nice: int) -> None:
     with contextlib.suppress(AttributeError, OSError):
         tid = threading.get_native_id()  # Linux: a thread's nice is its own (PRIO_PROCESS of its id)
         os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+
+
+class TickGate:
+    """Open except while a tick runs (``close`` at wake-up, ``open`` after the publish); ``install`` in
+    the worker thread makes its Python wait at a closed gate (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self._open = threading.Event()
+        self._open.set()
+
+    def close(self) -> None:
+        self._open.clear()
+
+    def open(self) -> None:
+        self._open.set()
+
+    def install(self) -> None:
+        """Run in the worker thread (a ``ThreadPoolExecutor`` initializer): its calls wait at the gate."""
+        is_open, wait = self._open.is_set, self._open.wait
+
+        def hook(frame: object, event: str, arg: object) -> None:
+            if not is_open():
+                wait(GATE_MAX_WAIT_S)  # releases the GIL until the tick is published
+
+        sys.setprofile(hook)
+
+
+def prepare_worker(nice: int, gate: TickGate | None) -> None:
+    """The prepare worker's initializer: its lower priority and, with ``gate``, the tick gate."""
+    background_thread_priority(nice)
+    if gate is not None:
+        gate.install()
 
 
 class QuietGC:
@@ -76,4 +118,4 @@ def spin_until(deadline_ns: int) -> None:
         pass
 
 
-__all__ = ["QuietGC", "background_thread_priority", "spin_until"]
+__all__ = ["QuietGC", "TickGate", "background_thread_priority", "prepare_worker", "spin_until"]
