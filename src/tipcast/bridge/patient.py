@@ -20,6 +20,10 @@ the operator is away, every tick holds, packets or not; when they are back, the 
 surgeon that comes back far ahead (its packets ``too_early`` for the ring) is rejoined: the pipeline
 restarts at its sequence number with the governor at rest at the last command.
 
+``measured`` (the ROS sink's ``PSMn/measured_cp``, the robot's own pose, read between ticks): each sample
+is recorded (``Recorder.measured``) and its distance to the last command of that arm is reported; a
+message that is not a usable pose is a counted drop.
+
 Stops ``seconds`` after it starts listening (waiting for the surgeon included) or when ``stop()`` is
 called (the CLI's SIGINT/SIGTERM handler), and returns the summary.
 """
@@ -39,6 +43,8 @@ from typing import Protocol
 import numpy as np
 
 from tipcast.bridge.live import CommandSnapshot, LivePipeline
+from tipcast.bridge.poses import unpack_pose
+from tipcast.bridge.realtime import QuietGC, TickGate, prepare_worker, spin_until
 from tipcast.bridge.sinks import NullSink, Sink, TickOut
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.runtime.loopback import RCVBUF_BYTES, PatientSocket
@@ -62,6 +68,13 @@ class PatientConfig:
     first_packet_timeout_s: float | None = None  # None: wait as long as ``seconds`` allows (or forever)
     background_prepare: bool = True  # the deferred work in a worker thread (see the module docstring)
     rcvbuf_bytes: int = RCVBUF_BYTES
+    # 1 kHz (bridge.realtime): spin the last spin_s before each deadline (off by default: on a shared core
+    # the spinning costs the process its scheduling priority), the prepare worker at this much lower
+    # priority (nice), no automatic garbage collection during the loop (collected between ticks)
+    spin_s: float = 0.0
+    worker_nice: int = 10
+    tick_gate: bool = True  # the worker's Python waits while a tick runs (bridge.realtime.TickGate)
+    quiet_gc: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "seconds", "budget_s"):
@@ -83,6 +96,8 @@ class Recorder(Protocol):
 
     def frame(self, tick: SafeTick) -> None: ...
 
+    def measured(self, t_ns: int, arm: int, data: bytes) -> None: ...
+
 
 def _pct(x: np.ndarray) -> dict[str, float]:
     if len(x) == 0:
@@ -98,15 +113,22 @@ class Patient:
     def __init__(self, config: PatientConfig, pipeline: LivePipeline, sink: Sink | None = None,
                  snapshot: CommandSnapshot | None = None, recorder: Recorder | None = None,
                  on_listen: Callable[[tuple[str, int]], None] | None = None,
-                 operator: Callable[[], bool | None] | None = None) -> None:
+                 operator: Callable[[], bool | None] | None = None,
+                 measured: Callable[[], list[tuple[int, bytes]]] | None = None) -> None:
         self.cfg, self.pipe, self.sink = config, pipeline, sink or NullSink()
         self.snapshot, self.recorder, self.on_listen = snapshot, recorder, on_listen
         self.operator = operator  # the operator's presence (None: unknown); away -> hold
         self.operator_away_events = 0
+        self.measured = measured  # (arm, XCDR1 bytes) of the robot's own poses since the last call
+        self._measured_mm: tuple[list[float], list[float]] = ([], [])  # per arm: |command - measured|
+        self.measured_dropped = 0
         self._stop = False
         self.period_ns = round(NS / config.tick_rate)
         self.frame_ns = NS / config.frame_rate_hz
         self.budget_ns = round((config.budget_s or 1.0 / config.tick_rate) * NS)
+        self.spin_ns = round(config.spin_s * NS)
+        self._gc = QuietGC(False)
+        self._gate = TickGate()
         self.outcomes: Counter[str] = Counter()
         self.last_valid_ns = 0
         self.anchor: tuple[int, int] | None = None  # (seq, due time of that frame's tick, ns)
@@ -121,6 +143,7 @@ class Patient:
         # per tick (appended: a run's length is not known in advance)
         self._lat: list[int] = []
         self._work: list[int] = []
+        self._busy: list[bool] = []  # was the worker's prepare running when the tick started? (profiling)
         self._missed_skipped = 0
         self._frame_cmds: list[np.ndarray] = []
         self._frame_state: list[np.ndarray] = []
@@ -172,6 +195,7 @@ class Patient:
         """Wait for the worker's prepare, then hand the pipeline what arrived meanwhile."""
         if self._pending is None:
             return
+        self._gate.open()  # the worker must not wait for the tick that waits for it
         self._pending.result()  # re-raises the worker's exception, if any
         self._pending = None
         held, self._held = self._held, []
@@ -208,10 +232,13 @@ class Patient:
         self.pipe.receiver.stats.kernel_drops = sock.kernel_drops
 
     def _wait(self, sock: PatientSocket, until_ns: int) -> None:
-        while (rem := until_ns - time.monotonic_ns()) > 0 and not self._stop:
+        wake = until_ns - self.spin_ns  # sleep until shortly before the deadline, then spin (bridge.realtime)
+        while (rem := wake - time.monotonic_ns()) > 0 and not self._stop:
             if select.select([sock.sock], [], [], min(rem / NS, 0.1))[0]:
                 self._drain(sock)
+        self._gate.close()  # from here to the publish, the worker's Python waits (bridge.realtime)
         self._drain(sock)
+        spin_until(until_ns)
 
     # -- ticking -----------------------------------------------------------------------------------------
     def _tick(self, due: int, t_s: float) -> bool:
@@ -269,9 +296,22 @@ class Patient:
             if away and not pipe.safety.away:
                 self.operator_away_events += 1
             pipe.safety.away = away
+        if self.measured is not None:
+            self._compare_measured(out.command, now)
         if not pipe.hold and now - self.last_valid_ns > self.cfg.watchdog_s * NS:
             pipe.hold = True
             self.watchdog_trips += 1
+
+    def _compare_measured(self, command: np.ndarray, now: int) -> None:
+        for arm, data in self.measured():  # type: ignore[misc]
+            if self.recorder is not None:
+                self.recorder.measured(now, arm, data)
+            pose = unpack_pose(data)
+            if pose is None or arm not in (0, 1):
+                self.measured_dropped += 1
+                continue
+            d = math.dist(pose[1], command[3 * arm:3 * arm + 3].tolist())
+            self._measured_mm[arm].append(d * 1e3)
 
     def run(self) -> dict:
         cfg = self.cfg
@@ -281,14 +321,17 @@ class Patient:
         self.end_ns = None if cfg.seconds is None else self.listen_ns + round(cfg.seconds * NS)
         switch = sys.getswitchinterval()
         if cfg.background_prepare:
-            self._pool = ThreadPoolExecutor(1, thread_name_prefix="tipcast-prepare")
+            gate = self._gate if cfg.tick_gate else None
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="tipcast-prepare",
+                                            initializer=prepare_worker, initargs=(cfg.worker_nice, gate))
             # the worker's Python (a combined estimator's weighting) holds the GIL: let the tick take it
             # back within 0.1 ms instead of the default 5 ms
             sys.setswitchinterval(1e-4)
         try:
             if self.on_listen is not None:
                 self.on_listen(sock.address)
-            self._loop(sock)
+            with QuietGC(cfg.quiet_gc) as self._gc:
+                self._loop(sock)
             self._settle()
         finally:
             if self._pool is not None:
@@ -321,23 +364,30 @@ class Patient:
                 break
             self._wait(sock, due)
             start = time.perf_counter_ns()
-            ran = self._tick(due, (due - t0) / NS)
+            busy = self._pending is not None and not self._pending.done()
+            try:
+                ran = self._tick(due, (due - t0) / NS)
+            finally:
+                self._gate.open()
             done = time.monotonic_ns()
             if self.pipe.last is not None:
                 if self.first_command_ns is None:
                     self.first_command_ns = done
                 self._lat.append(done - due)
                 self._work.append(time.perf_counter_ns() - start)
+                self._busy.append(busy)
                 self._after(ran, done)
             j += 1
             newest = int((time.monotonic_ns() - t0) * rate / NS)  # the newest tick already due
             if newest > j:  # ticks j .. newest-1 cannot run on time any more: skipped, counted as misses
                 self._missed_skipped += newest - j
                 j = newest
+            self._gc.idle(t0 + round(j * NS / rate) - time.monotonic_ns())  # off the critical path
 
     # -- the report --------------------------------------------------------------------------------------
     def summary(self, sock: PatientSocket) -> dict:
         lat, work = np.asarray(self._lat, dtype=np.int64), np.asarray(self._work, dtype=np.int64)
+        busy = np.asarray(self._busy, dtype=bool)
         ticks = len(lat) + self._missed_skipped
         misses = int((lat > self.budget_ns).sum()) + self._missed_skipped
         state = np.asarray(self._frame_state).reshape(-1, 2)
@@ -352,9 +402,12 @@ class Patient:
             "frame_rate_hz": self.cfg.frame_rate_hz, "playout_ms": self.cfg.playout_s * 1e3,
             "budget_ms": self.budget_ns / 1e6, "estimator": self.pipe.pipeline.estimator.name,
             "ticks": ticks, "deadline_misses": misses, "miss_fraction": misses / ticks if ticks else 0.0,
-            "skipped_ticks": self._missed_skipped,
+            "skipped_ticks": self._missed_skipped, "gc_collections": self._gc.collections,
             "tick_latency_ms": _pct(lat),  # tick's due time -> its command published
             "tick_work_ms": _pct(work),  # the critical path's own time (receive excluded)
+            # where the misses come from: the ticks that started while the worker's prepare ran
+            "ticks_while_preparing": int(busy.sum()),
+            "misses_while_preparing": int((lat[busy] > self.budget_ns).sum()),
             "frames": n_frames, "frames_received": int(received.sum()),
             "state_fraction": {name: float((state == code).mean()) if n_frames else 0.0
                                for code, name in enumerate(STATES)},
@@ -366,7 +419,18 @@ class Patient:
             "datagrams": rx["datagrams"], "rejected": rx["rejected"], "rejected_by_reason":
                 rx["rejected_by_reason"], "late": rx["late"], "on_time": rx["on_time"],
             "kernel_drops": rx["kernel_drops"], "outcomes": dict(self.outcomes),
+            **({} if self.measured is None else {"measured": self._measured_summary()}),
         }
+
+    def _measured_summary(self) -> dict:
+        """The robot's own poses against the commands: samples per arm, drops, distance percentiles (mm)."""
+        out: dict = {"dropped": self.measured_dropped}
+        for name, d in zip(("left", "right"), self._measured_mm, strict=True):
+            v = np.asarray(d, dtype=float)
+            out[name] = {"samples": len(v), **({"p50_mm": float(np.percentile(v, 50)),
+                                                "p99_mm": float(np.percentile(v, 99)),
+                                                "max_mm": float(v.max())} if len(v) else {})}
+        return out
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Per frame tick: seq, estimate, radius, command, state, received (for tests and offline scoring)."""
