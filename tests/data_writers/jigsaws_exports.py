@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 RATE = 30.0
 # JIGSAWS readme: 4 blocks of 19 columns (left MTM, right MTM, left PSM, right PSM); in a block: position 3,
 # rotation 9, linear velocity 3, angular velocity 3, gripper 1
-BLOCKS = {"MTML": 0, "MTMR": 19, "PSM1": 38, "PSM2": 57}
+BLOCKS = {"MTML": 0, "MTMR": 19, "PSM2": 38, "PSM1": 57}  # dVRK's names: MTMR drives PSM1 (the right)
 
 
 def trials(root: Path, task: str) -> list[tuple[str, np.ndarray]]:

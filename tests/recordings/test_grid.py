@@ -16,7 +16,7 @@ from tipcast.kinematics.synthetic import SyntheticConfig
 
 
 def _rec(t: np.ndarray, **fields) -> Recording:
-    return Recording("r1", "B", "Task", "test", {"PSM1": Track(t=t, fields={"position": path_at(t), **fields},
+    return Recording("r1", "B", "Task", "test", {"PSM2": Track(t=t, fields={"position": path_at(t), **fields},
                                                               source="test")})
 
 
@@ -35,7 +35,7 @@ def test_jittered_samples_give_the_median_rate_and_interpolate_linearly() -> Non
     assert rep.interval_std_s == pytest.approx(np.sqrt(2) * 0.1 / 250, rel=0.1)
     np.testing.assert_allclose(seg.columns[("psm_left", "position")], path_at(seg.t), atol=2e-7)  # h²/8·|x"|
     lin = np.column_stack([seg.t, 2 * seg.t, -seg.t]) * 0.01  # a linear signal is interpolated exactly
-    (seg2,), _ = grid(Recording("r", "B", "T", "s", {"PSM1": Track(
+    (seg2,), _ = grid(Recording("r", "B", "T", "s", {"PSM2": Track(
         t=t, fields={"position": np.column_stack([t, 2 * t, -t]) * 0.01}, source="s")}))
     np.testing.assert_allclose(seg2.columns[("psm_left", "position")], lin, atol=1e-12)
 

@@ -21,7 +21,7 @@ from tipcast.kinematics.recordings.mapping import ArmColumns
 from tipcast.kinematics.recordings.names import names_from_path
 
 T = np.arange(200) / 100.0  # 2 s at 100 Hz
-ARMS = {"PSM1": path_at(T, 0), "PSM2": path_at(T, 1)}
+ARMS = {"PSM2": path_at(T, 0), "PSM1": path_at(T, 1)}  # dVRK: PSM2 is the left arm
 
 
 def _import(src: Path, out: Path, **kw) -> tuple[list, dict]:
@@ -37,10 +37,10 @@ def test_csv_with_header_by_names(tmp_path: Path) -> None:
     (tmp_path / "src").mkdir()
     write_csv(tmp_path / "src" / "Suturing_C002.csv", T, ARMS)
     trials, m = _import(tmp_path / "src", tmp_path / "out")
-    assert m["rate_hz"] == 100.0 and m["arms"] == {"PSM1": "psm_left", "PSM2": "psm_right"}
+    assert m["rate_hz"] == 100.0 and m["arms"] == {"PSM1": "psm_right", "PSM2": "psm_left"}
     (trial,) = trials
     assert (trial.name, trial.user, trial.task, trial.rate_hz) == ("Suturing_C002", "C", "Suturing", 100.0)
-    np.testing.assert_array_equal(trial.psm_position, np.hstack([ARMS["PSM1"], ARMS["PSM2"]]))
+    np.testing.assert_array_equal(trial.psm_position, np.hstack([ARMS["PSM2"], ARMS["PSM1"]]))
     assert m["derived"] == ["psm_left.linear_velocity", "psm_right.linear_velocity"]
     v = trial.frames[:, SCHEMA.psm_velocity]  # causal: backward difference, 0 at tick 0
     np.testing.assert_allclose(v[1:], np.diff(trial.psm_position, axis=0) * 100.0)
@@ -86,7 +86,7 @@ def test_per_arm_files_on_their_own_clocks(tmp_path: Path) -> None:
     assert trial.name == "k3" and m["rate_hz"] == 200.0
     t = m["trials"][0]["t0_s"] + np.arange(len(trial)) / 200.0
     assert t[0] >= 0.0037 - 5e-4  # the grid starts where both arms have data
-    truth = np.hstack([path_at(t, 1), path_at(t, 2)])
+    truth = np.hstack([path_at(t, 2), path_at(t, 1)])  # PSM2 is the left arm (dVRK)
     assert np.abs(trial.psm_position - truth).max() < 2e-6  # linear interpolation of a smooth 2 cm path
 
 
@@ -96,7 +96,7 @@ def test_bags(tmp_path: Path, kind: str) -> None:
     write_bag(src, T, ARMS, storage=kind)
     (trial,), m = _import(src, tmp_path / "out")
     assert (trial.name, trial.user, trial.task, m["rate_hz"]) == ("Knot_Tying_D004", "D", "Knot_Tying", 100.0)
-    np.testing.assert_array_equal(trial.psm_position, np.hstack([ARMS["PSM1"], ARMS["PSM2"]]))
+    np.testing.assert_array_equal(trial.psm_position, np.hstack([ARMS["PSM2"], ARMS["PSM1"]]))
 
 
 def test_out_of_order_and_duplicate_samples_are_counted(tmp_path: Path) -> None:

@@ -107,6 +107,18 @@ def test_record_then_replay_gives_the_same_commands(model_and_trial, tmp_path: P
     again = replay(bag, LivePipeline(model.load(), key))
     assert again.shape == live["command"].shape
     assert np.array_equal(again, live["command"])
+    # the recordings' bag reader (``tipcast import``) reads the same bag with each arm where it was: the
+    # bridge's topic names and the importer share one arm table (dVRK: /PSM1 is the right arm)
+    from tipcast.kinematics.recordings.bag import read_bag as import_bag
+    from tipcast.kinematics.recordings.recording import BLOCKS
+
+    tracks, _ = import_bag(bag)
+    first = live["command"][0]
+    assert np.abs(first[:3] - first[3:]).max() > 1e-3  # the two arms are apart: a swap would show
+    for arm, cols in (("psm_left", slice(0, 3)), ("psm_right", slice(3, 6))):
+        (name,) = [n for n in tracks if BLOCKS[n.lower()] == arm]
+        # servo_cp is published every tick (the patient's rate), the live arrays are per frame
+        np.testing.assert_array_equal(tracks[name].fields["position"][0], first[cols])
 
 
 @pytest.mark.slow  # a few seconds of real time on the patient's clock

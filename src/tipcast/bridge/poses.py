@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import struct
 
+from tipcast.kinematics.recordings.recording import BLOCKS
 from tipcast.kinematics.schema import N_COLUMNS, PHYSICAL_BOUNDS, field
 
 _HEAD = struct.Struct("<iII")  # stamp sec, nanosec, frame_id length (NUL included)
@@ -25,9 +26,9 @@ _BODY = struct.Struct("<7d")
 MAX_FRAME_ID = 256  # a longer frame_id is refused (ROS 2's are a few bytes: "PSM1_base")
 POSITION_LIMIT = PHYSICAL_BOUNDS["position"][0]
 SIDES = ("left", "right")
-#: a topic's first namespace (case-insensitive) -> tipcast's arm; dVRK: MTMR drives PSM1, MTML PSM2
-ARM_SIDE = {"mtml": "left", "psm2": "left", "left": "left", "mtmr": "right", "psm1": "right",
-            "right": "right"}
+#: a topic's first namespace (case-insensitive) -> tipcast's arm: the recordings' one table (dVRK: MTMR drives
+#: PSM1, MTML PSM2), so a bag the patient records imports with its arms where they were
+ARM_SIDE = {name: block.rsplit("_", 1)[1] for name, block in BLOCKS.items()}
 
 
 Pose = tuple[int, tuple[float, float, float], tuple[float, float, float, float]]

@@ -37,7 +37,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "Train and score every estimator (classical and neural) on every loss condition, and write a "
         "report."),
     "demo": ("tipcast.cli.demo",
-        "Stream a trial over UDP through a lossy channel and estimate it live on a 30 Hz clock."),
+        "Stream a trial over UDP through a lossy channel and estimate it live on the trial's clock."),
     "evaluate": ("tipcast.cli.evaluate",
         "Fit each estimator on the training users and score it on the test users under each loss "
         "condition."),

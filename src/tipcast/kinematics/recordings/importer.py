@@ -32,7 +32,7 @@ from tipcast.kinematics.recordings.trials import parse_trials_by, trials_of
 from tipcast.kinematics.schema import FIELDS
 from tipcast.kinematics.schema import field as column_slice
 
-JIGSAWS_ARMS = {"MTML": "master_left", "MTMR": "master_right", "PSM1": "psm_left", "PSM2": "psm_right"}
+JIGSAWS_ARMS = {"MTML": "master_left", "MTMR": "master_right", "PSM2": "psm_left", "PSM1": "psm_right"}
 
 
 @dataclass

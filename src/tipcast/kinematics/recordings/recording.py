@@ -33,10 +33,12 @@ BOUNDS = {**PHYSICAL_BOUNDS, "orientation": (1.5, "")}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "ns": 1e-9}
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6}
 
-#: arm names (case-insensitive) -> JIGSAWS block; dVRK names first, then tipcast's own
+#: arm names (case-insensitive) -> JIGSAWS block; dVRK names first, then tipcast's own. dVRK's teleoperation
+#: pairs MTMR with PSM1 and MTML with PSM2 (its console configurations), so PSM1 is the right hand's arm; the
+#: robot bridge's topics (``bridge.poses``) read this same table.
 BLOCKS = {
-    "psm1": "psm_left", "psm_left": "psm_left", "left": "psm_left",
-    "psm2": "psm_right", "psm_right": "psm_right", "right": "psm_right",
+    "psm2": "psm_left", "psm_left": "psm_left", "left": "psm_left",
+    "psm1": "psm_right", "psm_right": "psm_right", "right": "psm_right",
     "mtml": "master_left", "master_left": "master_left",
     "mtmr": "master_right", "master_right": "master_right",
 }

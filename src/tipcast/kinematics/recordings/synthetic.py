@@ -18,7 +18,7 @@ from tipcast.kinematics.recordings.recording import Recording, Track
 from tipcast.kinematics.schema import field
 from tipcast.kinematics.synthetic import SyntheticConfig, synthetic_task
 
-ARMS = {"PSM1": "psm_left", "PSM2": "psm_right", "MTML": "master_left", "MTMR": "master_right"}
+ARMS = {"PSM2": "psm_left", "PSM1": "psm_right", "MTML": "master_left", "MTMR": "master_right"}  # dVRK's
 FIELDS = ("position", "linear_velocity")
 
 
