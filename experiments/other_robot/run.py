@@ -59,7 +59,7 @@ def write_arm_files(out: Path, seed: int = 0, data: Path | None = None, noise_m:
         spline = CubicSpline(np.arange(T) / 30.0, pos, axis=0)
         starts = np.sort(rng.uniform(0.1, 0.9, rng.integers(2, 5))) * motion_end
         lengths = rng.uniform(0.3, 3.0, len(starts))
-        for a, arm in enumerate(("PSM1", "PSM2")):
+        for a, arm in enumerate(("PSM2", "PSM1")):  # left, right by dVRK's names
             # the arm's own clock: 4 ms ± 15 %, a few late samples (a busy logger)
             dt = np.clip(rng.normal(1 / RATE_HZ, 0.15 / RATE_HZ, int(motion_end * RATE_HZ * 1.2)), 2e-4, None)
             late = rng.random(len(dt)) < 0.002

@@ -18,6 +18,7 @@ from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stat
 
 from tipcast.estimators import ESTIMATORS, NAMES, make_estimator
 from tipcast.estimators.base import NotFittedError
+from tipcast.estimators.classical import CLASSICAL_ESTIMATORS
 from tipcast.estimators.combined import DEFAULT_CLASSICAL, ETA_GRID, CombinedEstimator, combination_bins
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.schema import DT
@@ -244,15 +245,20 @@ def test_with_model_runs_the_neural_candidate_on_another_model(fitted) -> None:
 def test_registry_name_and_default_candidates() -> None:
     assert "combined" in NAMES and "combined" not in ESTIMATORS  # not in the classical benchmark grid
     made = make_estimator("combined")
-    assert isinstance(made, CombinedEstimator) and made.classical == DEFAULT_CLASSICAL and made.neural is None
+    assert isinstance(made, CombinedEstimator) and made.classical is None and made.neural is None
     assert made.discount == 0.999
     # the default: the model and damped velocity (both level off: allowed past k_max)
     trials = short_trials(3, T=160)
     rng = np.random.default_rng(2)
     ce = make_estimator("combined", neural=_neural(), k_max_s=12 / 30).fit(
         [random_stream(t, rng) for t in trials[:2]], weight_streams=[random_stream(trials[2], rng)])
-    assert ce.names_ == ("neural", "damped-velocity") and ce.bounded_.all()
+    assert ce.names_ == ("neural", *DEFAULT_CLASSICAL) and ce.bounded_.all()
     assert (ce.discount_ == 0.999).all()
+    # without a model: all six classical estimators (one candidate would be no combination)
+    alone = make_estimator("combined", k_max_s=12 / 30).fit(
+        [random_stream(t, rng) for t in trials[:2]], weight_streams=[random_stream(trials[2], rng)])
+    assert alone.names_ == tuple(CLASSICAL_ESTIMATORS)
+    assert alone.bounded_.tolist() == [n in ("hold-last", "damped-velocity") for n in CLASSICAL_ESTIMATORS]
     with pytest.raises(KeyError, match="combined"):
         make_estimator("combind")
 

@@ -27,7 +27,8 @@ stale its shadow errors in the bins > H grow and the weights move to the best cl
 Past k_max no shadow vouches for anything: only the candidates whose extrapolation saturates (hold-last,
 damped velocity, the neural one: ``bounded_``) keep weight there (linear, velocity, Kalman run away).
 
-Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``), γ = 0.999 in every bin
+Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``; with no neural model all
+six classical estimators, ``classical=None``: one candidate would be no combination), γ = 0.999 in every bin
 (``DEFAULT_DISCOUNT``; ``discount=None``: γ per bin from the grid); chosen on user C (experiments/combined,
 why not all six or hold-last): within −2.3 / +1.2 % of the bare model on every condition of both tasks.
 ``rule="stack"`` (``estimators.stacking``), ``prior_ticks``: not chosen (experiments/combined_variants).
@@ -41,12 +42,10 @@ neural candidate on an exported model; ``peek_lost`` gives the next lost tick's 
 Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every_``) plus the
 candidates' own O(1) steps; a lost tick is one weighted sum. The shadow scoring and the anchor's table are
 deferred to ``prepare`` (after the tick's estimate is out), so a received tick's critical path is the
-candidates' steps alone. ``step`` is the reference; ``estimate`` gives the same numbers with the neural
-forecasts batched. Fitted attributes: ``candidates_`` (the neural one first when given), ``names_``,
-``bins_``, ``scale2_``, ``eta_``, ``discount_``, ``bounded_``, ``ref_``, ``tuning_``, ``mean_position_``,
-``rate_hz_``, ``k_max_``, ``shadow_every_`` (ticks at that rate) and ``init_state_`` (the starting losses;
-``rule="stack"``: least-squares sums, ``estimators.stacking``).
-"""
+candidates' steps alone. ``step`` is the reference; ``estimate`` the same numbers, neural forecasts batched.
+Fitted: ``candidates_`` (the neural one first), ``names_``, ``bins_``, ``scale2_``, ``eta_``, ``discount_``,
+``bounded_``, ``ref_``, ``tuning_``, ``mean_position_``, ``rate_hz_``, ``k_max_``, ``shadow_every_`` (ticks
+at that rate), ``init_state_`` (starting losses; ``rule="stack"``: least-squares sums)."""
 
 from __future__ import annotations
 
@@ -71,10 +70,9 @@ from tipcast.network.stream import ReceivedStream, stream_rate
 #: the classical candidates whose lost-tick output levels off: during an outage the weights are the ones
 #: from before it, and one that extrapolates without bound (linear, velocity, Kalman) ruins a long burst
 LEVELING = ("hold-last", "damped-velocity")
-#: the defaults, selected on user C of Knot_Tying and Needle_Passing (``experiments/combined``,
-#: its selection and grid): damped velocity beside the model (hold-last cost up to 6 points on Knot_Tying's
-#: b3), one discount γ = 0.999 for every bin (a memory of ~1000 ticks of 1/30 s; η still per bin): the
-#: smallest worst-condition ratio to the bare model over both tasks' user C (1.012)
+#: the defaults, selected on user C of Knot_Tying and Needle_Passing (``experiments/combined``, its grid):
+#: damped velocity beside the model (hold-last cost up to 6 points on Knot_Tying's b3), one γ = 0.999 for
+#: every bin (~1000 ticks of 1/30 s; η per bin): the least worst-condition ratio to the bare model (1.012)
 DEFAULT_CLASSICAL = ("damped-velocity",)
 DEFAULT_DISCOUNT = 0.999  # per 1/30 s (one JIGSAWS tick)
 ETA_GRID = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
@@ -89,7 +87,7 @@ class CombinedEstimator(Estimator):
 
     name = "combined"
 
-    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] = DEFAULT_CLASSICAL,
+    def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] | None = None,
                  eta: float | None = None, discount: float | None = DEFAULT_DISCOUNT, k_max_s: float = 2.0,
                  shadow_every_s: float = 8 / FRAME_RATE_HZ, loss_scale: float = 2.0, rule: str = "hedge",
                  prior_ticks: float | None = None) -> None:
@@ -102,9 +100,9 @@ class CombinedEstimator(Estimator):
             raise ValueError(f"combined: prior_ticks must be > 0 (None: the steady state), got {prior_ticks}")
         if rule not in RULES:
             raise ValueError(f"combined: rule must be one of {RULES}, got {rule!r}")
-        if neural is None and not classical:
+        if neural is None and classical is not None and not classical:
             raise ValueError("combined: no candidate (give a neural estimator or classical names)")
-        unknown = [n for n in classical if n not in CLASSICAL_ESTIMATORS]
+        unknown = [n for n in classical or () if n not in CLASSICAL_ESTIMATORS]
         if unknown:
             raise ValueError(f"combined: unknown classical candidate(s) {unknown}; expected names from "
                              f"{', '.join(CLASSICAL_ESTIMATORS)}")
@@ -131,7 +129,9 @@ class CombinedEstimator(Estimator):
             # an unfitted copy sharing the network (what ``sklearn.base.clone`` makes): the given estimator
             # stays as it was
             cands.append(type(self.neural)(**self.neural.get_params(deep=False)).fit(streams))
-        cands += [CLASSICAL_ESTIMATORS[n]().fit(streams) for n in self.classical]
+        names = ((DEFAULT_CLASSICAL if self.neural is not None else tuple(CLASSICAL_ESTIMATORS))
+                 if self.classical is None else self.classical)
+        cands += [CLASSICAL_ESTIMATORS[n]().fit(streams) for n in names]
         for c in cands:
             # unguarded inside: the combination's own gate admits the frames they see and clips the output
             # (the same refusals; one gate instead of one per candidate on the critical path)
