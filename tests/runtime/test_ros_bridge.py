@@ -149,3 +149,26 @@ def test_operator_present_is_read_from_its_topic(dds_env: dict[str, str]) -> Non
             time.sleep(0.01)
         assert sink.operator_present is value
     sink.close()
+
+
+def test_a_refused_write_is_counted_and_the_loop_goes_on(dds_env: dict[str, str], monkeypatch) -> None:
+    """A RELIABLE writer that times out (a slow reader's acks) must not stop the patient: counted instead."""
+    from cyclonedds.core import DDSException
+
+    import tipcast.bridge.ros as ros
+
+    sink = RosSink()
+    tick = _tick(np.random.default_rng(1))
+    sink.publish(tick)
+    sink.flush()
+    assert sink.write_failures == 0
+    monkeypatch.setattr(ros, "ddspy_write", lambda ref, data: -1)
+
+    def refuse(self, msg):  # noqa: ANN001, ANN202
+        raise DDSException(-10, "timeout")
+
+    monkeypatch.setattr(ros.DataWriter, "write", refuse)
+    sink.publish(tick)  # both servo_cp refused
+    sink.flush()  # estimate, bound, state refused
+    assert sink.write_failures == 5
+    sink.close()

@@ -419,6 +419,7 @@ class Patient:
             "datagrams": rx["datagrams"], "rejected": rx["rejected"], "rejected_by_reason":
                 rx["rejected_by_reason"], "late": rx["late"], "on_time": rx["on_time"],
             "kernel_drops": rx["kernel_drops"], "outcomes": dict(self.outcomes),
+            "sink_write_failures": getattr(self.sink, "write_failures", 0),
             **({} if self.measured is None else {"measured": self._measured_summary()}),
         }
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 # the C write under DataWriter.write and the C take under DataReader.take (see RosSink)
 from cyclonedds._clayer import ddspy_take, ddspy_write
-from cyclonedds.core import InstanceState, Policy, Qos, SampleState, ViewState
+from cyclonedds.core import DDSException, InstanceState, Policy, Qos, SampleState, ViewState
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
@@ -134,6 +134,9 @@ class RosSink:
         self._reader = None
         self.operator_present: bool | None = None  # None: not subscribed, or nothing heard yet
         self.dropped = 0  # messages read from the domain that were not a usable Bool / PoseStamped
+        # writes Cyclone refused (a RELIABLE writer that timed out waiting for a slow reader's acks): counted,
+        # never raised, since an exception here would stop the live loop and the robot's command stream
+        self.write_failures = 0
         if self.config.operator_topic:
             topic = Topic(dp, topic_name(self.config.operator_topic), Bool, qos=q)
             self._reader = DataReader(dp, topic, qos=q)
@@ -153,7 +156,7 @@ class RosSink:
     def publish(self, tick: TickOut) -> None:
         for writer, data in zip(self._poses, self.pose_bytes(tick), strict=True):
             if ddspy_write(writer._ref, data) < 0:
-                raise RuntimeError(f"DDS write failed on {writer.topic.name}")
+                self.write_failures += 1
         if tick.frame_tick:
             self._pending = tick
 
@@ -163,11 +166,14 @@ class RosSink:
         if tick is None:
             return
         self._estimate_msg.data = tick.estimate.tolist()
-        self._estimate.write(self._estimate_msg)
         self._bound_msg.data = tick.radius.tolist()
-        self._bound.write(self._bound_msg)
         self._state_msg.data = [int(s) for s in tick.state]
-        self._state.write(self._state_msg)
+        for writer, msg in ((self._estimate, self._estimate_msg), (self._bound, self._bound_msg),
+                            (self._state, self._state_msg)):
+            try:
+                writer.write(msg)
+            except DDSException:
+                self.write_failures += 1
 
     def subscribers(self) -> int:
         """How many readers the servo_cp writers are matched with (the fewer of the two)."""

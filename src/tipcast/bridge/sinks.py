@@ -134,6 +134,11 @@ class FanOut:
         for s in self.sinks:
             s.flush()
 
+    @property
+    def write_failures(self) -> int:
+        """Messages a sink could not write (counted by the sinks that can fail a write: ROS)."""
+        return sum(getattr(s, "write_failures", 0) for s in self.sinks)
+
     def close(self) -> None:
         for s in self.sinks:
             s.close()
