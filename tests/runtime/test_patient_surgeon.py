@@ -41,7 +41,9 @@ def _run(model, trial, tmp_path: Path, seconds: float, send_s: float, rate: floa
 def test_patient_counts_and_sinks(model_and_trial, tmp_path: Path) -> None:
     model, trial = model_and_trial
     jl, cs = tmp_path / "ticks.jsonl", tmp_path / "ticks.csv"
-    summary, patient, sent, _ = _run(model, trial, tmp_path, seconds=4.0, send_s=3.0,
+    # the surgeon stops at about 3.3 s; the patient runs on for the watchdog (0.5 s) to trip, with 1.2 s to
+    # spare for a surgeon thread that falls behind on a loaded machine (it shares the GIL with the loop)
+    summary, patient, sent, _ = _run(model, trial, tmp_path, seconds=5.0, send_s=3.0,
                                      sinks=[JsonlSink(jl), CsvSink(cs)])
     # every datagram the surgeon's channel delivered was read, and each is accounted for
     assert summary["datagrams"] == sent["delivered"] == sent["sent"] - sent["dropped"]
