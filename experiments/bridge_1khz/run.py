@@ -110,6 +110,8 @@ def run_kind(kind: str, seconds: float, work: Path, env: dict, hosts: netns.TwoH
     seen = json.loads(out.strip().splitlines()[-1])
     return {"kind": kind, "estimator": summary["estimator"], "surgeon_rc": surgeon.returncode,
             "tick_latency_ms": summary["tick_latency_ms"], "tick_work_ms": summary["tick_work_ms"],
+            "tick_publish_ms": summary.get("tick_publish_ms"),
+            "sink_write_failures": summary.get("sink_write_failures"),
             "ticks": summary["ticks"], "deadline_misses": summary["deadline_misses"],
             "miss_fraction": summary["miss_fraction"], "skipped_ticks": summary["skipped_ticks"],
             "frames": summary["frames"], "frames_received": summary["frames_received"],
@@ -141,7 +143,9 @@ def main() -> None:
             results.append(r)
             lat = r["tick_latency_ms"]
             print(f"{kind:9s} ticks {r['ticks']:6d}  latency p50 {lat['p50_ms']:.3f} p99 {lat['p99_ms']:.3f} "
-                  f"max {lat['max_ms']:.1f} ms  misses {r['deadline_misses']} "
+                  f"max {lat['max_ms']:.1f} ms  work max {r['tick_work_ms']['max_ms']:.1f} ms  "
+                  f"publish max {(r['tick_publish_ms'] or {}).get('max_ms', 0):.1f} ms  "
+                  f"misses {r['deadline_misses']} "
                   f"({100 * r['miss_fraction']:.2f} %)"
                   f"  observer {r['observer']['samples']} @ {r['observer']['rate_hz']:.0f} Hz  "
                   f"load {r['loadavg_before'][0]:.1f}->{r['loadavg_after'][0]:.1f}", flush=True)

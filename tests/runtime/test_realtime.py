@@ -23,6 +23,30 @@ def test_the_worker_thread_alone_gets_the_lower_priority() -> None:
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == main  # the tick thread's unchanged
 
 
+def test_a_real_time_tick_threads_worker_goes_back_to_the_normal_class() -> None:
+    """Under ``--realtime`` the tick thread is SCHED_FIFO; the worker it starts inherits that and must leave
+    it (at the same real-time priority it would hold the core until it blocks)."""
+    got: dict = {}
+
+    def tick_thread() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        except (AttributeError, OSError) as exc:
+            got["skip"] = str(exc)
+            return
+        got["tick"] = os.sched_getscheduler(0)
+        with ThreadPoolExecutor(1, initializer=background_thread_priority, initargs=(10,)) as pool:
+            got["worker"] = pool.submit(os.sched_getscheduler, 0).result()
+
+    t = threading.Thread(target=tick_thread)  # a thread of its own: the test process stays as it was
+    t.start()
+    t.join()
+    if "skip" in got:
+        pytest.skip(f"SCHED_FIFO not permitted here: {got['skip']}")
+    assert got["tick"] == os.SCHED_FIFO
+    assert got["worker"] == os.SCHED_OTHER
+
+
 def test_quiet_gc_stops_automatic_collections_and_collects_when_idle() -> None:
     assert gc.isenabled()
     with QuietGC() as quiet:

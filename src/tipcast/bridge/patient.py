@@ -2,30 +2,24 @@
 
 Timeline. Nothing is commanded before the first authentic packet (seq s, arriving at a). Frame k is then
 due at ``a + (k − s)/rate_frames + playout``; the patient's own clock ticks every 1/``rate_hz`` from frame s's
-due time. Each tick (the critical path, timed): read what the socket holds, run the pipeline for every
-frame due by the tick's time (normally at most one; more only to catch up), publish the tick's command.
-Then, off the critical path: the command snapshot, the sink's flush, the watchdog, and the estimator's
-and the bound's deferred work (``prepare``: a neural forecast takes milliseconds) in a worker thread, so
-the ticks between two frames keep their deadlines while it runs. Datagrams read meanwhile are held and
-handed to the pipeline once it is done, before the next frame tick: the pipeline sees exactly the order
-it would see with ``prepare`` inline (``background_prepare=False``), so the numbers are the same.
+due time. Each tick (the critical path, timed): read the socket, run the pipeline for every frame due by the
+tick's time (normally at most one; more only to catch up), publish the tick's command. Then, off it: the
+snapshot, the sink's flush, the watchdog, and the deferred work (``prepare``: a neural forecast takes
+milliseconds) in a worker thread, so the ticks between two frames keep their deadlines. Datagrams read
+meanwhile are held and handed over before the next frame tick, in arrival order: the pipeline sees what it
+would see with ``prepare`` inline (``background_prepare=False``), so the numbers are the same.
 
-A tick misses its deadline when its command is published more than ``budget_s`` (default one tick
-period) after its due time; a tick the loop could not even start before the next one was due is skipped
-and counted as a miss too.
+A tick misses its deadline when its command is published more than ``budget_s`` (default one tick period)
+after its due time; a tick the loop could not even start before the next one was due is skipped and counted.
 
-Watchdog: no valid packet for ``watchdog_s`` → the governor holds (``LivePipeline.hold``) until one
-comes. ``operator`` (e.g. the ROS sink's ``console/operator_present``, read between ticks): while it says
-the operator is away, every tick holds, packets or not; when they are back, the command rejoins. A
-surgeon that comes back far ahead (its packets ``too_early`` for the ring) is rejoined: the pipeline
-restarts at its sequence number with the governor at rest at the last command.
-
-``measured`` (the ROS sink's ``PSMn/measured_cp``, the robot's own pose, read between ticks): each sample
-is recorded (``Recorder.measured``) and its distance to the last command of that arm is reported; a
-message that is not a usable pose is a counted drop.
-
-Stops ``seconds`` after it starts listening (waiting for the surgeon included) or when ``stop()`` is
-called (the CLI's SIGINT/SIGTERM handler), and returns the summary.
+Watchdog: no valid packet for ``watchdog_s`` → the governor holds (``LivePipeline.hold``) until one comes.
+``operator`` (e.g. the ROS sink's ``console/operator_present``, read between ticks): while it says the
+operator is away, every tick holds; when they are back, the command rejoins. A surgeon that comes back far
+ahead (its packets ``too_early`` for the ring) is rejoined at its sequence number, the governor at rest.
+``measured`` (the ROS sink's ``PSMn/measured_cp``): each sample is recorded (``Recorder.measured``) and its
+distance to the last command of that arm reported; a message that is not a usable pose is a counted drop.
+Stops ``seconds`` after it starts listening (waiting for the surgeon included) or on ``stop()`` (the CLI's
+SIGINT/SIGTERM handler), and returns the summary.
 """
 
 from __future__ import annotations
@@ -44,7 +38,7 @@ import numpy as np
 
 from tipcast.bridge.live import CommandSnapshot, LivePipeline
 from tipcast.bridge.poses import unpack_pose
-from tipcast.bridge.realtime import QuietGC, TickGate, prepare_worker, spin_until
+from tipcast.bridge.realtime import QuietGC, TickGate, prepare_worker, spin_until, timing_ms
 from tipcast.bridge.sinks import NullSink, Sink, TickOut
 from tipcast.kinematics.schema import FRAME_RATE_HZ
 from tipcast.runtime.loopback import RCVBUF_BYTES, PatientSocket
@@ -99,14 +93,6 @@ class Recorder(Protocol):
     def measured(self, t_ns: int, arm: int, data: bytes) -> None: ...
 
 
-def _pct(x: np.ndarray) -> dict[str, float]:
-    if len(x) == 0:
-        return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
-    v = x.astype(float) / 1e6
-    return {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
-            "max_ms": float(v.max())}
-
-
 class Patient:
     """The loop above; ``run()`` returns the summary (``summary`` keys are the CLI's --json)."""
 
@@ -143,6 +129,7 @@ class Patient:
         # per tick (appended: a run's length is not known in advance)
         self._lat: list[int] = []
         self._work: list[int] = []
+        self._publish: list[int] = []  # the sink's own share of each tick's work (a DDS write can block)
         self._busy: list[bool] = []  # was the worker's prepare running when the tick started? (profiling)
         self._missed_skipped = 0
         self._frame_cmds: list[np.ndarray] = []
@@ -153,6 +140,10 @@ class Patient:
         self._frame_seq: list[int] = []
         self._pool: ThreadPoolExecutor | None = None
         self._pending: Future | None = None  # the worker's prepare, while it runs
+        # set by the worker when its prepare is over: read where the gate is closed, unlike Future.done(),
+        # which takes the future's lock, held by the worker while it finishes, gated (50 ms per call: the
+        # 50-500 ms stalls of experiments/bridge_1khz)
+        self._prepared = True
         self._held: list[tuple[bytes, int]] = []  # datagrams read while it runs
         # A restarted patient refuses every sequence number up to the last one its predecessor commanded
         # (the snapshot's): the replay window lives in memory, so without this an old recorded packet
@@ -234,6 +225,8 @@ class Patient:
     def _wait(self, sock: PatientSocket, until_ns: int) -> None:
         wake = until_ns - self.spin_ns  # sleep until shortly before the deadline, then spin (bridge.realtime)
         while (rem := wake - time.monotonic_ns()) > 0 and not self._stop:
+            if self._pending is not None and self._prepared:  # the held datagrams now, not in a tick
+                self._settle()
             if select.select([sock.sock], [], [], min(rem / NS, 0.1))[0]:
                 self._drain(sock)
         self._gate.close()  # from here to the publish, the worker's Python waits (bridge.realtime)
@@ -263,9 +256,17 @@ class Patient:
         out = TickOut(t_s=t_s, stamp_ns=time.time_ns(), seq=pipe.last_seq, frame_tick=ran is not None,
                       received=last.received if ran is not None else False, estimate=last.estimate,
                       radius=last.radius, command=command, state=last.state, rotation=pipe.rotation)
+        p0 = time.perf_counter_ns()
         self.sink.publish(out)
+        self._publish.append(time.perf_counter_ns() - p0)
         self._out = out
         return ran is not None
+
+    def _prepare(self, seq: int) -> None:
+        try:
+            self.pipe.prepare(seq)
+        finally:
+            self._prepared = True
 
     def _keep_frame(self, seq: int, tick: SafeTick) -> None:
         self._frame_seq.append(seq)
@@ -280,7 +281,8 @@ class Patient:
         pipe, out = self.pipe, self._out
         if ran:
             if self._pool is not None:
-                self._pending = self._pool.submit(pipe.prepare, pipe.last_seq)
+                self._prepared = False
+                self._pending = self._pool.submit(self._prepare, pipe.last_seq)
             else:
                 pipe.prepare(pipe.last_seq)
         if self.snapshot is not None:
@@ -364,7 +366,7 @@ class Patient:
                 break
             self._wait(sock, due)
             start = time.perf_counter_ns()
-            busy = self._pending is not None and not self._pending.done()
+            busy = not self._prepared
             try:
                 ran = self._tick(due, (due - t0) / NS)
             finally:
@@ -403,8 +405,9 @@ class Patient:
             "budget_ms": self.budget_ns / 1e6, "estimator": self.pipe.pipeline.estimator.name,
             "ticks": ticks, "deadline_misses": misses, "miss_fraction": misses / ticks if ticks else 0.0,
             "skipped_ticks": self._missed_skipped, "gc_collections": self._gc.collections,
-            "tick_latency_ms": _pct(lat),  # tick's due time -> its command published
-            "tick_work_ms": _pct(work),  # the critical path's own time (receive excluded)
+            "tick_latency_ms": timing_ms(lat),  # tick's due time -> its command published
+            "tick_work_ms": timing_ms(work),  # the critical path's own time (receive excluded)
+            "tick_publish_ms": timing_ms(np.asarray(self._publish, dtype=np.int64)),  # of which the sink's
             # where the misses come from: the ticks that started while the worker's prepare ran
             "ticks_while_preparing": int(busy.sum()),
             "misses_while_preparing": int((lat[busy] > self.budget_ns).sum()),

@@ -25,10 +25,13 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import os
 import sys
 import threading
 import time
+
+import numpy as np
 
 NS = 1_000_000_000
 GC_YOUNG_EVERY_NS = 50_000_000  # a young collection at most every 50 ms (JIGSAWS' frames: every ~2 frames)
@@ -39,6 +42,12 @@ GATE_MAX_WAIT_S = 0.05  # the longest a worker waits at a closed gate (a tick is
 def background_thread_priority(nice: int) -> None:
     """Lower the calling thread's CPU priority by ``nice`` (a ``ThreadPoolExecutor`` initializer); where
     the platform cannot, nothing changes (the loop still works, with more jitter)."""
+    with contextlib.suppress(AttributeError, OSError):
+        # under ``--realtime`` the tick thread is SCHED_FIFO and a thread it starts inherits that: at the same
+        # real-time priority the worker would keep the core until it blocks, so it goes back to the normal
+        # class, where its nice applies
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     if nice <= 0:
         return
     with contextlib.suppress(AttributeError, OSError):
@@ -48,7 +57,12 @@ def background_thread_priority(nice: int) -> None:
 
 class TickGate:
     """Open except while a tick runs (``close`` at wake-up, ``open`` after the publish); ``install`` in
-    the worker thread makes its Python wait at a closed gate (see the module docstring)."""
+    the worker thread makes its Python wait at a closed gate (see the module docstring).
+
+    A worker waits at the gate wherever it is, holding whatever lock it holds (a ``Future``'s, while it
+    finishes): the tick thread must take no lock the worker can hold (``Patient._prepared``, not
+    ``Future.done()``), or it waits up to ``GATE_MAX_WAIT_S`` per gated call of the worker.
+    """
 
     def __init__(self) -> None:
         self._open = threading.Event()
@@ -112,10 +126,19 @@ class QuietGC:
                 gc.enable()
 
 
+def timing_ms(ns: np.ndarray) -> dict[str, float]:
+    """p50, p99 and max of per-tick durations ``ns`` (nanoseconds), in ms (NaN for none)."""
+    if len(ns) == 0:
+        return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
+    v = ns.astype(float) / 1e6
+    return {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
+            "max_ms": float(v.max())}
+
+
 def spin_until(deadline_ns: int) -> None:
     """Busy-wait on the monotonic clock until ``deadline_ns`` (the caller sleeps until shortly before)."""
     while time.monotonic_ns() < deadline_ns:
         pass
 
 
-__all__ = ["QuietGC", "TickGate", "background_thread_priority", "prepare_worker", "spin_until"]
+__all__ = ["QuietGC", "TickGate", "background_thread_priority", "prepare_worker", "spin_until", "timing_ms"]
