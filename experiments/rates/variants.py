@@ -127,11 +127,11 @@ def patch(variant: str, rate: float = 30.0) -> None:
     # "eta-per-tick": the grid's η per tick at the stream's rate (commit cff0bc5), not per 1/30 s
     cmod.ETA_GRID = tuple(e * rate / 30.0 for e in ORIGINAL["etas"]) if "eta-per-tick" in parts \
         else ORIGINAL["etas"]
-    cmod.combination_bins = union_bins if "union" in parts else ORIGINAL["bins"]
+    hedge.combination_bins = union_bins if "union" in parts else ORIGINAL["bins"]
     cmod.stream_pieces = outage_pieces if "outage" in parts else ORIGINAL["pieces"]
     if "context" in parts:
         CONTEXT_ON_UNION[0] = "union" in parts
-        cmod.combination_bins, cmod.stream_pieces = context_bins, context_pieces
+        hedge.combination_bins, cmod.stream_pieces = context_bins, context_pieces
     hedge.fit_hedge = real_init_fit if "real" in parts else ORIGINAL["fit"]
 
 

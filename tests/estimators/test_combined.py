@@ -19,7 +19,8 @@ from tests.training.helpers import CFG, PRIOR, random_stream, short_trials, stat
 from tipcast.estimators import ESTIMATORS, NAMES, make_estimator
 from tipcast.estimators.base import NotFittedError
 from tipcast.estimators.classical import CLASSICAL_ESTIMATORS
-from tipcast.estimators.combined import DEFAULT_CLASSICAL, ETA_GRID, CombinedEstimator, combination_bins
+from tipcast.estimators.combined import DEFAULT_CLASSICAL, ETA_GRID, CombinedEstimator
+from tipcast.estimators.hedge import combination_bins
 from tipcast.estimators.neural import NeuralEstimator, TrainedNetwork
 from tipcast.kinematics.schema import DT
 from tipcast.kinematics.splits import split_by_user
@@ -179,6 +180,29 @@ def test_converges_to_the_right_candidate() -> None:
     far = est[250 + ce.k_max_:290]
     np.testing.assert_array_equal(far, np.broadcast_to(test.truth[249], far.shape))
     assert np.abs(est[250 + ce.k_max_ - 1] - test.truth[249]).max() > 1e-4  # at k = k_max still velocity
+
+
+def test_the_training_start_is_the_training_users_losses() -> None:
+    """``start="training"`` (measured, not the default): the starting losses are the training streams'
+    shadows, not the weight streams' own: where the two disagree (velocity right in training, hold-last on
+    the weight user) the weights start on the training users' pick; η and γ are still chosen on the weight
+    streams, and ``start="weights"`` starts where the weight user is."""
+    v = np.array([0.02, -0.01, 0.015, 0.01, 0.02, -0.02])
+    T = 400
+    rng = np.random.default_rng(0)
+    train = [make_stream(_linear_motion(T, v, v, "T_B001"), bursty_received(rng, T))]
+    still = make_stream(_linear_motion(T, 0 * v, v, "T_C001"), bursty_received(rng, T))
+    test = make_stream(_linear_motion(T, v, v, "T_E001"), np.ones(T, bool))
+    kw = {"classical": ("hold-last", "velocity"), "eta": 1.0, "discount": 0.9, "k_max_s": 10 / 30,
+          "shadow_every_s": 4 / 30}
+    by_start = {s: CombinedEstimator(**kw, start=s).fit(train, weight_streams=[still])
+                for s in ("training", "weights")}
+    default = CombinedEstimator(**kw).fit(train, weight_streams=[still])
+    np.testing.assert_array_equal(default.init_state_, by_start["weights"].init_state_)
+    assert (by_start["training"].weights(test)[0, :, 1] > 0.5).all()  # velocity: the training users' pick
+    assert (by_start["weights"].weights(test)[0, :, 1] < 0.1).all()  # hold-last: the weight user's
+    with pytest.raises(ValueError, match="start"):
+        CombinedEstimator(start="test")
 
 
 def test_bins_split_at_the_horizon() -> None:

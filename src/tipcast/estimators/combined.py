@@ -4,17 +4,16 @@ At every received tick t the receiver learns the truth p_t, so it can score, for
 each candidate would have output at t had the packets s+1..t been lost, for the shadow anchors s = t − k
 (k = 1..K_max): a "shadow error". For the classical candidates the lost-tick output k ticks after an anchor
 is a formula on their state at s (hold-last p; linear p + k·slope; velocity / damped velocity p + c(k)·v;
-Kalman row 0 of F^k times the posterior state); for the neural one it is its forecast from anchor s (and,
-beyond its horizon H, its own beyond-horizon rule: prior + w(k) × the step-H correction, so the bins past
-H learn how stale that is). Each
-candidate's forecasts from s are kept as one (J, K_max, 6) table, so a shadow update is a gather.
+Kalman row 0 of F^k times the posterior state); for the neural one its forecast from anchor s (beyond its
+horizon H its own rule: prior + w(k) × the step-H correction). Each candidate's forecasts from s are kept as
+one (J, K_max, 6) table, so a shadow update is a gather.
 
 Weights, per bin b of k (the protocol's gap bins, split at H; one more bin for k > H): exponentially
 weighted errors, i.e. Hedge on discounted losses. With ℓ_{b,j}(t) = min(1, ‖shadow error‖² / c_b²) ∈ [0, 1]
 (the mean over the tick's shadow anchors in bin b) and L_b ← γ·L_b + ℓ_b at every tick that scores bin b,
 candidate j gets w_{b,j} ∝ exp(−η·L_{b,j}); a lost tick k frames after the last packet outputs Σ_j w_{b(k),j}
-· (candidate j's own estimate). L starts at the mean loss on the weight streams (user C) times the memory
-1/(1 − γ): the state it would have in steady state there. For γ = 1 this is Hedge with a fixed η, whose
+· (candidate j's own estimate). L starts at a mean loss (``start``) times the memory 1/(1 − γ): the
+state it would have in steady state there. For γ = 1 this is Hedge with a fixed η, whose
 regret against the best single candidate after n scored ticks is ≤ ln(J)/η + η·n/8 (Cesa-Bianchi & Lugosi,
 Prediction, Learning and Games, Thm 2.2; convex loss, so the weighted mean does at least as well as Hedge's
 random pick); γ < 1 applies the same rule to the last ≈ 1/(1 − γ) scored ticks, so it can follow a
@@ -28,10 +27,10 @@ Past k_max no shadow vouches for anything: only the candidates whose extrapolati
 damped velocity, the neural one: ``bounded_``) keep weight there (linear, velocity, Kalman run away).
 
 Candidates: by default the neural model and damped velocity (``DEFAULT_CLASSICAL``; with no neural model all
-six classical estimators, ``classical=None``: one candidate would be no combination), γ = 0.999 in every bin
-(``DEFAULT_DISCOUNT``; ``discount=None``: γ per bin from the grid); chosen on user C (experiments/combined,
-why not all six or hold-last): within −2.3 / +1.2 % of the bare model on every condition of both tasks.
-``rule="stack"`` (``estimators.stacking``), ``prior_ticks``: not chosen (experiments/combined_variants).
+six classical, ``classical=None``), γ = 0.999 in every bin (``discount=None``: per bin from the grid), chosen
+on user C (experiments/combined): within −2.3 / +1.2 % of the bare model on every condition of both tasks.
+``rule="stack"`` (``estimators.stacking``), ``prior_ticks``: not chosen (experiments/combined_variants);
+``start``: not chosen (``STARTS``).
 
 Time is in seconds (``k_max_s``, ``shadow_every_s``; γ is per 1/30 s, γ^(30/rate) per tick at the
 streams' rate): the bins, K_max and the memory are the same stretch of time at any rate. Wiring: registry
@@ -39,10 +38,9 @@ name ``combined``; ``tipcast evaluate --checkpoint`` scores it beside the bare m
 by default (``--bare``: the model alone). ``with_model`` (``tipcast.runtime.export.with_backend``) runs the
 neural candidate on an exported model; ``peek_lost`` gives the next lost tick's estimate for the safe output.
 
-Cost: O(J · K_max / m) per received tick (the shadow anchors are every m-th tick, ``shadow_every_``) plus the
-candidates' own O(1) steps; a lost tick is one weighted sum. The shadow scoring and the anchor's table are
-deferred to ``prepare`` (after the tick's estimate is out), so a received tick's critical path is the
-candidates' steps alone. ``step`` is the reference; ``estimate`` the same numbers, neural forecasts batched.
+Cost: O(J · K_max / m) per received tick (anchors every m-th tick, ``shadow_every_``) plus the candidates'
+O(1) steps; a lost tick is one weighted sum. Shadow scoring is deferred to ``prepare`` (after the tick's
+estimate is out). ``step`` is the reference; ``estimate`` the same numbers, neural forecasts batched.
 Fitted: ``candidates_`` (the neural one first), ``names_``, ``bins_``, ``scale2_``, ``eta_``, ``discount_``,
 ``bounded_``, ``ref_``, ``tuning_``, ``mean_position_``, ``rate_hz_``, ``k_max_``, ``shadow_every_`` (ticks
 at that rate), ``init_state_`` (starting losses; ``rule="stack"``: least-squares sums)."""
@@ -59,7 +57,6 @@ from tipcast.estimators import hedge
 from tipcast.estimators.base import N_TARGETS, Estimator
 from tipcast.estimators.classical import CLASSICAL_ESTIMATORS
 from tipcast.estimators.extrapolation import DampedVelocity, HoldLast, LinearExtrapolation
-from tipcast.estimators.hedge import combination_bins
 from tipcast.estimators.kalman import KalmanFilter
 from tipcast.estimators.neural import NeuralEstimator
 from tipcast.estimators.shadow_laws import shadow_law, shadow_tables, stream_pieces
@@ -80,6 +77,10 @@ DISCOUNT_GRID = (0.9, 0.97, 0.99, 0.997, 0.999)
 #: how the shadow errors become weights: "hedge" (exponentially weighted losses, convex weights) or "stack"
 #: (per-bin least squares, ``tipcast.estimators.stacking``)
 RULES = ("hedge", "stack")
+#: Hedge's starting losses: the weight streams' own (user C, on whom η, γ are then chosen; the default) or
+#: the training users' (η, γ then chosen for a user the start has not seen, as a new user is); "training"
+#: was measured and not chosen (experiments/other_robot/heldout.py: no gain at 250 Hz, mixed at 100 Hz)
+STARTS = ("weights", "training")
 
 
 class CombinedEstimator(Estimator):
@@ -90,7 +91,7 @@ class CombinedEstimator(Estimator):
     def __init__(self, neural: NeuralEstimator | None = None, classical: Sequence[str] | None = None,
                  eta: float | None = None, discount: float | None = DEFAULT_DISCOUNT, k_max_s: float = 2.0,
                  shadow_every_s: float = 8 / FRAME_RATE_HZ, loss_scale: float = 2.0, rule: str = "hedge",
-                 prior_ticks: float | None = None) -> None:
+                 prior_ticks: float | None = None, start: str = "weights") -> None:
         if not (k_max_s > 0 and shadow_every_s > 0 and loss_scale > 0):
             raise ValueError(f"combined: need k_max_s > 0, shadow_every_s > 0, loss_scale > 0; got "
                              f"{k_max_s}, {shadow_every_s}, {loss_scale}")
@@ -98,8 +99,9 @@ class CombinedEstimator(Estimator):
             raise ValueError(f"combined: need eta > 0 and 0 < discount < 1, got {eta}, {discount}")
         if prior_ticks is not None and prior_ticks <= 0:
             raise ValueError(f"combined: prior_ticks must be > 0 (None: the steady state), got {prior_ticks}")
-        if rule not in RULES:
-            raise ValueError(f"combined: rule must be one of {RULES}, got {rule!r}")
+        if rule not in RULES or start not in STARTS:
+            raise ValueError(f"combined: rule must be one of {RULES} and start one of {STARTS}, "
+                             f"got {rule!r}, {start!r}")
         if neural is None and classical is not None and not classical:
             raise ValueError("combined: no candidate (give a neural estimator or classical names)")
         unknown = [n for n in classical or () if n not in CLASSICAL_ESTIMATORS]
@@ -110,6 +112,7 @@ class CombinedEstimator(Estimator):
         self.eta, self.discount, self.k_max_s = eta, discount, k_max_s
         self.shadow_every_s, self.loss_scale, self.rule = shadow_every_s, loss_scale, rule
         self.prior_ticks = prior_ticks  # the start counts as this many scored ticks (None: 1/(1 − γ))
+        self.start = start
 
     # -- fitting --------------------------------------------------------------------------------------------
     def fit(self, streams: Sequence[ReceivedStream],
@@ -126,24 +129,20 @@ class CombinedEstimator(Estimator):
     def _fit(self, streams: list[ReceivedStream]) -> dict[str, Any]:
         cands: list[Estimator] = []
         if self.neural is not None:
-            # an unfitted copy sharing the network (what ``sklearn.base.clone`` makes): the given estimator
-            # stays as it was
+            # an unfitted copy sharing the network (``sklearn.base.clone``'s): the given one stays as it was
             cands.append(type(self.neural)(**self.neural.get_params(deep=False)).fit(streams))
         names = ((DEFAULT_CLASSICAL if self.neural is not None else tuple(CLASSICAL_ESTIMATORS))
                  if self.classical is None else self.classical)
         cands += [CLASSICAL_ESTIMATORS[n]().fit(streams) for n in names]
         for c in cands:
-            # unguarded inside: the combination's own gate admits the frames they see and clips the output
-            # (the same refusals; one gate instead of one per candidate on the critical path)
+            # unguarded inside: the combination's own gate admits their frames and clips the output
             c.set_gate(None)
         rate = stream_rate(streams, "combined")
         K, m = ticks(self.k_max_s, rate, minimum=1), ticks(self.shadow_every_s, rate, minimum=1)
         H = cands[0].feature_config.horizon if self.neural is not None else K
-        bins = combination_bins(H, K, rate)
-        # candidates whose extrapolation saturates (hold-last, damped velocity, the neural one: its prior is
-        # damped and its correction held or decaying): past k_max there is no shadow evidence, and only
-        # these are safe over an outage of any length (linear / velocity / Kalman run away), so only they
-        # keep weight there
+        bins = hedge.combination_bins(H, K, rate)
+        # candidates whose extrapolation saturates (hold-last, damped velocity, the neural one): past k_max
+        # no shadow vouches, and only these are safe over an outage of any length, so only they keep weight
         bounded = np.array([isinstance(c, HoldLast | DampedVelocity | NeuralEstimator) for c in cands])
         fitted = {"candidates_": cands, "names_": tuple(c.name for c in cands), "bins_": bins,
                   "rate_hz_": rate, "k_max_": K, "shadow_every_": m,
@@ -151,7 +150,7 @@ class CombinedEstimator(Estimator):
                   "bounded_": bounded if bounded.any() else np.ones(len(cands), bool)}
         pieces = [self._pieces(fitted, s) for s in (self._weight_streams or streams)]
         nb, J = len(bins), len(cands)
-        e2 = [np.concatenate([p["e2"][p["bin"] == b] for p in pieces]) for b in range(nb)]
+        e2 = hedge.by_bin(pieces, nb)
         # c_b: loss_scale × the RMS shadow error of the median candidate in the bin
         scale2 = np.array([self.loss_scale**2 * np.median(x.mean(axis=0)) if len(x) else 1.0 for x in e2])
         scale2 = np.maximum(scale2, 1e-12)
@@ -164,7 +163,11 @@ class CombinedEstimator(Estimator):
             return {**fitted, **fit_stack(pieces, nb, J, fitted["ref_"], fitted["bounded_"], gammas,
                                           self.prior_ticks)}
         etas = tuple(e * w for e in (ETA_GRID if self.eta is None else (self.eta,)))
-        return {**fitted, **hedge.fit_hedge(pieces, e2, scale2, etas, gammas, self.prior_ticks)}
+        # the training start: as many training streams as weight streams, evenly spaced (shadows cost)
+        own = ([self._pieces(fitted, s) for s in streams[::max(1, len(streams) // len(pieces))]]
+               if self.start == "training" and self._weight_streams else None)
+        init = None if own is None else hedge.start_losses(hedge.by_bin(own, nb), scale2, J)
+        return {**fitted, **hedge.fit_hedge(pieces, e2, scale2, etas, gammas, self.prior_ticks, init)}
 
     def fitted_params(self) -> dict[str, float]:
         self._check_fitted("fitted_params")
@@ -444,7 +447,3 @@ class CombinedEstimator(Estimator):
         P, V = frame[SCHEMA.psm_position][None].copy(), frame[SCHEMA.psm_velocity][None].copy()
         self._pending, self._pending_state = r, (P, V, slope, kx)
 
-
-def combined_from_checkpoint(path: str, **params: Any) -> CombinedEstimator:
-    """``combined`` around the network of a run directory (unfitted), as the experiments build it."""
-    return CombinedEstimator(neural=NeuralEstimator.from_checkpoint(path), **params)

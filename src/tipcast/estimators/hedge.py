@@ -91,16 +91,28 @@ def combine_lost(p: dict, scale2: np.ndarray, init: np.ndarray, eta: np.ndarray,
     return np.einsum("nj,njd->nd", w, p["outs"])  # received tick's
 
 
-def fit_hedge(pieces: list[dict], e2: list[np.ndarray], scale2: np.ndarray, etas: tuple, gammas: tuple,
-              prior_ticks: float | None = None) -> dict:
-    """Hedge's starting losses (the weight streams' mean clipped loss per bin, ``e2`` the bins' squared
-    shadow errors) and, per bin, the (η, γ) whose combination has the smallest squared error on the weight
-    streams' shadow samples (what it would have output at t had the packets since the anchor been lost) —
-    every bin gets thousands of samples, even the ones past the horizon that c1..c6 rarely reach.
-    ``prior_ticks``: the starting losses count for that many scored ticks (None: the steady state)."""
-    nb, J = len(scale2), pieces[0]["e2"].shape[1]
-    init = np.array([np.minimum(1.0, x / scale2[b]).mean(axis=0) if len(x) else np.zeros(J)
+def by_bin(pieces: list[dict], nb: int) -> list[np.ndarray]:
+    """Per bin, the (n, J) squared shadow errors of all ``pieces`` (``shadow_laws.stream_pieces``)."""
+    return [np.concatenate([p["e2"][p["bin"] == b] for p in pieces]) for b in range(nb)]
+
+
+def start_losses(e2: list[np.ndarray], scale2: np.ndarray, J: int) -> np.ndarray:
+    """(n_bins, J) the mean clipped loss per bin of the squared shadow errors ``e2`` (one (n, J) per bin)."""
+    return np.array([np.minimum(1.0, x / scale2[b]).mean(axis=0) if len(x) else np.zeros(J)
                      for b, x in enumerate(e2)])
+
+
+def fit_hedge(pieces: list[dict], e2: list[np.ndarray], scale2: np.ndarray, etas: tuple, gammas: tuple,
+              prior_ticks: float | None = None, init: np.ndarray | None = None) -> dict:
+    """Hedge's starting losses (``init``, by default the weight streams' own: ``start_losses`` of ``e2``,
+    the bins' squared shadow errors) and, per bin, the (η, γ) whose combination has the smallest squared
+    error on the weight streams' shadow samples (what it would have output at t had the packets since the
+    anchor been lost) — every bin gets thousands of samples, even the ones past the horizon that c1..c6
+    rarely reach. ``prior_ticks``: the starting losses count for that many scored ticks (None: the steady
+    state)."""
+    nb, J = len(scale2), pieces[0]["e2"].shape[1]
+    if init is None:
+        init = start_losses(e2, scale2, J)
     etas_a = np.array(etas)
     sse = np.zeros((len(gammas), len(etas_a), nb))
     for gi, g in enumerate(gammas):

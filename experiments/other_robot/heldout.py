@@ -1,0 +1,148 @@
+"""Why is `combined` (six classical candidates) above 1.00x the best classical on the other-robot stand-in at
+250 Hz, and does a variant fix it? Scored on a *training* user held out of training (H by default), never on
+the test users: the weights are fitted on validation user C as `evaluate` does, so H is as new to them as a
+test user is.
+
+Variants (comma-separated, parts joined by "+"): ``base`` (shipped), ``train`` (``start="training"``: Hedge's
+starting losses from the training users, η and γ then chosen on C), ``union`` (the combination's bins are
+the union of the bins in seconds and JIGSAWS' bins in ticks: k = 1..5 ticks alone at any rate; patched here,
+as ``experiments/rates/variants.py`` does), ``ls=X`` (``loss_scale=X``: Hedge's losses clipped at X times
+the median candidate's RMS shadow error instead of 2).
+
+``--diagnose COND``: for the first of ``--variants`` on COND, per bin of k, the real lost ticks' RMSE per
+candidate beside the shadow samples' (what the weights learn from) and the combination's.
+
+Usage (DS: ``run.py``'s stand-in, imported as a user would)::
+
+    PYTHONPATH=src python experiments/other_robot/heldout.py --write-stand-in RAW
+    tipcast import RAW --files '{user}_{rep}_{arm}' --time 2 --position 3,4,5 --unit um [--rate 100] --out DS
+    PYTHONPATH=src python experiments/other_robot/heldout.py DS --variants base,train,union
+    PYTHONPATH=src python experiments/other_robot/heldout.py DS --diagnose c1 [--variants union]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from tipcast.benchmark.evaluate import fit_estimator
+from tipcast.estimators import hedge
+from tipcast.estimators.combined import CombinedEstimator
+from tipcast.kinematics.sources import load_sources, split_sources
+from tipcast.kinematics.splits import Split
+from tipcast.network.stream import frames_since_received
+from tipcast.protocol.streams import fit_streams, make_streams
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rates"))
+from variants import union_bins  # noqa: E402
+
+CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
+SECONDS_BINS = hedge.combination_bins
+
+
+def make(variant: str) -> CombinedEstimator:
+    kw: dict = {"classical": CLASSICAL}
+    for part in variant.split("+"):
+        if part == "train":
+            kw["start"] = "training"
+        elif part.startswith("ls="):
+            kw["loss_scale"] = float(part[3:])
+        elif part not in ("base", "union"):
+            raise SystemExit(f"unknown variant part {part!r}")
+    return CombinedEstimator(**kw)
+
+
+def lost_rmse(streams: list, outs: list[dict], name: str) -> float:
+    err = np.concatenate([(o[name] - s.truth)[frames_since_received(s.received) >= 1]
+                          for s, o in zip(streams, outs, strict=True)])
+    return float(np.sqrt((err**2).mean()))
+
+
+def diagnose(ce: CombinedEstimator, streams: list) -> None:
+    nb, J = len(ce.bins_), len(ce.names_)
+    real, rn, sh, sn, comb = np.zeros((nb, J)), np.zeros(nb), np.zeros((nb, J)), np.zeros(nb), np.zeros(nb)
+    for s in streams:
+        p = ce._pieces(ce.__dict__, s)
+        np.add.at(real, p["bin_lost"], ((p["outs"] - p["truth"][:, None]) ** 2).sum(-1))
+        np.add.at(rn, p["bin_lost"], 1)
+        np.add.at(sh, p["bin"], p["e2"])
+        np.add.at(sn, p["bin"], 1)
+        np.add.at(comb, p["bin_lost"], ((ce._combine_lost(p) - p["truth"]) ** 2).sum(-1))
+    print("| bin (ticks) | real lost ticks | " + " | ".join(f"real {n}" for n in ce.names_)
+          + " | real combined | " + " | ".join(f"shadow {n}" for n in ce.names_) + " |")
+    for b, (lo, hi) in enumerate(ce.bins_):
+        r = np.sqrt(real[b] / max(rn[b], 1)) * 1e3
+        s = np.sqrt(sh[b] / max(sn[b], 1)) * 1e3
+        print(f"| {lo}-{hi} | {int(rn[b])} | " + " | ".join(f"{x:.4f}" for x in r)
+              + f" | {np.sqrt(comb[b] / max(rn[b], 1)) * 1e3:.4f} | "
+              + " | ".join(f"{x:.4f}" for x in s) + " |")
+    print("(RMSE in mm; the shadow columns are what the weights are learned from, binned by k the same way)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("data", nargs="?", help="an imported dataset (tipcast import)")
+    ap.add_argument("--write-stand-in", metavar="RAW", type=Path, default=None,
+                    help="write run.py's stand-in files (from ../shared/data/jigsaws) to RAW and stop")
+    ap.add_argument("--variants", default="base,train,union")
+    ap.add_argument("--conditions", default="c1,c2,c3,c4,c5,c6")
+    ap.add_argument("--traces", type=int, default=1)
+    ap.add_argument("--held-out", default="H", help="a training user, scored (never a test user)")
+    ap.add_argument("--diagnose", metavar="COND", default=None)
+    a = ap.parse_args()
+    if a.write_stand_in is not None:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from run import HERE, write_arm_files
+        print(write_arm_files(a.write_stand_in, data=(HERE.parents[1] / "../shared/data/jigsaws").resolve()),
+              "trials written to", a.write_stand_in)
+        return
+    if a.data is None:
+        ap.error("give DS (or --write-stand-in RAW)")
+    with threadpool_limits(1):
+        split = split_sources(load_sources([a.data], tasks=("Knot_Tying",)))
+        held = [t for t in split.train if t.user == a.held_out]
+        if not held:
+            raise SystemExit(f"{a.held_out} is not a training user of {a.data}")
+        rest = [t for t in split.train if t.user != a.held_out]
+        split = Split(rest, split.val, split.test, users=split.users)
+        fit = fit_streams(split.train)
+        conds = [a.diagnose] if a.diagnose else a.conditions.split(",")
+        scored = [make_streams(held, c, range(100, 100 + a.traces)) for c in conds]
+        print(f"{a.data}: {held[0].rate_hz:g} Hz, weights on {','.join(split.users.val)}, scored on "
+              f"{a.held_out} ({sum(len(t.frames) for t in held)} ticks), K={a.traces}")
+        if a.diagnose:  # the first variant's
+            v = a.variants.split(",")[0]
+            hedge.combination_bins = union_bins if "union" in v.split("+") else SECONDS_BINS
+            try:
+                ce = fit_estimator(make(v), fit, split)
+            finally:
+                hedge.combination_bins = SECONDS_BINS
+            print(f"variant {v}; η per bin {np.round(ce.eta_, 4).tolist()}")
+            diagnose(ce, scored[0])
+            return
+        print("| variant | max | mean | " + " | ".join(conds) + " | best classical | s |")
+        for v in a.variants.split(","):
+            t0 = time.time()
+            hedge.combination_bins = union_bins if "union" in v.split("+") else SECONDS_BINS
+            try:
+                ce = fit_estimator(make(v), fit, split)
+            finally:
+                hedge.combination_bins = SECONDS_BINS
+            ratios, best = [], []
+            for streams in scored:
+                outs = [ce.estimate_all(s) for s in streams]
+                r = {n: lost_rmse(streams, outs, n) for n in CLASSICAL}
+                best.append(min(r, key=r.get))
+                ratios.append(lost_rmse(streams, outs, "combined") / r[best[-1]])
+            print(f"| {v} | {max(ratios):.3f} | {np.mean(ratios):.3f} | "
+                  + " | ".join(f"{x:.3f}" for x in ratios)
+                  + f" | {', '.join(best)} | {time.time() - t0:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
