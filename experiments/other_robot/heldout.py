@@ -7,7 +7,8 @@ Variants (comma-separated, parts joined by "+"): ``base`` (shipped), ``train`` (
 starting losses from the training users, η and γ then chosen on C), ``union`` (the combination's bins are
 the union of the bins in seconds and JIGSAWS' bins in ticks: k = 1..5 ticks alone at any rate; patched here,
 as ``experiments/rates/variants.py`` does), ``ls=X`` (``loss_scale=X``: Hedge's losses clipped at X times
-the median candidate's RMS shadow error instead of 2).
+the median candidate's RMS shadow error instead of 2), ``tune`` (η and γ chosen on C's streams and as many
+training streams, not on C's alone).
 
 ``--diagnose COND``: for the first of ``--variants`` on COND, per bin of k, the real lost ticks' RMSE per
 candidate beside the shadow samples' (what the weights learn from) and the combination's.
@@ -45,16 +46,42 @@ CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", 
 SECONDS_BINS = hedge.combination_bins
 
 
+class TunedOnMore(CombinedEstimator):
+    """η and γ chosen on the weight streams and as many training streams (not on C alone)."""
+
+    def _fit(self, streams: list) -> dict:
+        est, orig, seen = self, hedge.fit_hedge, {}
+        own_pieces = self._pieces
+
+        def remember(f: dict, stream: object) -> dict:
+            seen["f"] = f
+            return own_pieces(f, stream)
+
+        def fit_hedge(pieces: list, *args: object, **kw: object) -> dict:
+            extra = [own_pieces(seen["f"], s) for s in streams[::max(1, len(streams) // len(pieces))]]
+            return orig(pieces + extra, *args, **kw)
+
+        est._pieces, hedge.fit_hedge = remember, fit_hedge
+        try:
+            return super()._fit(streams)
+        finally:
+            hedge.fit_hedge = orig
+            del est._pieces
+
+
 def make(variant: str) -> CombinedEstimator:
     kw: dict = {"classical": CLASSICAL}
+    cls = CombinedEstimator
     for part in variant.split("+"):
         if part == "train":
             kw["start"] = "training"
+        elif part == "tune":
+            cls = TunedOnMore
         elif part.startswith("ls="):
             kw["loss_scale"] = float(part[3:])
         elif part not in ("base", "union"):
             raise SystemExit(f"unknown variant part {part!r}")
-    return CombinedEstimator(**kw)
+    return cls(**kw)
 
 
 def lost_rmse(streams: list, outs: list[dict], name: str) -> float:
@@ -94,17 +121,20 @@ def main() -> None:
     ap.add_argument("--traces", type=int, default=1)
     ap.add_argument("--held-out", default="H", help="a training user, scored (never a test user)")
     ap.add_argument("--diagnose", metavar="COND", default=None)
+    ap.add_argument("--tiny", action="store_true", help="the built-in synthetic trials, c3, base and union")
     a = ap.parse_args()
+    if a.tiny:
+        a.variants, a.conditions, a.traces = "base,union", "c3", 1
     if a.write_stand_in is not None:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from run import HERE, write_arm_files
         print(write_arm_files(a.write_stand_in, data=(HERE.parents[1] / "../shared/data/jigsaws").resolve()),
               "trials written to", a.write_stand_in)
         return
-    if a.data is None:
-        ap.error("give DS (or --write-stand-in RAW)")
+    if a.data is None and not a.tiny:
+        ap.error("give DS (or --write-stand-in RAW, or --tiny)")
     with threadpool_limits(1):
-        split = split_sources(load_sources([a.data], tasks=("Knot_Tying",)))
+        split = split_sources(load_sources([] if a.tiny else [a.data], tasks=("Knot_Tying",)))
         held = [t for t in split.train if t.user == a.held_out]
         if not held:
             raise SystemExit(f"{a.held_out} is not a training user of {a.data}")
@@ -113,8 +143,8 @@ def main() -> None:
         fit = fit_streams(split.train)
         conds = [a.diagnose] if a.diagnose else a.conditions.split(",")
         scored = [make_streams(held, c, range(100, 100 + a.traces)) for c in conds]
-        print(f"{a.data}: {held[0].rate_hz:g} Hz, weights on {','.join(split.users.val)}, scored on "
-              f"{a.held_out} ({sum(len(t.frames) for t in held)} ticks), K={a.traces}")
+        print(f"{a.data or 'synthetic'}: {held[0].rate_hz:g} Hz, weights on {','.join(split.users.val)}, "
+              f"scored on {a.held_out} ({sum(len(t.frames) for t in held)} ticks), K={a.traces}")
         if a.diagnose:  # the first variant's
             v = a.variants.split(",")[0]
             hedge.combination_bins = union_bins if "union" in v.split("+") else SECONDS_BINS

@@ -70,6 +70,13 @@ def test_other_tiny_runs(name: str, capsys) -> None:
     assert _run(EXPERIMENTS / name / "run.py", capsys).strip()
 
 
+@pytest.mark.slow
+def test_other_robot_heldout_tiny(capsys) -> None:
+    """experiments/other_robot/heldout.py, the variants of combined scored on a held-out training user."""
+    out = _run(EXPERIMENTS / "other_robot" / "heldout.py", capsys)
+    assert "| base |" in out and "| union |" in out, out[-2000:]
+
+
 def test_every_folder_with_code_runs_tiny_here() -> None:
     """A new experiment with a run.py must be added to TINY (or belong to another engineer's folder)."""
     with_code = {p.parent.name for p in EXPERIMENTS.glob("*/run.py")} - set(OTHERS)
