@@ -8,7 +8,7 @@ starting losses from the training users, η and γ then chosen on C), ``union`` 
 the union of the bins in seconds and JIGSAWS' bins in ticks: k = 1..5 ticks alone at any rate; patched here,
 as ``experiments/rates/variants.py`` does), ``ls=X`` (``loss_scale=X``: Hedge's losses clipped at X times
 the median candidate's RMS shadow error instead of 2), ``tune`` (η and γ chosen on C's streams and as many
-training streams, not on C's alone).
+training streams, not on C's alone), ``eta>=X`` (η from the grid's values >= X per 1/30 s only).
 
 ``--diagnose COND``: for the first of ``--variants`` on COND, per bin of k, the real lost ticks' RMSE per
 candidate beside the shadow samples' (what the weights learn from) and the combination's.
@@ -32,6 +32,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from tipcast.benchmark.evaluate import fit_estimator
+from tipcast.estimators import combined as cmod
 from tipcast.estimators import hedge
 from tipcast.estimators.combined import CombinedEstimator
 from tipcast.kinematics.sources import load_sources, split_sources
@@ -69,6 +70,20 @@ class TunedOnMore(CombinedEstimator):
             del est._pieces
 
 
+def _sharp(base: type, lowest: float) -> type:
+    """``base`` with η chosen from the grid's values >= ``lowest`` only (weights that can follow a user)."""
+
+    class Sharp(base):  # type: ignore[misc, valid-type]
+        def _fit(self, streams: list) -> dict:
+            grid = cmod.ETA_GRID
+            cmod.ETA_GRID = tuple(e for e in grid if e >= lowest)
+            try:
+                return super()._fit(streams)
+            finally:
+                cmod.ETA_GRID = grid
+    return Sharp
+
+
 def make(variant: str) -> CombinedEstimator:
     kw: dict = {"classical": CLASSICAL}
     cls = CombinedEstimator
@@ -79,6 +94,8 @@ def make(variant: str) -> CombinedEstimator:
             cls = TunedOnMore
         elif part.startswith("ls="):
             kw["loss_scale"] = float(part[3:])
+        elif part.startswith("eta>="):  # the grid's η from this value up (per 1/30 s)
+            cls = _sharp(cls, float(part[5:]))
         elif part not in ("base", "union"):
             raise SystemExit(f"unknown variant part {part!r}")
     return cls(**kw)
