@@ -8,7 +8,9 @@ starting losses from the training users, η and γ then chosen on C), ``union`` 
 the union of the bins in seconds and JIGSAWS' bins in ticks: k = 1..5 ticks alone at any rate; patched here,
 as ``experiments/rates/variants.py`` does), ``ls=X`` (``loss_scale=X``: Hedge's losses clipped at X times
 the median candidate's RMS shadow error instead of 2), ``tune`` (η and γ chosen on C's streams and as many
-training streams, not on C's alone), ``eta>=X`` (η from the grid's values >= X per 1/30 s only).
+training streams, not on C's alone), ``eta>=X`` (η from the grid's values >= X per 1/30 s only), ``timed``
+(each bin's losses decayed per tick since its last update, not per update: ``timed_means``, a prototype of
+the batch path only).
 
 ``--diagnose COND``: for the first of ``--variants`` on COND, per bin of k, the real lost ticks' RMSE per
 candidate beside the shadow samples' (what the weights learn from) and the combination's.
@@ -44,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rates"))
 from variants import union_bins  # noqa: E402
 
 CLASSICAL = ("hold-last", "linear", "velocity", "damped-velocity", "kalman-cv", "kalman-ca")
-SECONDS_BINS = hedge.combination_bins
+SECONDS_BINS, MEANS = hedge.combination_bins, hedge.discounted_means
 
 
 class TunedOnMore(CombinedEstimator):
@@ -68,6 +70,40 @@ class TunedOnMore(CombinedEstimator):
         finally:
             hedge.fit_hedge = orig
             del est._pieces
+
+
+def timed_means(p: dict, values: np.ndarray, init: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``hedge.discounted_means`` with each bin's state decayed by γ per *tick* since its last update (not
+    per update): a memory of the same stretch of time for every bin. The start is the steady state of the
+    bin's update rate on this stream (a prototype: the batch path only, that rate read off the whole
+    stream — it depends on the anchors and the losses, not on the motion)."""
+    T, nb, D = int(p["T"]), *init.shape
+    sums = np.zeros((T, nb, D))
+    np.add.at(sums, (p["t"], p["bin"]), values)
+    cnt = np.zeros((T, nb))
+    np.add.at(cnt, (p["t"], p["bin"]), 1.0)
+    scored = cnt > 0
+    cur = init * (scored.mean(axis=0) / (1.0 - g))[:, None]
+    last = np.zeros(nb)
+    S = np.empty((T, nb, D))
+    for t in np.flatnonzero(scored.any(axis=1)):
+        has = scored[t]
+        cur = cur.copy()
+        cur[has] = (g[has] ** (t - last[has]))[:, None] * cur[has] + sums[t, has] / cnt[t, has, None]
+        last[has] = t
+        S[t] = cur
+    # fill the ticks between updates with the last state
+    filled = scored.any(axis=1)
+    idx = np.where(filled, np.arange(T), 0)
+    np.maximum.accumulate(idx, out=idx)
+    first = np.flatnonzero(filled)
+    start = init * (scored.mean(axis=0) / (1.0 - g))[:, None]
+    out = S[idx]
+    if len(first):
+        out[:first[0]] = start
+    else:
+        out[:] = start
+    return out
 
 
 def _sharp(base: type, lowest: float) -> type:
@@ -94,6 +130,8 @@ def make(variant: str) -> CombinedEstimator:
             cls = TunedOnMore
         elif part.startswith("ls="):
             kw["loss_scale"] = float(part[3:])
+        elif part == "timed":
+            pass  # hedge.discounted_means patched around fit and scoring (main)
         elif part.startswith("eta>="):  # the grid's η from this value up (per 1/30 s)
             cls = _sharp(cls, float(part[5:]))
         elif part not in ("base", "union"):
@@ -176,16 +214,18 @@ def main() -> None:
         for v in a.variants.split(","):
             t0 = time.time()
             hedge.combination_bins = union_bins if "union" in v.split("+") else SECONDS_BINS
+            if "timed" in v.split("+"):
+                hedge.discounted_means = timed_means
             try:
                 ce = fit_estimator(make(v), fit, split)
+                ratios, best = [], []
+                for streams in scored:
+                    outs = [ce.estimate_all(s) for s in streams]
+                    r = {n: lost_rmse(streams, outs, n) for n in CLASSICAL}
+                    best.append(min(r, key=r.get))
+                    ratios.append(lost_rmse(streams, outs, "combined") / r[best[-1]])
             finally:
-                hedge.combination_bins = SECONDS_BINS
-            ratios, best = [], []
-            for streams in scored:
-                outs = [ce.estimate_all(s) for s in streams]
-                r = {n: lost_rmse(streams, outs, n) for n in CLASSICAL}
-                best.append(min(r, key=r.get))
-                ratios.append(lost_rmse(streams, outs, "combined") / r[best[-1]])
+                hedge.combination_bins, hedge.discounted_means = SECONDS_BINS, MEANS
             print(f"| {v} | {max(ratios):.3f} | {np.mean(ratios):.3f} | "
                   + " | ".join(f"{x:.3f}" for x in ratios)
                   + f" | {', '.join(best)} | {time.time() - t0:.0f} |", flush=True)
