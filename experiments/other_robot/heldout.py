@@ -83,7 +83,7 @@ def timed_means(p: dict, values: np.ndarray, init: np.ndarray, g: np.ndarray) ->
     cnt = np.zeros((T, nb))
     np.add.at(cnt, (p["t"], p["bin"]), 1.0)
     scored = cnt > 0
-    cur = init * (scored.mean(axis=0) / (1.0 - g))[:, None]
+    start = cur = init * (scored.mean(axis=0) / (1.0 - g))[:, None]
     last = np.zeros(nb)
     S = np.empty((T, nb, D))
     for t in np.flatnonzero(scored.any(axis=1)):
@@ -96,13 +96,8 @@ def timed_means(p: dict, values: np.ndarray, init: np.ndarray, g: np.ndarray) ->
     filled = scored.any(axis=1)
     idx = np.where(filled, np.arange(T), 0)
     np.maximum.accumulate(idx, out=idx)
-    first = np.flatnonzero(filled)
-    start = init * (scored.mean(axis=0) / (1.0 - g))[:, None]
     out = S[idx]
-    if len(first):
-        out[:first[0]] = start
-    else:
-        out[:] = start
+    out[:np.argmax(filled) if filled.any() else T] = start  # before the first update
     return out
 
 

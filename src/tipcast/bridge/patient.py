@@ -6,8 +6,8 @@ due time. Each tick (the critical path, timed): read the socket, run the pipelin
 tick's time (normally at most one; more only to catch up), publish the tick's command. Then, off it: the
 snapshot, the sink's flush, the watchdog, and the deferred work (``prepare``: a neural forecast takes
 milliseconds) in a worker thread, so the ticks between two frames keep their deadlines. Datagrams read
-meanwhile are held and handed over before the next frame tick, in arrival order: the pipeline sees what it
-would see with ``prepare`` inline (``background_prepare=False``), so the numbers are the same.
+meanwhile are held and handed over, in arrival order, once it is done (between ticks; at the latest before
+the next frame tick): the pipeline sees what it sees with ``prepare`` inline (``background_prepare=False``).
 
 A tick misses its deadline when its command is published more than ``budget_s`` (default one tick period)
 after its due time; a tick the loop could not even start before the next one was due is skipped and counted.
